@@ -1,0 +1,36 @@
+//! Unit tier: the geometry, the Puma, the scenario and the renderer, through
+//! their public APIs and the `vservo` binary.
+
+mod cli;
+mod kinematics;
+mod render;
+mod scenario;
+mod world;
+
+use std::path::PathBuf;
+
+/// The repository root (the `vservo` package's manifest folder).
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Runs the `vservo` binary; returns (status success, stdout, stderr).
+pub fn vservo(args: &[&str]) -> (bool, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(args)
+        .output()
+        .expect("vservo runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A fresh folder under the target directory for one test's files.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
