@@ -156,10 +156,10 @@ pub struct TargetSetup {
 impl Default for TargetSetup {
     fn default() -> Self {
         // 0.30 m below and 0.60 m ahead of the head: 0.67 m from the cameras,
-        // a 60 mm bar lying left to right.
+        // a 60 mm bar lying across the view, B to the left of A.
         Self {
             a_w_m: [0.05, 0.30, 0.60],
-            b_minus_a_m: [0.06, 0.0, 0.0],
+            b_minus_a_m: [-0.06, 0.0, 0.0],
         }
     }
 }
@@ -227,7 +227,7 @@ impl Preset {
         let table1 = Scenario {
             // |t| = 98 mm, |r| = 0.235 rad: the paper's "about 100 mm and 0.25 rad".
             initial_error: PoseError {
-                translation_m: [0.06, -0.05, 0.06],
+                translation_m: [0.06, -0.05, -0.06],
                 rotation_rad: [0.1, -0.15, 0.15],
             },
             camera_error: CameraError::default(),
@@ -251,10 +251,10 @@ impl Preset {
         match self {
             Preset::Table1 => table1,
             Preset::Occlusion => Scenario {
-                // 0.34 m to the right of the goal and 0.1 m nearer the head:
-                // outside both fields of view.
+                // 0.34 m to the right of the goal, 0.1 m nearer the head and
+                // 0.05 m higher: outside both fields of view.
                 initial_error: PoseError {
-                    translation_m: [0.05, 0.34, -0.10],
+                    translation_m: [0.10, -0.34, -0.05],
                     rotation_rad: [0.1, -0.15, 0.15],
                 },
                 distractors: 5,

@@ -5,6 +5,7 @@ mod cli;
 mod kinematics;
 mod render;
 mod scenario;
+mod vision;
 mod world;
 
 use std::path::PathBuf;

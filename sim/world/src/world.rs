@@ -29,9 +29,14 @@ pub fn true_w_h_b() -> Isometry3<f64> {
     )
 }
 
-/// An elbow-up, wrist-bent configuration reaching forward: where the inverse
-/// kinematics of a start pose begins.
-const IK_SEED: Joints = [0.6, 0.5, -2.4, 0.0, 0.4, 0.0];
+/// Configurations reaching forward and down, elbow up: where the inverse
+/// kinematics of the goal pose begins. The best-conditioned solution is kept.
+const IK_SEEDS: [Joints; 4] = [
+    [0.6, 0.785, -3.14, 0.0, 0.785, 0.0],
+    [0.3, 0.785, -3.14, 0.0, 0.785, 0.0],
+    [0.9, 0.6, -2.6, 0.0, 0.6, 0.0],
+    [0.6, 0.5, -2.4, 0.0, 0.4, 0.0],
+];
 
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
@@ -110,8 +115,14 @@ impl World {
         let o_h_g = from_rotation_vector(ie.translation_m.into(), ie.rotation_rad.into());
         // Solved by continuation from the goal so that the arm stays on one branch.
         let g_h_e = gripper.e_h_g().inverse();
-        let mut q = IK_SEED;
-        for k in 0..=10 {
+        let goal = b_h_w * target.w_h_o() * g_h_e;
+        let manipulability = |q: &Joints| true_arm.jacobian(q).0.determinant().abs();
+        let mut q = IK_SEEDS
+            .iter()
+            .filter_map(|seed| true_arm.inverse(&goal, seed).ok())
+            .max_by(|a, b| manipulability(a).total_cmp(&manipulability(b)))
+            .ok_or(KinematicsError::Unreachable)?;
+        for k in 1..=10 {
             let o_h_g_k = Isometry3::identity().lerp_slerp(&o_h_g, k as f64 / 10.0);
             q = true_arm.inverse(&(b_h_w * target.w_h_o() * o_h_g_k * g_h_e), &q)?;
         }

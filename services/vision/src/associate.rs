@@ -1,0 +1,196 @@
+//! Global matching (the paper's Fig. 5): an association a_ij of predicted LED
+//! i with candidate j is supported by other pairs (k, l) whose displacement
+//! vectors match, d_jl ≈ d̂_ik. The largest self-consistent set wins; with
+//! fewer than three members, or with a rival set as large that disagrees,
+//! the answer is none, because a wrong set is worse than no set.
+
+use serde::{Deserialize, Serialize};
+use vservo_sim::LED_COUNT;
+
+use crate::detect::Candidate;
+
+/// LED `led` (0-based, G1 is 0) is candidate `candidate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Association {
+    pub led: usize,
+    pub candidate: usize,
+}
+
+/// Tolerances of the matcher.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Matcher {
+    /// A candidate farther than this from a prediction cannot be that LED (px).
+    pub gate_px: f64,
+    /// Two pairs agree when their displacements differ by less than
+    /// `tol_px + tol_rel * |d̂_ik|` (a prediction's error grows with distance
+    /// through rotation and scale).
+    pub tol_px: f64,
+    pub tol_rel: f64,
+    /// The fewest associations worth trusting.
+    pub min_set: usize,
+    /// LEDs of one gripper look alike: a member whose blob is this many times
+    /// larger or smaller than the set's median area is a merge with something
+    /// else, or a sliver of a hidden LED, and leaves the set.
+    pub area_ratio: f64,
+}
+
+impl Default for Matcher {
+    fn default() -> Self {
+        Self {
+            gate_px: 60.0,
+            tol_px: 1.5,
+            tol_rel: 0.04,
+            min_set: 3,
+            area_ratio: 2.2,
+        }
+    }
+}
+
+type Set = [Option<usize>; LED_COUNT];
+
+/// Two sets disagree when one LED has different candidates in them, or one
+/// candidate different LEDs.
+fn conflicts(a: &Set, b: &Set) -> bool {
+    (0..LED_COUNT).any(|k| {
+        let (x, y) = (a[k], b[k]);
+        (x.is_some() && y.is_some() && x != y)
+            || x.is_some_and(|l| (0..LED_COUNT).any(|o| o != k && b[o] == Some(l)))
+    })
+}
+
+impl Matcher {
+    fn agree(
+        &self,
+        p: &[[f64; 2]; LED_COUNT],
+        c: &[Candidate],
+        (i, j): (usize, usize),
+        (k, l): (usize, usize),
+    ) -> Option<f64> {
+        let dp = [p[k][0] - p[i][0], p[k][1] - p[i][1]];
+        let dc = [c[l].x - c[j].x, c[l].y - c[j].y];
+        let miss = (dc[0] - dp[0]).hypot(dc[1] - dp[1]);
+        (miss < self.tol_px + self.tol_rel * dp[0].hypot(dp[1])).then_some(miss)
+    }
+
+    /// The associations of `predicted` LEDs (None: not predicted in view) with
+    /// `candidates`; empty when no trustworthy set exists.
+    pub fn associate(
+        &self,
+        predicted: &[Option<[f64; 2]>; LED_COUNT],
+        candidates: &[Candidate],
+    ) -> Vec<Association> {
+        let p: [[f64; 2]; LED_COUNT] =
+            std::array::from_fn(|i| predicted[i].unwrap_or([f64::NAN; 2]));
+        let mut best: Option<(usize, f64, Set)> = None;
+        let mut rival_as_large = false;
+        for i in (0..LED_COUNT).filter(|&i| predicted[i].is_some()) {
+            for (j, cj) in candidates.iter().enumerate() {
+                if (cj.x - p[i][0]).hypot(cj.y - p[i][1]) > self.gate_px {
+                    continue;
+                }
+                let (size, cost, set) = self.grow(&p, predicted, candidates, (i, j));
+                let take = match &best {
+                    None => true,
+                    Some((bs, _, _)) if size > *bs => {
+                        rival_as_large = false;
+                        true
+                    }
+                    Some((bs, bc, bset)) if size == *bs && conflicts(&set, bset) => {
+                        rival_as_large = true;
+                        cost < *bc
+                    }
+                    Some(_) => false,
+                };
+                if take {
+                    best = Some((size, cost, set));
+                }
+            }
+        }
+        let Some((_, _, mut set)) = best.filter(|_| !rival_as_large) else {
+            return Vec::new();
+        };
+        let mut areas: Vec<u32> = set
+            .iter()
+            .flatten()
+            .map(|&l| candidates[l].area_px)
+            .collect();
+        areas.sort_unstable();
+        if let Some(&median) = areas.get(areas.len() / 2) {
+            for slot in &mut set {
+                if let Some(l) = *slot {
+                    let r = candidates[l].area_px as f64 / median as f64;
+                    if r > self.area_ratio || r < 1.0 / self.area_ratio {
+                        *slot = None;
+                    }
+                }
+            }
+        }
+        let out: Vec<Association> = set
+            .iter()
+            .enumerate()
+            .filter_map(|(led, c)| c.map(|candidate| Association { led, candidate }))
+            .collect();
+        if out.len() >= self.min_set {
+            out
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// The self-consistent set seeded by the association `seed`: every other
+    /// LED takes the candidate that best supports it, then members that do not
+    /// agree with all others are dropped, worst first.
+    fn grow(
+        &self,
+        p: &[[f64; 2]; LED_COUNT],
+        predicted: &[Option<[f64; 2]>; LED_COUNT],
+        c: &[Candidate],
+        seed: (usize, usize),
+    ) -> (usize, f64, Set) {
+        let mut set: Set = [None; LED_COUNT];
+        let mut miss = [0.0f64; LED_COUNT];
+        set[seed.0] = Some(seed.1);
+        for k in (0..LED_COUNT).filter(|&k| k != seed.0 && predicted[k].is_some()) {
+            let pick = (0..c.len())
+                .filter(|&l| l != seed.1)
+                .filter_map(|l| self.agree(p, c, seed, (k, l)).map(|m| (l, m)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((l, m)) = pick {
+                // One candidate, one LED: the better-supported claim keeps it.
+                if let Some(other) = (0..LED_COUNT).find(|&o| set[o] == Some(l)) {
+                    if miss[other] <= m {
+                        continue;
+                    }
+                    set[other] = None;
+                }
+                set[k] = Some(l);
+                miss[k] = m;
+            }
+        }
+        loop {
+            let members: Vec<usize> = (0..LED_COUNT).filter(|&k| set[k].is_some()).collect();
+            let disagreements = |a: usize| {
+                members
+                    .iter()
+                    .filter(|&&b| {
+                        b != a
+                            && self
+                                .agree(p, c, (a, set[a].unwrap()), (b, set[b].unwrap()))
+                                .is_none()
+                    })
+                    .count()
+            };
+            let worst = members
+                .iter()
+                .map(|&a| (a, disagreements(a)))
+                .max_by_key(|&(a, n)| (n, a != seed.0));
+            match worst {
+                Some((a, n)) if n > 0 => set[a] = None,
+                _ => {
+                    let cost = members.iter().map(|&k| miss[k]).sum();
+                    return (members.len(), cost, set);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,204 @@
+//! LED candidates: colour filter, 8-connected blobs, intensity-weighted centres.
+
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+/// A red blob: an LED or something that looks like one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Intensity-weighted centre of mass (px).
+    pub x: f64,
+    pub y: f64,
+    /// Pixels that passed the colour filter.
+    pub area_px: u32,
+}
+
+/// A region of interest [x0, x1) x [y0, y1) in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Roi {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+}
+
+impl Roi {
+    /// The bounding box of `points` grown by `margin`, clipped to the image;
+    /// None when there are no points.
+    pub fn around(
+        points: impl IntoIterator<Item = [f64; 2]>,
+        margin: f64,
+        width: u32,
+        height: u32,
+    ) -> Option<Roi> {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in points {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        if !lo[0].is_finite() || !hi[0].is_finite() {
+            return None;
+        }
+        let clip = |v: f64, max: u32| v.clamp(0.0, max as f64) as u32;
+        let roi = Roi {
+            x0: clip((lo[0] - margin).floor(), width),
+            y0: clip((lo[1] - margin).floor(), height),
+            x1: clip((hi[0] + margin).ceil() + 1.0, width),
+            y1: clip((hi[1] + margin).ceil() + 1.0, height),
+        };
+        (roi.x0 < roi.x1 && roi.y0 < roi.y1).then_some(roi)
+    }
+
+    pub fn full(width: u32, height: u32) -> Roi {
+        Roi {
+            x0: 0,
+            y0: 0,
+            x1: width,
+            y1: height,
+        }
+    }
+}
+
+/// The colour filter. A pixel is *red* when its red channel exceeds both others
+/// by `seed_margin`; the centre of mass weighs every pixel of the blob's
+/// neighbourhood by how far its redness exceeds `floor`, so that the faint rim
+/// counts and the centre stays unbiased.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColourFilter {
+    pub seed_margin: i16,
+    pub floor: i16,
+    /// Blobs smaller than this are noise.
+    pub min_area_px: u32,
+    /// Pixels around a blob's box that count towards its centre.
+    pub rim_px: u32,
+}
+
+impl Default for ColourFilter {
+    fn default() -> Self {
+        Self {
+            seed_margin: 45,
+            floor: 8,
+            min_area_px: 2,
+            rim_px: 2,
+        }
+    }
+}
+
+/// LED detection with its buffers kept between frames: after the first frame
+/// of a size, detecting allocates nothing.
+#[derive(Default)]
+pub struct Detector {
+    pub filter: ColourFilter,
+    /// 1 where a pixel is red and not yet taken by a blob.
+    mask: Vec<u8>,
+    stack: Vec<u32>,
+}
+
+#[inline]
+fn redness(p: &[u8]) -> i16 {
+    p[0] as i16 - (p[1].max(p[2]) as i16)
+}
+
+impl Detector {
+    pub fn new(filter: ColourFilter) -> Self {
+        Self {
+            filter,
+            ..Default::default()
+        }
+    }
+
+    /// Appends the LED candidates of `roi` (the whole image when None) to `out`.
+    pub fn detect(&mut self, image: &RgbImage, roi: Option<Roi>, out: &mut Vec<Candidate>) {
+        let (w, h) = (image.width(), image.height());
+        let roi = roi.unwrap_or(Roi::full(w, h));
+        let roi = Roi {
+            x0: roi.x0.min(w),
+            y0: roi.y0.min(h),
+            x1: roi.x1.min(w),
+            y1: roi.y1.min(h),
+        };
+        let raw = image.as_raw();
+        let f = self.filter;
+        self.mask.clear();
+        self.mask.resize((w * h) as usize, 0);
+        let mut any = false;
+        for y in roi.y0..roi.y1 {
+            let row = (y * w) as usize;
+            for x in roi.x0..roi.x1 {
+                let i = row + x as usize;
+                let red = redness(&raw[3 * i..3 * i + 3]) >= f.seed_margin;
+                self.mask[i] = red as u8;
+                any |= red;
+            }
+        }
+        if !any {
+            return;
+        }
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let start = y * w + x;
+                if self.mask[start as usize] == 0 {
+                    continue;
+                }
+                let (area, bx0, by0, bx1, by1) = self.flood(start, w, &roi);
+                if area < f.min_area_px {
+                    continue;
+                }
+                let (x0, y0) = (
+                    bx0.saturating_sub(f.rim_px).max(roi.x0),
+                    by0.saturating_sub(f.rim_px).max(roi.y0),
+                );
+                let (x1, y1) = (
+                    (bx1 + f.rim_px + 1).min(roi.x1),
+                    (by1 + f.rim_px + 1).min(roi.y1),
+                );
+                let (mut sw, mut sx, mut sy) = (0i64, 0i64, 0i64);
+                for yy in y0..y1 {
+                    for xx in x0..x1 {
+                        let i = (yy * w + xx) as usize;
+                        let wgt = (redness(&raw[3 * i..3 * i + 3]) - f.floor).max(0) as i64;
+                        sw += wgt;
+                        sx += wgt * xx as i64;
+                        sy += wgt * yy as i64;
+                    }
+                }
+                if sw > 0 {
+                    out.push(Candidate {
+                        x: sx as f64 / sw as f64,
+                        y: sy as f64 / sw as f64,
+                        area_px: area,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Takes the 8-connected blob at `start` out of the mask; returns its area
+    /// and bounding box (inclusive).
+    fn flood(&mut self, start: u32, w: u32, roi: &Roi) -> (u32, u32, u32, u32, u32) {
+        self.stack.clear();
+        self.stack.push(start);
+        self.mask[start as usize] = 0;
+        let (mut area, mut bx0, mut by0, mut bx1, mut by1) = (0, u32::MAX, u32::MAX, 0, 0);
+        while let Some(i) = self.stack.pop() {
+            let (x, y) = (i % w, i / w);
+            area += 1;
+            bx0 = bx0.min(x);
+            by0 = by0.min(y);
+            bx1 = bx1.max(x);
+            by1 = by1.max(y);
+            for ny in y.saturating_sub(1).max(roi.y0)..(y + 2).min(roi.y1) {
+                for nx in x.saturating_sub(1).max(roi.x0)..(x + 2).min(roi.x1) {
+                    let j = (ny * w + nx) as usize;
+                    if self.mask[j] != 0 {
+                        self.mask[j] = 0;
+                        self.stack.push(j as u32);
+                    }
+                }
+            }
+        }
+        (area, bx0, by0, bx1, by1)
+    }
+}

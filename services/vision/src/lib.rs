@@ -1,0 +1,13 @@
+//! Gripper measurement (section V, Fig. 5): LED candidates by colour filtering
+//! and blobs, their association with predicted LEDs by global matching, and
+//! the autonomous initialisation of pose, scale and hand-eye transform.
+
+pub mod associate;
+pub mod detect;
+pub mod init;
+pub mod model;
+
+pub use associate::{Association, Matcher};
+pub use detect::{Candidate, ColourFilter, Detector, Roi};
+pub use init::{InitError, Initialisation, StereoSource, initialise};
+pub use model::{project_led, triangulate};
