@@ -93,3 +93,100 @@ fn render_json_reports_the_truth() {
         assert!(doc[side]["marker_a"].is_array() && doc[side]["marker_b"].is_array());
     }
 }
+
+#[test]
+fn detect_finds_the_six_leds_and_associates_them() {
+    let dir = crate::scratch("detect_cli");
+    let (ok, out, err) = crate::vservo(&[
+        "render",
+        "--scenario",
+        "table1",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let truth: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let left = dir.join("left.png");
+    let (ok, out, err) = crate::vservo(&["detect", left.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(doc["candidates"].as_array().unwrap().len(), 6);
+    // Predictions 2 px off the truth, as a filter would give them.
+    let leds: Vec<serde_json::Value> = (0..6)
+        .map(|i| {
+            let p = &truth["left"]["leds"][i];
+            serde_json::json!({"id": i + 1, "x": p[0].as_f64().unwrap() + 2.0, "y": p[1].as_f64().unwrap() - 1.0})
+        })
+        .collect();
+    let predict = dir.join("predict.json");
+    std::fs::write(&predict, serde_json::json!({ "leds": leds }).to_string()).unwrap();
+    let (ok, out, err) = crate::vservo(&[
+        "detect",
+        left.to_str().unwrap(),
+        "--predict",
+        predict.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let assoc = doc["associations"].as_array().unwrap();
+    assert_eq!(assoc.len(), 6);
+    for a in assoc {
+        let (led, cand) = (
+            a["led"].as_u64().unwrap() as usize,
+            a["candidate"].as_u64().unwrap() as usize,
+        );
+        let c = &doc["candidates"][cand];
+        let t = &truth["left"]["leds"][led - 1];
+        let d = (c["x"].as_f64().unwrap() - t[0].as_f64().unwrap())
+            .hypot(c["y"].as_f64().unwrap() - t[1].as_f64().unwrap());
+        assert!(d < 0.3, "LED {led} associated with a candidate {d} px away");
+    }
+}
+
+#[test]
+fn detect_rejects_bad_input_clearly() {
+    let dir = crate::scratch("detect_bad");
+    let garbage = dir.join("garbage.png");
+    std::fs::write(&garbage, b"not a png").unwrap();
+    let (ok, _, err) = crate::vservo(&["detect", garbage.to_str().unwrap()]);
+    assert!(!ok && err.contains("garbage.png"), "{err}");
+    let grey = dir.join("grey.png");
+    image::GrayImage::new(8, 8).save(&grey).unwrap();
+    let (ok, _, err) = crate::vservo(&["detect", grey.to_str().unwrap()]);
+    assert!(!ok && err.contains("8-bit RGB"), "{err}");
+    let rgb = dir.join("rgb.png");
+    image::RgbImage::new(8, 8).save(&rgb).unwrap();
+    let predict = dir.join("p.json");
+    std::fs::write(&predict, r#"{"leds": [{"id": 1, "x": 3.0}]}"#).unwrap();
+    let (ok, _, err) = crate::vservo(&[
+        "detect",
+        rgb.to_str().unwrap(),
+        "--predict",
+        predict.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("missing field `y`"), "{err}");
+    std::fs::write(&predict, r#"{"leds": [{"id": 9, "x": 3.0, "y": 1.0}]}"#).unwrap();
+    let (ok, _, err) = crate::vservo(&[
+        "detect",
+        rgb.to_str().unwrap(),
+        "--predict",
+        predict.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("id must be 1 to 6"), "{err}");
+}
+
+#[test]
+fn bench_detect_prints_one_json_document() {
+    let (ok, out, err) = crate::vservo(&["bench", "detect", "--iters", "20", "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(doc["name"], "detect");
+    assert_eq!(doc["iters"], 20);
+    let (median, p99) = (
+        doc["median_us"].as_f64().unwrap(),
+        doc["p99_us"].as_f64().unwrap(),
+    );
+    assert!(median > 0.0 && p99 >= median);
+    assert!(doc["roi_median_us"].as_f64().unwrap() > 0.0);
+}

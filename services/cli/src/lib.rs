@@ -6,7 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use vservo_schemas::{CameraSide, Preset, Scenario};
-use vservo_sim::{Renderer, World};
+use vservo_sim::{LED_COUNT, Renderer, World};
+use vservo_vision::{Detector, Matcher, Roi};
 
 #[derive(Parser)]
 #[command(
@@ -25,6 +26,20 @@ enum Command {
     Scenario {
         /// table1 or occlusion.
         preset: String,
+    },
+    /// LED candidates of one image; with --predict, their association with
+    /// the predicted LEDs by global matching.
+    Detect {
+        /// An 8-bit RGB PNG.
+        image: PathBuf,
+        /// Predicted LEDs: {"leds": [{"id": 1..6, "x", "y"}, ...]}.
+        #[arg(long)]
+        predict: Option<PathBuf>,
+    },
+    /// Time one hot path on this machine.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
     },
     /// Puma 560 kinematics.
     Kin {
@@ -45,6 +60,18 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Print where every LED and marker truly projects, as one JSON document.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// LED detection on the table1 stereo pair (seed 1, t = 0), full frame and
+    /// in the LEDs' region of interest.
+    Detect {
+        #[arg(long, default_value_t = 2000)]
+        iters: usize,
         #[arg(long)]
         json: bool,
     },
@@ -94,6 +121,10 @@ fn run(cli: Cli) -> Result<()> {
                 .collect();
             println!("{}", serde_json::json!({ "T": rows }));
         }
+        Command::Detect { image, predict } => detect(&image, predict.as_deref())?,
+        Command::Bench {
+            command: BenchCommand::Detect { iters, json },
+        } => bench_detect(iters, json)?,
         Command::Render {
             scenario,
             seed,
@@ -132,6 +163,137 @@ fn render(scenario: &str, seed: u64, time: f64, out: &std::path::Path, json: boo
         println!("{}", serde_json::Value::Object(truths));
     } else {
         eprintln!("wrote {0}/left.png and {0}/right.png", out.display());
+    }
+    Ok(())
+}
+
+/// A predicted LED in a `--predict` file (ids as in the paper, G1 to G6).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PredictedLed {
+    id: usize,
+    x: f64,
+    y: f64,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Predictions {
+    leds: Vec<PredictedLed>,
+}
+
+fn read_rgb_png(path: &std::path::Path) -> Result<image::RgbImage> {
+    let img = image::open(path)
+        .with_context(|| format!("cannot read {} as a PNG image", path.display()))?;
+    match img {
+        image::DynamicImage::ImageRgb8(rgb) => Ok(rgb),
+        other => anyhow::bail!(
+            "{} is a {:?} image; vservo detect needs 8-bit RGB",
+            path.display(),
+            other.color()
+        ),
+    }
+}
+
+fn detect(path: &std::path::Path, predict: Option<&std::path::Path>) -> Result<()> {
+    let image = read_rgb_png(path)?;
+    let predicted = predict
+        .map(|p| -> Result<[Option<[f64; 2]>; LED_COUNT]> {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            let de = &mut serde_json::Deserializer::from_str(&text);
+            let file: Predictions = serde_path_to_error::deserialize(de).map_err(|e| {
+                anyhow::anyhow!("{}: field `{}`: {}", p.display(), e.path(), e.inner())
+            })?;
+            let mut out = [None; LED_COUNT];
+            for (k, led) in file.leds.iter().enumerate() {
+                anyhow::ensure!(
+                    (1..=LED_COUNT).contains(&led.id),
+                    "{}: leds[{k}].id must be 1 to 6, got {}",
+                    p.display(),
+                    led.id
+                );
+                anyhow::ensure!(
+                    led.x.is_finite() && led.y.is_finite(),
+                    "{}: leds[{k}] needs finite x and y",
+                    p.display()
+                );
+                out[led.id - 1] = Some([led.x, led.y]);
+            }
+            Ok(out)
+        })
+        .transpose()?;
+    let roi = predicted.and_then(|p| {
+        Roi::around(
+            p.iter().flatten().copied(),
+            30.0,
+            image.width(),
+            image.height(),
+        )
+    });
+    let mut found = Vec::new();
+    Detector::default().detect(&image, roi, &mut found);
+    let mut doc = serde_json::json!({ "candidates": found });
+    if let Some(p) = predicted {
+        let assoc: Vec<_> = Matcher::default()
+            .associate(&p, &found)
+            .into_iter()
+            .map(|a| serde_json::json!({ "led": a.led + 1, "candidate": a.candidate }))
+            .collect();
+        doc["associations"] = assoc.into();
+    }
+    println!("{doc}");
+    Ok(())
+}
+
+/// Median and 99th percentile of durations (µs).
+fn percentiles(mut us: Vec<f64>) -> (f64, f64) {
+    us.sort_by(f64::total_cmp);
+    let at = |q: f64| us[((us.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+fn bench_detect(iters: usize, json: bool) -> Result<()> {
+    anyhow::ensure!(iters > 0, "--iters must be at least 1");
+    let world = World::new(&Preset::Table1.scenario(), 1)?;
+    let mut renderer = Renderer::new(1);
+    let mut pair = [image::RgbImage::new(1, 1), image::RgbImage::new(1, 1)];
+    let mut rois = [None; 2];
+    for (k, side) in [CameraSide::Left, CameraSide::Right]
+        .into_iter()
+        .enumerate()
+    {
+        let truth = world.render(&mut renderer, side, &mut pair[k]);
+        rois[k] = Roi::around(truth.leds.iter().flatten().copied(), 30.0, 384, 288);
+    }
+    let mut detector = Detector::default();
+    let mut found = Vec::with_capacity(64);
+    let mut time = |roi: [Option<Roi>; 2]| {
+        (0..iters)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                for k in 0..2 {
+                    found.clear();
+                    detector.detect(&pair[k], roi[k], &mut found);
+                }
+                std::hint::black_box(&found);
+                t0.elapsed().as_secs_f64() * 1e6
+            })
+            .collect::<Vec<_>>()
+    };
+    let (median, p99) = percentiles(time([None; 2]));
+    let (roi_median, roi_p99) = percentiles(time(rois));
+    let doc = serde_json::json!({
+        "name": "detect", "iters": iters, "median_us": median, "p99_us": p99,
+        "roi_median_us": roi_median, "roi_p99_us": roi_p99,
+    });
+    if json {
+        println!("{doc}");
+    } else {
+        eprintln!("detect (stereo pair, full frame): median {median:.1} us, p99 {p99:.1} us");
+        eprintln!(
+            "detect (stereo pair, LED ROI):    median {roi_median:.1} us, p99 {roi_p99:.1} us"
+        );
     }
     Ok(())
 }
