@@ -328,8 +328,17 @@ fn cold_start(baseline_scale: f64) {
         renderer: Renderer::new(1),
         images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
     };
-    // Cold: the head looks straight ahead, nothing is known of the gripper.
-    let init = initialise(&mut sim, &rig, &e_g, Gaze::default()).unwrap();
+    // Cold: the head looks up and away to the left, nothing is known of the gripper.
+    let init = initialise(
+        &mut sim,
+        &rig,
+        &e_g,
+        Gaze {
+            pan: -0.6,
+            tilt: -0.2,
+        },
+    )
+    .unwrap();
     let (implied_pose, implied_k) = implied(&world, init.gaze);
     let dt = (init.w_h_e.translation.vector - implied_pose.translation.vector).norm();
     // The implied rotation of a similarity fit equals the true one up to the
