@@ -40,13 +40,6 @@ impl Screw {
         Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
     }
 
-    pub fn is_finite(&self) -> bool {
-        self.omega
-            .iter()
-            .chain(self.v.iter())
-            .all(|x| x.is_finite())
-    }
-
     /// Change of frame of a velocity screw (Hutchinson, Hager and Corke 1996,
     /// eq. 9): a rigid body moving with screw ᴮṙ = (ᴮΩ, ᴮV) at the origin of B
     /// moves, seen at the origin of A and in A's axes, with

@@ -95,6 +95,8 @@ impl World {
         Ok(world)
     }
 
+    /// Builds the world without checking `gripper_visible_at_start`, for tools
+    /// and tests that study arbitrary start poses.
     pub fn build(scenario: &Scenario, seed: u64) -> Result<World, WorldError> {
         let nominal = Puma560::nominal();
         let true_arm = Puma560::true_arm(&nominal, &scenario.kinematic_error.joint_offset_rad);
