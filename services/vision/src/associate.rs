@@ -109,13 +109,15 @@ impl Matcher {
         let Some((_, _, mut set)) = best.filter(|_| !rival_as_large) else {
             return Vec::new();
         };
-        let mut areas: Vec<u32> = set
-            .iter()
-            .flatten()
-            .map(|&l| candidates[l].area_px)
-            .collect();
-        areas.sort_unstable();
-        if let Some(&median) = areas.get(areas.len() / 2) {
+        // Fixed-size buffers: associating allocates only its answer.
+        let mut areas = [u32::MAX; LED_COUNT];
+        let mut n = 0;
+        for &l in set.iter().flatten() {
+            areas[n] = candidates[l].area_px;
+            n += 1;
+        }
+        areas[..n].sort_unstable();
+        if let Some(&median) = areas[..n].get(n / 2) {
             for slot in &mut set {
                 if let Some(l) = *slot {
                     let r = candidates[l].area_px as f64 / median as f64;
@@ -168,7 +170,13 @@ impl Matcher {
             }
         }
         loop {
-            let members: Vec<usize> = (0..LED_COUNT).filter(|&k| set[k].is_some()).collect();
+            let mut all = [0usize; LED_COUNT];
+            let mut n = 0;
+            for k in (0..LED_COUNT).filter(|&k| set[k].is_some()) {
+                all[n] = k;
+                n += 1;
+            }
+            let members = &all[..n];
             let disagreements = |a: usize| {
                 members
                     .iter()
