@@ -91,7 +91,7 @@ impl Default for ColourFilter {
 #[derive(Default)]
 pub struct Detector {
     pub filter: ColourFilter,
-    /// 1 where a pixel is red and not yet taken by a blob.
+    /// 1 where a pixel is red and not yet taken by a blob; all 0 between calls.
     mask: Vec<u8>,
     stack: Vec<u32>,
 }
@@ -121,8 +121,11 @@ impl Detector {
         };
         let raw = image.as_raw();
         let f = self.filter;
-        self.mask.clear();
-        self.mask.resize((w * h) as usize, 0);
+        // Every call floods away all the red pixels it marks, so the mask is
+        // all zero between calls and only needs making when the size changes.
+        if self.mask.len() != (w * h) as usize {
+            self.mask = vec![0; (w * h) as usize];
+        }
         let mut any = false;
         for y in roi.y0..roi.y1 {
             let row = (y * w) as usize;

@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
-use vservo_schemas::Occlusion;
+use vservo_schemas::{CameraSide, Occlusion};
 
 use crate::gripper::{Gripper, LED_COUNT, LED_RADIUS_M};
 use crate::head::{Camera, Intrinsics};
@@ -61,10 +61,20 @@ pub struct View<'a> {
     pub gripper: &'a Gripper,
     pub target: &'a Target,
     pub distractors: &'a [Distractor],
-    /// Obstacles active on this camera now.
+    /// The scenario's obstacles; those of this camera active at `t` are drawn.
     pub occlusions: &'a [Occlusion],
+    pub side: CameraSide,
+    pub t: f64,
     pub pixel_sigma: f64,
     pub noise_seed: u64,
+}
+
+impl View<'_> {
+    fn active_occlusions(&self) -> impl Iterator<Item = &Occlusion> {
+        self.occlusions
+            .iter()
+            .filter(|o| o.camera == self.side && o.active_at(self.t))
+    }
 }
 
 pub struct Renderer {
@@ -145,7 +155,7 @@ impl Renderer {
             self.spot(w, h, spot.uv, spot.sigma, spot.gain);
         }
 
-        for o in view.occlusions {
+        for o in view.active_occlusions() {
             self.obstacle(w, h, &o.rect_px);
         }
         self.quantise(view, out);
@@ -350,7 +360,7 @@ fn led_spots(view: &View) -> (CameraTruth, [Option<LedSpot>; LED_COUNT]) {
             sigma,
             gain: (0.6 + 0.4 * cos) as f32,
         });
-        let covered = view.occlusions.iter().any(|o| in_rect(&o.rect_px, &uv));
+        let covered = view.active_occlusions().any(|o| in_rect(&o.rect_px, &uv));
         truth.visible[i] = intr.contains(&uv) && !covered;
     }
     (truth, spots)

@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use vservo_geometry::{Screw, from_rotation_vector};
-use vservo_schemas::{CameraSide, Occlusion, Scenario};
+use vservo_schemas::{CameraSide, Scenario};
 
 use crate::gripper::Gripper;
 use crate::head::{Gaze, StereoRig};
@@ -225,16 +225,7 @@ impl World {
         self.t = t;
     }
 
-    fn active_occlusions(&self, side: CameraSide) -> Vec<Occlusion> {
-        self.scenario
-            .occlusions
-            .iter()
-            .filter(|o| o.camera == side && o.active_at(self.t))
-            .copied()
-            .collect()
-    }
-
-    fn view<'a>(&'a self, side: CameraSide, occlusions: &'a [Occlusion]) -> View<'a> {
+    fn view(&self, side: CameraSide) -> View<'_> {
         View {
             camera: self.true_rig.camera(side),
             w_h_c: self.gaze.w_h_c(),
@@ -242,7 +233,9 @@ impl World {
             gripper: &self.gripper,
             target: &self.target,
             distractors: &self.distractors,
-            occlusions,
+            occlusions: &self.scenario.occlusions,
+            side,
+            t: self.t,
             pixel_sigma: self.scenario.noise.pixel_sigma_px,
             noise_seed: stream_seed(self.seed, 3 + 2 * self.frame + side as u64),
         }
@@ -255,13 +248,11 @@ impl World {
         side: CameraSide,
         out: &mut RgbImage,
     ) -> CameraTruth {
-        let occlusions = self.active_occlusions(side);
-        renderer.render(&self.view(side, &occlusions), out)
+        renderer.render(&self.view(side), out)
     }
 
     /// The truth of one camera's image without drawing it.
     pub fn led_truth(&self, side: CameraSide) -> CameraTruth {
-        let occlusions = self.active_occlusions(side);
-        crate::render::truth(&self.view(side, &occlusions))
+        crate::render::truth(&self.view(side))
     }
 }
