@@ -10,4 +10,4 @@ pub mod model;
 pub use associate::{Association, Matcher};
 pub use detect::{Candidate, ColourFilter, Detector, Roi};
 pub use init::{InitError, Initialisation, StereoSource, initialise};
-pub use model::{project_led, triangulate};
+pub use model::{CameraView, project_led, project_led_jacobian, triangulate};

@@ -1,7 +1,8 @@
 //! The measurement geometry the estimator uses, on the *calibrated* cameras.
 
-use nalgebra::{Isometry3, Point2, Point3, Vector3};
-use vservo_sim::Camera;
+use nalgebra::{Isometry3, Matrix2x3, Matrix3, Point2, Point3, SMatrix, Vector3};
+use vservo_geometry::so3::skew;
+use vservo_sim::{Camera, Intrinsics};
 
 /// Eq. 15: ᴸ'ᴿĝ_i = ᴸ'ᴿP · ᶜH_W · ᵂĤ_E · (K1 · ᴱG_i), the image of LED i
 /// for a pose and scale (eq. 4 is the case K1 = 1). `c_h_w` is the head's
@@ -17,6 +18,58 @@ pub fn project_led(
     camera
         .intrinsics
         .project(&(cam_h_c * (c_h_w * (w_h_e * Point3::from(e_g.coords * k1)))))
+}
+
+/// One camera at one gaze, as the estimator linearises it: ᶜᵃᵐH_W as a
+/// rotation matrix and translation, computed once per frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraView {
+    pub cam_r_w: Matrix3<f64>,
+    pub cam_t_w: Vector3<f64>,
+    pub intrinsics: Intrinsics,
+}
+
+impl CameraView {
+    pub fn new(camera: &Camera, w_h_c: &Isometry3<f64>) -> Self {
+        let cam_h_w = camera.cam_h_w(w_h_c);
+        Self {
+            cam_r_w: cam_h_w.rotation.to_rotation_matrix().into_inner(),
+            cam_t_w: cam_h_w.translation.vector,
+            intrinsics: camera.intrinsics,
+        }
+    }
+}
+
+/// Eq. 15 and its Jacobian: the image of LED i for the pose (ᵂR_E, ᵂp_E) and
+/// scale `k1`, with the 2x7 derivative with respect to (δp, δθ, δK1), where
+/// the pose error acts on the left in W: ᵂH_E = (exp(δθ) ᵂR̂_E, ᵂp̂_E + δp).
+/// None when the LED would be behind the camera.
+pub fn project_led_jacobian(
+    view: &CameraView,
+    w_r_e: &Matrix3<f64>,
+    w_p_e: &Vector3<f64>,
+    k1: f64,
+    e_g: &Point3<f64>,
+) -> Option<(Point2<f64>, SMatrix<f64, 2, 7>)> {
+    let w_g = w_r_e * e_g.coords;
+    let c = view.cam_r_w * (w_g * k1 + w_p_e) + view.cam_t_w;
+    let uv = view.intrinsics.project(&Point3::from(c))?;
+    let (iz, k) = (1.0 / c.z, &view.intrinsics);
+    let d_proj = Matrix2x3::new(
+        k.fx * iz,
+        0.0,
+        -k.fx * c.x * iz * iz,
+        0.0,
+        k.fy * iz,
+        -k.fy * c.y * iz * iz,
+    );
+    let d_p = d_proj * view.cam_r_w;
+    let mut jac = SMatrix::<f64, 2, 7>::zeros();
+    jac.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_p);
+    jac.fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(-d_p * skew(&(w_g * k1))));
+    jac.fixed_view_mut::<2, 1>(0, 6).copy_from(&(d_p * w_g));
+    Some((uv, jac))
 }
 
 /// Stereo reconstruction of one point from its two images, in W: the

@@ -9,6 +9,7 @@
 
 mod pose;
 mod screw;
+pub mod so3;
 
 pub use pose::{PoseVector, angle_axis, from_rotation_vector, rotation_vector};
 pub use screw::{Screw, adjoint};

@@ -1,0 +1,590 @@
+//! The iterated EKF of section IV-C, in information form: each Gauss-Newton
+//! iteration solves (P⁻¹ + HᵀR⁻¹H) δ = HᵀR⁻¹(r + H δ_j), which only needs
+//! the 13 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
+//! states take part; the others keep their value and covariance.
+
+use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+use vservo_sim::LED_COUNT;
+use vservo_vision::{CameraView, project_led_jacobian};
+
+use crate::model::kinematic_residual;
+use crate::state::{
+    Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, OMEGA, POS, ROT, SCALE, State, Tangent, VEL,
+    transition,
+};
+
+/// Rows of the full measurement vector: LED i of camera c at 4i + 2c (u, v),
+/// then the kinematic pose (position, rotation vector).
+pub const MEASUREMENT_ROWS: usize = 4 * LED_COUNT + 6;
+const KINEMATIC_ROW: usize = 4 * LED_COUNT;
+/// The paper's threshold: fewer associated LEDs in a camera are not trusted.
+pub const MIN_LEDS: usize = 3;
+
+/// Which estimator: the paper's hybrid filter, or the ECL baseline (vision
+/// only, no scale, no hand-eye, no kinematics).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    Hybrid,
+    Ecl,
+}
+
+/// Noise and iteration settings. Defaults suit the simulated robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct FilterConfig {
+    /// σ of an LED's image position (px).
+    pub pixel_sigma_px: f64,
+    /// σ of the kinematic pose's position (m) and orientation (rad).
+    pub kinematic_sigma_m: f64,
+    pub kinematic_sigma_rad: f64,
+    /// White-noise acceleration of the constant-velocity model: linear
+    /// (m/s^1.5) and angular (rad/s^1.5).
+    pub acceleration_sigma: f64,
+    pub angular_acceleration_sigma: f64,
+    /// Random walk of the hand-eye transform, the slowly varying bias between
+    /// kinematic and visual pose (m/√s, rad/√s), and of K1 (1/√s).
+    pub hand_eye_walk_m: f64,
+    pub hand_eye_walk_rad: f64,
+    pub scale_walk: f64,
+    /// Initial σ of pose (m, rad), velocity (m/s, rad/s), hand-eye (m, rad) and K1.
+    pub initial_sigma: [f64; 7],
+    /// Gauss-Newton iterations stop when the step's Mahalanobis length² falls
+    /// below `step_tolerance`, or after `max_iterations`.
+    pub max_iterations: u32,
+    pub step_tolerance: f64,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            pixel_sigma_px: 0.3,
+            kinematic_sigma_m: 0.001,
+            kinematic_sigma_rad: 0.002,
+            acceleration_sigma: 0.3,
+            angular_acceleration_sigma: 1.0,
+            hand_eye_walk_m: 5e-4,
+            hand_eye_walk_rad: 1e-3,
+            scale_walk: 1e-3,
+            initial_sigma: [0.005, 0.02, 0.05, 0.1, 0.02, 0.03, 0.05],
+            max_iterations: 5,
+            step_tolerance: 1e-4,
+        }
+    }
+}
+
+impl FilterConfig {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), FusionError> {
+        let positive = [
+            ("pixel_sigma_px", self.pixel_sigma_px),
+            ("kinematic_sigma_m", self.kinematic_sigma_m),
+            ("kinematic_sigma_rad", self.kinematic_sigma_rad),
+            ("step_tolerance", self.step_tolerance),
+        ];
+        let non_negative = [
+            ("acceleration_sigma", self.acceleration_sigma),
+            (
+                "angular_acceleration_sigma",
+                self.angular_acceleration_sigma,
+            ),
+            ("hand_eye_walk_m", self.hand_eye_walk_m),
+            ("hand_eye_walk_rad", self.hand_eye_walk_rad),
+            ("scale_walk", self.scale_walk),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(FusionError::Config {
+                    field,
+                    reason: "must be a positive number",
+                });
+            }
+        }
+        for (field, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FusionError::Config {
+                    field,
+                    reason: "must be zero or positive",
+                });
+            }
+        }
+        if !self.initial_sigma.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(FusionError::Config {
+                field: "initial_sigma",
+                reason: "every entry must be a positive number",
+            });
+        }
+        if self.max_iterations == 0 {
+            return Err(FusionError::Config {
+                field: "max_iterations",
+                reason: "must be at least 1",
+            });
+        }
+        Ok(())
+    }
+
+    /// The diagonal initial covariance from `initial_sigma`.
+    pub fn initial_covariance(&self) -> Covariance {
+        let s = self.initial_sigma;
+        let per_block = [s[0], s[1], s[2], s[3], s[4], s[5]];
+        Covariance::from_diagonal(&Tangent::from_fn(|i, _| {
+            let sigma = if i == SCALE { s[6] } else { per_block[i / 3] };
+            sigma * sigma
+        }))
+    }
+
+    /// Discrete process noise over `dt` (white-noise acceleration).
+    fn process_noise(&self, dt: f64, variant: Variant) -> Covariance {
+        let mut q = Covariance::zeros();
+        for (pos, vel, sigma) in [
+            (POS, VEL, self.acceleration_sigma),
+            (ROT, OMEGA, self.angular_acceleration_sigma),
+        ] {
+            let s2 = sigma * sigma;
+            for k in 0..3 {
+                q[(pos + k, pos + k)] = s2 * dt.powi(3) / 3.0;
+                q[(pos + k, vel + k)] = s2 * dt * dt / 2.0;
+                q[(vel + k, pos + k)] = s2 * dt * dt / 2.0;
+                q[(vel + k, vel + k)] = s2 * dt;
+            }
+        }
+        if variant == Variant::Hybrid {
+            for k in 0..3 {
+                q[(HAND_EYE_POS + k, HAND_EYE_POS + k)] = self.hand_eye_walk_m.powi(2) * dt;
+                q[(HAND_EYE_ROT + k, HAND_EYE_ROT + k)] = self.hand_eye_walk_rad.powi(2) * dt;
+            }
+            q[(SCALE, SCALE)] = self.scale_walk.powi(2) * dt;
+        }
+        q
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusionError {
+    #[error(
+        "{what} {index} is not a finite number; the measurement was rejected and the estimate is unchanged"
+    )]
+    NonFinite { what: &'static str, index: usize },
+    #[error("the time step {0} s is not a finite number in [0, 60]; the estimate is unchanged")]
+    BadTimeStep(f64),
+    #[error("filter config field `{field}` {reason}")]
+    Config {
+        field: &'static str,
+        reason: &'static str,
+    },
+    #[error(
+        "the covariance is no longer positive definite; the estimate is unchanged, re-initialise the filter"
+    )]
+    Covariance,
+}
+
+/// One frame's measurements.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurements {
+    /// Associated LED image positions (px), left camera then right; None:
+    /// not seen or not associated.
+    pub leds: [[Option<Point2<f64>>; LED_COUNT]; 2],
+    /// ᴮH_E from the nominal kinematics at the encoders' reading.
+    pub b_h_e: Option<Isometry3<f64>>,
+}
+
+impl Measurements {
+    pub fn validate(&self) -> Result<(), FusionError> {
+        for (c, what) in ["left LED", "right LED"].into_iter().enumerate() {
+            for (i, p) in self.leds[c].iter().enumerate() {
+                if p.is_some_and(|p| !(p.x.is_finite() && p.y.is_finite())) {
+                    return Err(FusionError::NonFinite { what, index: i + 1 });
+                }
+            }
+        }
+        if let Some(h) = &self.b_h_e {
+            let t = h.translation.vector.iter();
+            if !t.chain(h.rotation.coords.iter()).all(|v| v.is_finite()) {
+                return Err(FusionError::NonFinite {
+                    what: "kinematic pose",
+                    index: 0,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    pub fn visible(&self) -> [usize; 2] {
+        self.leds.map(|c| c.iter().flatten().count())
+    }
+}
+
+/// What the measurement models need besides the state: the calibrated
+/// cameras at this frame's gaze and the LED model ᴱG_i at the current finger
+/// angles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StereoGeometry {
+    pub cameras: [CameraView; 2],
+    pub e_g: [Point3<f64>; LED_COUNT],
+}
+
+impl StereoGeometry {
+    pub fn validate(&self) -> Result<(), FusionError> {
+        for (i, g) in self.e_g.iter().enumerate() {
+            if !g.coords.iter().all(|v| v.is_finite()) {
+                return Err(FusionError::NonFinite {
+                    what: "LED model point",
+                    index: i + 1,
+                });
+            }
+        }
+        for (c, cam) in self.cameras.iter().enumerate() {
+            let k = &cam.intrinsics;
+            let all = cam.cam_r_w.iter().chain(cam.cam_t_w.iter());
+            if !all.chain(&[k.fx, k.fy, k.cx, k.cy]).all(|v| v.is_finite()) {
+                return Err(FusionError::NonFinite {
+                    what: "camera",
+                    index: c,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The observability level of one update (section IV-C).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Gating {
+    /// Both cameras see >= 3 LEDs: every state.
+    Stereo,
+    /// Exactly one camera sees >= 3: pose and hand-eye, not scale.
+    Monocular,
+    /// No camera sees 3: the pose follows the kinematics; hand-eye and scale hold.
+    Kinematic,
+    /// Nothing to update with; the prediction stands.
+    None,
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateReport {
+    pub gating: Gating,
+    /// LEDs that entered the update, per camera.
+    pub leds_used: [usize; 2],
+    pub kinematic_used: bool,
+    /// Which states took part (the others kept value and covariance).
+    pub active: [bool; DIM],
+    pub iterations: u32,
+    /// Normalised innovation squared at the prior, and its degrees of freedom.
+    pub nis: f64,
+    pub dof: usize,
+    /// Innovation z ⊟ h(x⁻) in the measurement layout (zero where unused).
+    pub innovation: SVector<f64, MEASUREMENT_ROWS>,
+    pub used: [bool; MEASUREMENT_ROWS],
+}
+
+/// The iterated EKF.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Filter {
+    variant: Variant,
+    config: FilterConfig,
+    state: State,
+    covariance: Covariance,
+}
+
+/// HᵀR⁻¹H and HᵀR⁻¹r of one linearisation, with rᵀR⁻¹r.
+struct Normal {
+    lambda: Covariance,
+    g: Tangent,
+    rr: f64,
+}
+
+impl Filter {
+    /// A filter at `state` with the configured initial covariance. ECL keeps
+    /// K1 = 1.
+    pub fn new(variant: Variant, config: FilterConfig, state: State) -> Result<Self, FusionError> {
+        config.validate()?;
+        let mut state = state;
+        if variant == Variant::Ecl {
+            state.k1 = 1.0;
+        }
+        if !state.is_finite() {
+            return Err(FusionError::NonFinite {
+                what: "initial state",
+                index: 0,
+            });
+        }
+        Ok(Self {
+            variant,
+            config,
+            state,
+            covariance: config.initial_covariance(),
+        })
+    }
+
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+
+    pub fn config(&self) -> &FilterConfig {
+        &self.config
+    }
+
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    pub fn covariance(&self) -> &Covariance {
+        &self.covariance
+    }
+
+    /// Time update over `dt` seconds.
+    pub fn predict(&mut self, dt: f64) -> Result<(), FusionError> {
+        if !(dt.is_finite() && (0.0..=60.0).contains(&dt)) {
+            return Err(FusionError::BadTimeStep(dt));
+        }
+        let f = transition(&self.state, dt);
+        self.state = self.state.predicted(dt);
+        self.covariance =
+            f * self.covariance * f.transpose() + self.config.process_noise(dt, self.variant);
+        Ok(())
+    }
+
+    /// The gating level and the states it lets take part.
+    fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM]) {
+        let n = z.visible();
+        let cams = [n[0] >= MIN_LEDS, n[1] >= MIN_LEDS];
+        let kinematic = self.variant == Variant::Hybrid && z.b_h_e.is_some();
+        let gating = match (cams, kinematic) {
+            ([true, true], _) => Gating::Stereo,
+            ([true, false] | [false, true], _) => Gating::Monocular,
+            (_, true) => Gating::Kinematic,
+            _ => Gating::None,
+        };
+        let hybrid = self.variant == Variant::Hybrid;
+        let mut active = [gating != Gating::None; DIM];
+        for a in &mut active[HAND_EYE_POS..SCALE] {
+            *a = hybrid && kinematic && matches!(gating, Gating::Stereo | Gating::Monocular);
+        }
+        active[SCALE] = hybrid && gating == Gating::Stereo;
+        (gating, cams, kinematic, active)
+    }
+
+    /// Measurement update with one frame. On error nothing changes.
+    pub fn update(
+        &mut self,
+        geometry: &StereoGeometry,
+        z: &Measurements,
+    ) -> Result<UpdateReport, FusionError> {
+        z.validate()?;
+        geometry.validate()?;
+        let (gating, cams, kinematic, active) = self.gate(z);
+        let mut report = UpdateReport {
+            gating,
+            leds_used: [0; 2],
+            kinematic_used: kinematic,
+            active,
+            iterations: 0,
+            nis: 0.0,
+            dof: 0,
+            innovation: SVector::zeros(),
+            used: [false; MEASUREMENT_ROWS],
+        };
+        if gating == Gating::None {
+            return Ok(report);
+        }
+
+        // Prior information of the active states; frozen ones are decoupled
+        // (identity rows), so their step is exactly zero.
+        let mut masked = self.covariance;
+        for i in (0..DIM).filter(|&i| !active[i]) {
+            masked.row_mut(i).fill(0.0);
+            masked.column_mut(i).fill(0.0);
+            masked[(i, i)] = 1.0;
+        }
+        let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
+
+        let prior = self.state;
+        let mut x = prior;
+        let mut delta = Tangent::zeros();
+        let mut info_chol = None;
+        for j in 0..self.config.max_iterations {
+            let first = j == 0;
+            let normal = self.linearise(
+                &x,
+                geometry,
+                z,
+                cams,
+                kinematic,
+                &active,
+                first.then_some(&mut report),
+            );
+            let a = prior_info + normal.lambda;
+            let chol = a.cholesky().ok_or(FusionError::Covariance)?;
+            let next = chol.solve(&(normal.g + normal.lambda * delta));
+            let step = next - delta;
+            if first {
+                // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g, and next = A⁻¹g.
+                report.nis = normal.rr - normal.g.dot(&next);
+            }
+            delta = next;
+            x = prior.plus(&delta);
+            report.iterations = j + 1;
+            let small = step.dot(&(a * step)) < self.config.step_tolerance;
+            info_chol = Some(chol);
+            if small {
+                break;
+            }
+        }
+        let posterior_cov = info_chol.ok_or(FusionError::Covariance)?.inverse();
+        let covariance = if active.iter().all(|a| *a) {
+            posterior_cov
+        } else {
+            // (I − KH) = A⁻¹P⁻¹ on the active block, identity on the frozen.
+            let mut p = posterior_cov * prior_info * self.covariance;
+            for i in (0..DIM).filter(|&i| !active[i]) {
+                for k in (0..DIM).filter(|&k| active[k]) {
+                    p[(i, k)] = p[(k, i)];
+                }
+            }
+            p
+        };
+        let covariance = (covariance + covariance.transpose()) * 0.5;
+        if !x.is_finite() || !covariance.iter().all(|v| v.is_finite()) {
+            return Err(FusionError::Covariance);
+        }
+        self.state = x;
+        self.covariance = covariance;
+        Ok(report)
+    }
+
+    /// HᵀR⁻¹H and HᵀR⁻¹r at `x`, over the used measurements; frozen states'
+    /// Jacobian columns are zero. The first linearisation also fills the
+    /// report's innovation.
+    #[allow(clippy::too_many_arguments)]
+    fn linearise(
+        &self,
+        x: &State,
+        geometry: &StereoGeometry,
+        z: &Measurements,
+        cams: [bool; 2],
+        kinematic: bool,
+        active: &[bool; DIM],
+        mut report: Option<&mut UpdateReport>,
+    ) -> Normal {
+        let mut lambda = Covariance::zeros();
+        let mut g = Tangent::zeros();
+        let mut rr = 0.0;
+        let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
+        let w_p_e = x.w_h_e.translation.vector;
+        let w_px = 1.0 / self.config.pixel_sigma_px.powi(2);
+
+        // LEDs depend on (δp, δθ, δK1): accumulate a 7x7 block.
+        let mut led_info = SMatrix::<f64, 7, 7>::zeros();
+        let mut led_g = SVector::<f64, 7>::zeros();
+        for c in (0..2).filter(|&c| cams[c]) {
+            for (i, uv) in z.leds[c].iter().enumerate() {
+                let Some(uv) = uv else { continue };
+                let Some((pred, mut jac)) = project_led_jacobian(
+                    &geometry.cameras[c],
+                    &w_r_e,
+                    &w_p_e,
+                    x.k1,
+                    &geometry.e_g[i],
+                ) else {
+                    continue;
+                };
+                if !active[SCALE] {
+                    jac.column_mut(6).fill(0.0);
+                }
+                let r = uv - pred;
+                led_info += jac.transpose() * jac * w_px;
+                led_g += jac.transpose() * r * w_px;
+                rr += r.norm_squared() * w_px;
+                if let Some(rep) = report.as_deref_mut() {
+                    let row = 4 * i + 2 * c;
+                    rep.innovation.fixed_rows_mut::<2>(row).copy_from(&r);
+                    rep.used[row] = true;
+                    rep.used[row + 1] = true;
+                    rep.leds_used[c] += 1;
+                    rep.dof += 2;
+                }
+            }
+        }
+        let led_idx = [POS, POS + 1, POS + 2, ROT, ROT + 1, ROT + 2, SCALE];
+        scatter(&mut lambda, &mut g, &led_info, &led_g, &led_idx);
+
+        // The kinematic pose depends on (δp, δθ) and the hand-eye (δp, δθ).
+        if let (true, Some(b_h_e)) = (kinematic, &z.b_h_e) {
+            let (r, mut h) = kinematic_residual(&x.b_h_w, &x.w_h_e, b_h_e);
+            if !active[HAND_EYE_POS] {
+                h.columns_mut(6, 6).fill(0.0);
+            }
+            let sigma = [
+                self.config.kinematic_sigma_m,
+                self.config.kinematic_sigma_rad,
+            ];
+            let mut rw = r;
+            for k in 0..6 {
+                let w = 1.0 / sigma[k / 3];
+                h.row_mut(k).scale_mut(w);
+                rw[k] *= w;
+            }
+            let kin_info = h.transpose() * h;
+            let kin_g = h.transpose() * rw;
+            rr += rw.norm_squared();
+            let kin_idx = [0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17];
+            scatter(&mut lambda, &mut g, &kin_info, &kin_g, &kin_idx);
+            if let Some(rep) = report.as_deref_mut() {
+                rep.innovation
+                    .fixed_rows_mut::<6>(KINEMATIC_ROW)
+                    .copy_from(&r);
+                rep.used[KINEMATIC_ROW..].fill(true);
+                rep.dof += 6;
+            }
+        }
+        Normal { lambda, g, rr }
+    }
+}
+
+/// Adds a block over the state indices `idx` into the full normal equations.
+fn scatter<const N: usize>(
+    lambda: &mut Covariance,
+    g: &mut Tangent,
+    block: &SMatrix<f64, N, N>,
+    block_g: &SVector<f64, N>,
+    idx: &[usize; N],
+) {
+    for (a, &ia) in idx.iter().enumerate() {
+        g[ia] += block_g[a];
+        for (b, &ib) in idx.iter().enumerate() {
+            lambda[(ia, ib)] += block[(a, b)];
+        }
+    }
+}
+
+/// The two-sided `coverage` band of a χ² variable with `dof` degrees of freedom.
+pub fn chi_square_band(dof: usize, coverage: f64) -> (f64, f64) {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    let chi = ChiSquared::new(dof.max(1) as f64).expect("dof is positive");
+    let tail = (1.0 - coverage) / 2.0;
+    (chi.inverse_cdf(tail), chi.inverse_cdf(1.0 - tail))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi_square_band_matches_tables() {
+        // Exact 2.5% and 97.5% quantiles.
+        for (dof, lo, hi) in [
+            (6, 1.2373, 14.4494),
+            (12, 4.4038, 23.3367),
+            (30, 16.7908, 46.9792),
+        ] {
+            let (a, b) = chi_square_band(dof, 0.95);
+            assert!(
+                (a - lo).abs() < 1e-3 && (b - hi).abs() < 1e-3,
+                "{dof}: {a} {b}"
+            );
+        }
+    }
+}

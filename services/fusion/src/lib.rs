@@ -1,0 +1,17 @@
+//! Pose estimation (section IV): an iterated EKF fuses the LED measurements of
+//! both cameras with the arm's kinematic pose, and estimates the hand-eye
+//! transform ᴮH_W and the scale K1 online, updating only the states the
+//! measurements of each frame can observe (section IV-C). The ECL baseline is
+//! the same filter without scale, hand-eye and kinematics; EOL has no filter.
+
+pub mod eol;
+pub mod filter;
+pub mod model;
+pub mod state;
+
+pub use eol::Eol;
+pub use filter::{
+    Filter, FilterConfig, FusionError, Gating, Measurements, StereoGeometry, UpdateReport, Variant,
+    chi_square_band,
+};
+pub use state::{State, Tangent};
