@@ -135,7 +135,7 @@ impl FilterConfig {
     }
 
     /// Discrete process noise over `dt` (white-noise acceleration).
-    fn process_noise(&self, dt: f64, variant: Variant) -> Covariance {
+    pub fn process_noise(&self, dt: f64, variant: Variant) -> Covariance {
         let mut q = Covariance::zeros();
         for (pos, vel, sigma) in [
             (POS, VEL, self.acceleration_sigma),

@@ -145,16 +145,44 @@ pub fn initialise(
                 .map(|c| Point2::new(c.x, c.y));
         }
     }
+    // 3. Pose and scale by Levenberg-Marquardt on eq. 5.
+    let fit = fit_pose_and_scale(rig, gaze, e_g, &leds)?;
+    Ok(Initialisation {
+        gaze,
+        leds,
+        w_h_e: fit.w_h_e,
+        k1: fit.k1,
+        rms_px: fit.rms_px,
+        frames,
+    })
+}
+
+/// Pose and scale that best explain identified LEDs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFit {
+    pub w_h_e: Isometry3<f64>,
+    pub k1: f64,
+    /// RMS image residual of the fit (px).
+    pub rms_px: f64,
+}
+
+/// Minimises eq. 5 over pose and scale with Levenberg-Marquardt, from the
+/// paper's start (scale 1, orientation 0, translation at the mean LED) and
+/// from the closed-form fit of the triangulated LEDs; the lower residual wins.
+/// `leds` are the identified image positions, left then right.
+pub fn fit_pose_and_scale(
+    rig: &StereoRig,
+    gaze: Gaze,
+    e_g: &[Point3<f64>; LED_COUNT],
+    leds: &[[Option<Point2<f64>>; LED_COUNT]; 2],
+) -> Result<PoseFit, InitError> {
+    let cams = rig.cameras();
     let both = (0..LED_COUNT)
         .filter(|&i| leds[0][i].is_some() && leds[1][i].is_some())
         .count();
     if both < 3 {
         return Err(InitError::TooFewLeds(both));
     }
-
-    // 3. Pose and scale by Levenberg-Marquardt on eq. 5, from the paper's start
-    // (scale 1, orientation 0, translation at the mean LED) and from the
-    // closed-form fit of the triangulated LEDs; the lower residual wins.
     let w_h_c = gaze.w_h_c();
     let points: Vec<(usize, Point3<f64>)> = (0..LED_COUNT)
         .filter_map(|i| {
@@ -181,7 +209,7 @@ pub fn initialise(
         rig: *rig,
         w_h_c,
         e_g: *e_g,
-        leds,
+        leds: *leds,
         x: params_of(&pose, k1),
     };
     let (fit, cost) = starts
@@ -198,13 +226,10 @@ pub fn initialise(
         .expect("two starts");
     let n_res = fit.residuals().map(|r| r.len()).unwrap_or(1).max(1);
     let (w_h_e, k1) = pose_of(&fit.x);
-    Ok(Initialisation {
-        gaze,
-        leds,
+    Ok(PoseFit {
         w_h_e,
         k1,
         rms_px: (cost / n_res as f64 * 2.0).sqrt(),
-        frames,
     })
 }
 

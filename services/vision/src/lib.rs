@@ -9,5 +9,5 @@ pub mod model;
 
 pub use associate::{Association, Matcher};
 pub use detect::{Candidate, ColourFilter, Detector, Roi};
-pub use init::{InitError, Initialisation, StereoSource, initialise};
+pub use init::{InitError, Initialisation, PoseFit, StereoSource, fit_pose_and_scale, initialise};
 pub use model::{CameraView, project_led, project_led_jacobian, triangulate};

@@ -1,0 +1,599 @@
+//! Pose estimation on simulated measurement streams: the measurement models'
+//! Jacobians, the scale and the eq. 14 bias, hand-eye convergence, gating
+//! through occlusions, consistency, and bad input.
+
+use nalgebra::{Isometry3, Point2, SMatrix, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use vservo_fusion::model::{kinematic_residual, pose_from_kinematics};
+use vservo_fusion::state::DIM;
+use vservo_fusion::{
+    Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
+    Variant, chi_square_band,
+};
+use vservo_geometry::{Screw, from_rotation_vector};
+use vservo_schemas::{CameraSide, Preset, Scenario};
+use vservo_sim::{FRAME_DT_S, LED_COUNT, World};
+use vservo_vision::{
+    CameraView, fit_pose_and_scale, project_led, project_led_jacobian, triangulate,
+};
+
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// A world that moves and a sensor model over it: the true LED projections
+/// through the true cameras plus Gaussian noise of σ px, and the nominal
+/// kinematics at the encoders.
+struct Stream {
+    world: World,
+    rng: ChaCha8Rng,
+    sigma_px: f64,
+}
+
+impl Stream {
+    fn new(scenario: &Scenario, seed: u64, sigma_px: f64) -> Self {
+        Self {
+            world: World::new(scenario, seed).expect("scenario builds"),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            sigma_px,
+        }
+    }
+
+    fn geometry(&self) -> StereoGeometry {
+        let w_h_c = self.world.gaze.w_h_c();
+        StereoGeometry {
+            cameras: self
+                .world
+                .calibrated_rig
+                .cameras()
+                .map(|c| CameraView::new(&c, &w_h_c)),
+            e_g: self.world.gripper.e_g(),
+        }
+    }
+
+    /// This frame's measurements; `blind[c]` hides camera c entirely.
+    fn measure(&mut self, blind: [bool; 2]) -> Measurements {
+        let mut z = Measurements::default();
+        for (c, side) in [CameraSide::Left, CameraSide::Right]
+            .into_iter()
+            .enumerate()
+        {
+            let truth = self.world.led_truth(side);
+            for i in 0..LED_COUNT {
+                if let (false, true, Some([u, v])) = (blind[c], truth.visible[i], truth.leds[i]) {
+                    let (du, dv) = (gauss(&mut self.rng), gauss(&mut self.rng));
+                    z.leds[c][i] =
+                        Some(Point2::new(u + self.sigma_px * du, v + self.sigma_px * dv));
+                }
+            }
+        }
+        let q = self.world.encoders();
+        z.b_h_e = Some(self.world.kinematic_pose(&q));
+        z
+    }
+
+    /// A gentle, bounded motion in E: a few cm and a few degrees.
+    fn move_arm(&mut self) {
+        let t = self.world.t;
+        let screw = Screw::new(
+            Vector3::new((0.7 * t).sin(), (0.5 * t).cos(), (0.9 * t).sin()) * 0.08,
+            Vector3::new((0.8 * t).sin(), (0.6 * t).cos(), (0.4 * t).sin()) * 0.03,
+        );
+        self.world.step(&screw);
+    }
+
+    /// The initialisation's estimate from one frame: the eq. 5 fit of pose
+    /// and scale, and ᴮH_W = ᴮH_E (ᵂH_E)⁻¹.
+    fn initial_state(&mut self) -> State {
+        let z = self.measure([false; 2]);
+        let w = &self.world;
+        let fit = fit_pose_and_scale(&w.calibrated_rig, w.gaze, &w.gripper.e_g(), &z.leds)
+            .expect("the gripper is in view");
+        State {
+            w_h_e: fit.w_h_e,
+            velocity: Screw::ZERO,
+            b_h_w: z.b_h_e.unwrap() * fit.w_h_e.inverse(),
+            k1: fit.k1,
+        }
+    }
+}
+
+fn position_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    (a.translation.vector - b.translation.vector).norm()
+}
+
+fn rotation_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    a.rotation.angle_to(&b.rotation)
+}
+
+#[test]
+fn led_jacobian_matches_finite_differences() {
+    let world = World::new(&Preset::Table1.scenario(), 3).unwrap();
+    let w_h_c = world.gaze.w_h_c();
+    let e_g = world.gripper.e_g();
+    let eps = 1e-7;
+    let mut worst = 0.0f64;
+    for cam in world.calibrated_rig.cameras() {
+        let view = CameraView::new(&cam, &w_h_c);
+        let c_h_w = w_h_c.inverse();
+        for (k1, i) in [(0.7, 0), (1.0, 2), (1.4, 5)] {
+            let w_h_e = world.w_h_e();
+            let (w_r_e, w_p_e) = (
+                w_h_e.rotation.to_rotation_matrix().into_inner(),
+                w_h_e.translation.vector,
+            );
+            let (uv, jac) = project_led_jacobian(&view, &w_r_e, &w_p_e, k1, &e_g[i]).unwrap();
+            let direct = project_led(&cam, &c_h_w, &w_h_e, k1, &e_g[i]).unwrap();
+            assert!((uv - direct).norm() < 1e-9);
+            for j in 0..7 {
+                let mut d = [0.0; 7];
+                d[j] = eps;
+                let moved = Isometry3::from_parts(
+                    (w_p_e + Vector3::new(d[0], d[1], d[2])).into(),
+                    vservo_geometry::so3::exp(&Vector3::new(d[3], d[4], d[5])) * w_h_e.rotation,
+                );
+                let fd =
+                    (project_led(&cam, &c_h_w, &moved, k1 + d[6], &e_g[i]).unwrap() - uv) / eps;
+                let err = (fd - jac.column(j)).norm() / (1.0 + jac.column(j).norm());
+                worst = worst.max(err);
+            }
+        }
+    }
+    assert!(worst < 1e-4, "worst relative Jacobian error {worst:e}");
+}
+
+#[test]
+fn kinematic_jacobian_matches_finite_differences() {
+    let b_h_w = from_rotation_vector(Vector3::new(0.2, -0.9, 0.1), Vector3::new(1.2, 0.1, -0.4));
+    let w_h_e = from_rotation_vector(Vector3::new(0.1, 0.3, 0.6), Vector3::new(0.3, -0.2, 1.0));
+    // A measurement a little off the prediction, so J_r⁻¹ matters.
+    let b_h_e = b_h_w
+        * w_h_e
+        * from_rotation_vector(
+            Vector3::new(0.003, 0.0, -0.002),
+            Vector3::new(0.02, -0.03, 0.01),
+        );
+    let (r0, h) = kinematic_residual(&b_h_w, &w_h_e, &b_h_e);
+    let eps = 1e-7;
+    let mut worst = 0.0f64;
+    for j in 0..12 {
+        let mut d = [0.0; 12];
+        d[j] = eps;
+        let v = |k: usize| Vector3::new(d[k], d[k + 1], d[k + 2]);
+        let moved = |h: &Isometry3<f64>, dp: Vector3<f64>, dr: Vector3<f64>| {
+            Isometry3::from_parts(
+                (h.translation.vector + dp).into(),
+                vservo_geometry::so3::exp(&dr) * h.rotation,
+            )
+        };
+        let (r1, _) = kinematic_residual(
+            &moved(&b_h_w, v(6), v(9)),
+            &moved(&w_h_e, v(0), v(3)),
+            &b_h_e,
+        );
+        let fd = -(r1 - r0) / eps;
+        worst = worst.max((fd - h.column(j)).norm());
+    }
+    assert!(worst < 1e-5, "worst Jacobian error {worst:e}");
+}
+
+/// Runs a filter over `frames` frames of a stream, predicting between them.
+fn run(filter: &mut Filter, stream: &mut Stream, frames: usize, moving: bool) -> Vec<Gating> {
+    (0..frames)
+        .map(|_| {
+            if moving {
+                stream.move_arm();
+            }
+            filter.predict(FRAME_DT_S).unwrap();
+            let z = stream.measure([false; 2]);
+            filter.update(&stream.geometry(), &z).unwrap().gating
+        })
+        .collect()
+}
+
+/// Eq. 17 as the calibrated cameras and an estimate see it: the distance from
+/// the estimated fingertip midpoint to the triangulated marker A (mm). Like
+/// the paper, the estimate is averaged over the last frames (here 25).
+fn measured_e_t_mm(filter: &mut Filter, stream: &mut Stream) -> f64 {
+    let e_g = stream.world.gripper.e_g();
+    let mut mid = Vector3::zeros();
+    for _ in 0..25 {
+        run(filter, stream, 1, false);
+        let x = filter.state();
+        mid += nalgebra::center(&x.w_g(&e_g[2]), &x.w_g(&e_g[4])).coords / 25.0;
+    }
+    let w = &stream.world;
+    let cams = w.calibrated_rig.cameras();
+    let [l, r] = [CameraSide::Left, CameraSide::Right].map(|s| w.led_truth(s).marker_a.unwrap());
+    let a = triangulate(
+        &cams[0],
+        &cams[1],
+        &w.gaze.w_h_c(),
+        &Point2::from(l),
+        &Point2::from(r),
+    )
+    .unwrap();
+    (mid - a.coords).norm() * 1e3
+}
+
+/// One task's end state: K1 and the measured e_T of the hybrid filter and ECL.
+fn aligned_bias(scale: f64, sigma_px: f64) -> (f64, [f64; 2]) {
+    // The gripper truly aligned with the object: any e_T seen is bias.
+    let mut scenario = Preset::Table1.scenario();
+    scenario.initial_error = Default::default();
+    scenario.camera_error.baseline_scale = scale;
+    let mut out = [0.0; 2];
+    let mut k1 = 0.0;
+    for (k, variant) in [Variant::Hybrid, Variant::Ecl].into_iter().enumerate() {
+        let mut stream = Stream::new(&scenario, 11, sigma_px);
+        // Both start from the initialisation; ECL drops its scale.
+        let initial = stream.initial_state();
+        let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
+        let gating = run(&mut filter, &mut stream, 75, false);
+        assert!(gating.iter().all(|g| *g == Gating::Stereo));
+        out[k] = measured_e_t_mm(&mut filter, &mut stream);
+        if variant == Variant::Hybrid {
+            k1 = filter.state().k1;
+        }
+    }
+    eprintln!(
+        "baseline x{scale}, {sigma_px} px noise: K1 {k1:.4}, measured e_T hybrid {:.3} mm, ECL {:.3} mm",
+        out[0], out[1]
+    );
+    (k1, out)
+}
+
+#[test]
+fn scale_follows_the_baseline_and_removes_the_eq14_bias() {
+    // Noise-free, the hybrid filter's e_T is its bias; with noise, its spread.
+    for (sigma_px, hybrid_limit_mm) in [(0.0, 0.01), (0.3, 0.5)] {
+        let mut k1s = Vec::new();
+        for scale in [0.7, 1.0, 1.5] {
+            let (k1, [hybrid, ecl]) = aligned_bias(scale, sigma_px);
+            assert!(
+                (k1 - scale).abs() < 0.005 * scale,
+                "K1 {k1} for baseline x{scale}"
+            );
+            assert!(
+                hybrid < hybrid_limit_mm,
+                "hybrid sees {hybrid} mm at x{scale}"
+            );
+            if scale == 1.0 {
+                assert!(ecl < hybrid_limit_mm, "ECL with a true rig: {ecl} mm");
+            } else {
+                assert!(ecl > 10.0, "ECL bias only {ecl} mm at x{scale}");
+            }
+            k1s.push(k1);
+        }
+        assert!(
+            k1s[0] < k1s[1] && k1s[1] < k1s[2],
+            "K1 orders with the scale: {k1s:?}"
+        );
+    }
+}
+
+#[test]
+fn hand_eye_converges_while_both_cameras_see_the_gripper() {
+    // Exact kinematics, so the true hand-eye transform is well defined; the
+    // filter starts from the scenario's prior, with the pose from kinematics.
+    let mut scenario = Preset::Table1.scenario();
+    scenario.kinematic_error = Default::default();
+    let mut stream = Stream::new(&scenario, 5, 0.3);
+    let prior = stream.world.b_h_w_prior;
+    let truth = stream.world.b_h_w;
+    let b_h_e = stream.measure([false; 2]).b_h_e.unwrap();
+    let start = State {
+        w_h_e: pose_from_kinematics(&prior, &b_h_e),
+        velocity: Screw::ZERO,
+        b_h_w: prior,
+        k1: 1.0,
+    };
+    let config = FilterConfig {
+        initial_sigma: [0.05, 0.05, 0.05, 0.1, 0.05, 0.05, 0.05],
+        ..FilterConfig::default()
+    };
+    let mut filter = Filter::new(Variant::Hybrid, config, start).unwrap();
+    let err = |f: &Filter| {
+        (
+            position_error(&f.state().b_h_w, &truth) * 1e3,
+            rotation_error(&f.state().b_h_w, &truth),
+        )
+    };
+    let (t0, r0) = err(&filter);
+    let mut trace = Vec::new();
+    for _ in 0..10 {
+        let gating = run(&mut filter, &mut stream, 25, true);
+        assert!(gating.iter().all(|g| *g == Gating::Stereo));
+        trace.push(err(&filter));
+    }
+    let (t1, r1) = *trace.last().unwrap();
+    eprintln!("hand-eye error: start {t0:.2} mm {r0:.4} rad; each second: {trace:.2?}");
+    assert!(t0 > 10.0 && r0 > 0.02, "the prior starts off");
+    assert!(
+        t1 < 1.0 && r1 < 0.002,
+        "hand-eye ends {t1} mm, {r1} rad from the truth"
+    );
+    assert!(trace[1].0 < 0.2 * t0, "converging within two seconds");
+}
+
+/// Runs `frames` moving frames with cameras `blind`, checking after each
+/// update that the states the gating froze kept their value and their own
+/// covariance block exactly. Returns the state before, the worst position
+/// error and how far the arm moved (mm).
+fn phase(
+    filter: &mut Filter,
+    stream: &mut Stream,
+    blind: [bool; 2],
+    frames: usize,
+) -> (State, f64, f64) {
+    let (expected, frozen): (Gating, &[usize]) = match blind {
+        [false, false] => (Gating::Stereo, &[]),
+        [true, true] => (Gating::Kinematic, &[12, 13, 14, 15, 16, 17, 18]),
+        _ => (Gating::Monocular, &[18]),
+    };
+    let before = *filter.state();
+    let mut worst_mm = 0.0f64;
+    let start = stream.world.w_h_e();
+    for _ in 0..frames {
+        stream.move_arm();
+        filter.predict(FRAME_DT_S).unwrap();
+        let predicted = filter.clone();
+        let z = stream.measure(blind);
+        let report = filter.update(&stream.geometry(), &z).unwrap();
+        assert_eq!(report.gating, expected);
+        let active: Vec<usize> = (0..DIM).filter(|&i| !report.active[i]).collect();
+        assert_eq!(active, frozen);
+        for &i in frozen {
+            for &k in frozen {
+                assert_eq!(filter.covariance()[(i, k)], predicted.covariance()[(i, k)]);
+            }
+        }
+        let (x, p) = (filter.state(), predicted.state());
+        if !frozen.is_empty() {
+            assert_eq!(x.k1, p.k1, "K1 is frozen");
+        }
+        if frozen.len() > 1 {
+            assert_eq!(x.b_h_w, p.b_h_w, "the hand-eye transform is frozen");
+        }
+        worst_mm = worst_mm.max(position_error(&x.w_h_e, &stream.world.w_h_e()) * 1e3);
+    }
+    let moved_mm = position_error(&start, &stream.world.w_h_e()) * 1e3;
+    (before, worst_mm, moved_mm)
+}
+
+#[test]
+fn gating_freezes_what_occlusions_make_unobservable() {
+    let mut stream = Stream::new(&Preset::Table1.scenario(), 7, 0.3);
+    let initial = stream.initial_state();
+    let mut filter = Filter::new(Variant::Hybrid, FilterConfig::default(), initial).unwrap();
+    run(&mut filter, &mut stream, 50, true);
+
+    // Left camera blind: pose and hand-eye update, the scale holds.
+    let (before, worst, moved) = phase(&mut filter, &mut stream, [true, false], 50);
+    eprintln!("monocular: arm moved {moved:.1} mm, worst pose error {worst:.2} mm");
+    assert_ne!(
+        filter.state().b_h_w,
+        before.b_h_w,
+        "the hand-eye transform still updates"
+    );
+    assert!(worst < 3.0, "pose error {worst} mm with one camera");
+
+    // Both blind: the pose follows the kinematics through the frozen hand-eye.
+    let (_, worst, moved) = phase(&mut filter, &mut stream, [true, true], 50);
+    eprintln!("kinematic only: arm moved {moved:.1} mm, worst pose error {worst:.2} mm");
+    assert!(moved > 20.0, "the arm moved {moved} mm");
+    let x = *filter.state();
+    let through = pose_from_kinematics(&x.b_h_w, &stream.measure([true, true]).b_h_e.unwrap());
+    assert!(
+        position_error(&x.w_h_e, &through) < 1e-3,
+        "the pose follows the kinematic pose"
+    );
+    // What remains is the nominal kinematics' error changing along the way.
+    assert!(worst < 5.0, "pose error {worst} mm during the occlusion");
+
+    // In view again: everything updates.
+    let (before, worst, _) = phase(&mut filter, &mut stream, [false, false], 25);
+    assert_ne!(filter.state().k1, before.k1);
+    assert!(worst < 3.0);
+}
+
+/// A draw from N(0, L Lᵀ).
+fn sample(l: &SMatrix<f64, DIM, DIM>, rng: &mut ChaCha8Rng) -> Tangent {
+    l * Tangent::from_fn(|_, _| gauss(rng))
+}
+
+#[test]
+fn nis_and_nees_are_consistent_over_long_runs() {
+    // Truth drawn from the filter's own motion model, measurements with known
+    // noise: the filter should be neither over- nor under-confident.
+    let config = FilterConfig {
+        acceleration_sigma: 0.01,
+        angular_acceleration_sigma: 0.03,
+        ..FilterConfig::default()
+    };
+    let q = config
+        .process_noise(FRAME_DT_S, Variant::Hybrid)
+        .cholesky()
+        .unwrap()
+        .l();
+    let p0 = config.initial_covariance().cholesky().unwrap().l();
+    let (runs, frames) = (20, 100);
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let (mut nis, mut nees, mut inside, mut dof) = (Vec::new(), Vec::new(), 0, 0);
+    for run in 0..runs {
+        let stream = Stream::new(&Preset::Table1.scenario(), run, 0.0);
+        let geometry = stream.geometry();
+        let (cams, e_g) = (
+            stream.world.calibrated_rig.cameras(),
+            stream.world.gripper.e_g(),
+        );
+        let c_h_w = stream.world.gaze.w_h_c().inverse();
+        let mut truth = State {
+            w_h_e: stream.world.w_h_e(),
+            velocity: Screw::ZERO,
+            b_h_w: stream.world.b_h_w,
+            k1: 1.05,
+        };
+        let start = truth.plus(&sample(&p0, &mut rng));
+        let mut filter = Filter::new(Variant::Hybrid, config, start).unwrap();
+        for _ in 0..frames {
+            truth = truth.predicted(FRAME_DT_S).plus(&sample(&q, &mut rng));
+            let mut z = Measurements::default();
+            for c in 0..2 {
+                for i in 0..LED_COUNT {
+                    let uv =
+                        project_led(&cams[c], &c_h_w, &truth.w_h_e, truth.k1, &e_g[i]).unwrap();
+                    let n =
+                        Vector3::new(gauss(&mut rng), gauss(&mut rng), 0.0) * config.pixel_sigma_px;
+                    z.leds[c][i] = Some(Point2::new(uv.x + n.x, uv.y + n.y));
+                }
+            }
+            let kin = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
+            let rot = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
+            let b_h_e = truth.b_h_w * truth.w_h_e;
+            z.b_h_e = Some(Isometry3::from_parts(
+                (b_h_e.translation.vector + kin * config.kinematic_sigma_m).into(),
+                vservo_geometry::so3::exp(&(rot * config.kinematic_sigma_rad)) * b_h_e.rotation,
+            ));
+            filter.predict(FRAME_DT_S).unwrap();
+            let report = filter.update(&geometry, &z).unwrap();
+            let (lo, hi) = chi_square_band(report.dof, 0.95);
+            inside += usize::from((lo..=hi).contains(&report.nis));
+            dof = report.dof;
+            nis.push(report.nis);
+            let e = truth.minus(filter.state());
+            let p_inv = filter.covariance().cholesky().unwrap().inverse();
+            nees.push(e.dot(&(p_inv * e)));
+        }
+    }
+    let n = nis.len() as f64;
+    let mean_nis = nis.iter().sum::<f64>() / n;
+    let mean_nees = nees.iter().sum::<f64>() / n;
+    // The mean of n independent χ²(k) lies in χ²(nk)/n's band.
+    let (lo, hi) = chi_square_band(dof * nis.len(), 0.95);
+    let (nlo, nhi) = chi_square_band(DIM * nees.len(), 0.95);
+    let frac = inside as f64 / n;
+    eprintln!(
+        "{} updates: mean NIS {mean_nis:.3} (dof {dof}, band {:.3}..{:.3}), {:.1}% inside the per-update 95% band; mean NEES {mean_nees:.3} (band {:.3}..{:.3})",
+        nis.len(),
+        lo / n,
+        hi / n,
+        frac * 100.0,
+        nlo / n,
+        nhi / n
+    );
+    assert_eq!(dof, 30);
+    assert!((lo / n..=hi / n).contains(&mean_nis), "mean NIS {mean_nis}");
+    assert!(
+        (0.93..=0.97).contains(&frac),
+        "{frac} of updates inside the band"
+    );
+    // NEES samples are correlated from frame to frame, so allow a wider band.
+    assert!(
+        (0.9 * DIM as f64..=1.1 * DIM as f64).contains(&mean_nees),
+        "mean NEES {mean_nees} (band {}..{})",
+        nlo / n,
+        nhi / n
+    );
+}
+
+#[test]
+fn non_finite_inputs_are_rejected_and_change_nothing() {
+    let mut stream = Stream::new(&Preset::Table1.scenario(), 2, 0.3);
+    let initial = stream.initial_state();
+    let mut filter = Filter::new(Variant::Hybrid, FilterConfig::default(), initial).unwrap();
+    run(&mut filter, &mut stream, 5, false);
+    let geometry = stream.geometry();
+    let good = stream.measure([false; 2]);
+    let before = filter.clone();
+
+    let mut bad = good;
+    bad.leds[1][3] = Some(Point2::new(f64::NAN, 100.0));
+    let err = filter.update(&geometry, &bad).unwrap_err();
+    assert_eq!(
+        err,
+        FusionError::NonFinite {
+            what: "right LED",
+            index: 4
+        }
+    );
+    assert!(err.to_string().contains("right LED 4"), "{err}");
+    let mut bad = good;
+    let mut pose = good.b_h_e.unwrap();
+    pose.translation.vector.x = f64::INFINITY;
+    bad.b_h_e = Some(pose);
+    assert!(matches!(
+        filter.update(&geometry, &bad),
+        Err(FusionError::NonFinite {
+            what: "kinematic pose",
+            ..
+        })
+    ));
+    let mut bad_geometry = geometry;
+    bad_geometry.e_g[0].x = f64::NAN;
+    assert!(filter.update(&bad_geometry, &good).is_err());
+    for dt in [f64::NAN, -0.04, f64::INFINITY] {
+        assert_eq!(
+            filter.predict(dt).unwrap_err().to_string(),
+            FusionError::BadTimeStep(dt).to_string()
+        );
+    }
+    assert_eq!(filter, before, "no bad input entered the state");
+    assert_eq!(
+        filter.update(&geometry, &good).unwrap().gating,
+        Gating::Stereo
+    );
+
+    let config = FilterConfig {
+        pixel_sigma_px: f64::NAN,
+        ..FilterConfig::default()
+    };
+    let err = Filter::new(Variant::Hybrid, config, initial).unwrap_err();
+    assert!(err.to_string().contains("pixel_sigma_px"), "{err}");
+}
+
+#[test]
+fn ecl_ignores_kinematics_and_eol_ignores_vision() {
+    let mut stream = Stream::new(&Preset::Table1.scenario(), 9, 0.3);
+    let initial = stream.initial_state();
+    let mut ecl = Filter::new(Variant::Ecl, FilterConfig::default(), initial).unwrap();
+    run(&mut ecl, &mut stream, 10, true);
+    ecl.predict(FRAME_DT_S).unwrap();
+    let report = ecl
+        .update(&stream.geometry(), &stream.measure([true, true]))
+        .unwrap();
+    assert_eq!(
+        report.gating,
+        Gating::None,
+        "ECL has nothing without the cameras"
+    );
+    assert!(!report.kinematic_used && report.dof == 0);
+    let report = ecl
+        .update(&stream.geometry(), &stream.measure([false; 2]))
+        .unwrap();
+    assert_eq!((report.dof, ecl.state().k1), (24, 1.0));
+
+    // EOL keeps the initialisation's hand-eye transform; the nominal model's
+    // joint errors then show up as the arm moves away from where it was found.
+    let mut stream = Stream::new(&Preset::Table1.scenario(), 9, 0.0);
+    let eol = Eol {
+        b_h_w: stream.initial_state().b_h_w,
+    };
+    let start = stream.world.w_h_e();
+    let at = |s: &mut Stream| {
+        let z = s.measure([false; 2]);
+        position_error(&eol.w_h_e(&z.b_h_e.unwrap()), &s.world.w_h_e()) * 1e3
+    };
+    let e0 = at(&mut stream);
+    for _ in 0..100 {
+        stream.move_arm();
+    }
+    let (e1, moved) = (
+        at(&mut stream),
+        position_error(&start, &stream.world.w_h_e()) * 1e3,
+    );
+    eprintln!("EOL error {e0:.3} mm at the start, {e1:.2} mm after moving {moved:.0} mm");
+    assert!(e0 < 0.5 && e1 > 1.0 && e1 > 5.0 * e0);
+}
