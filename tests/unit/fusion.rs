@@ -7,25 +7,21 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use vservo_fusion::model::{kinematic_residual, pose_from_kinematics};
-use vservo_fusion::state::DIM;
+use vservo_fusion::state::{DIM, SCALE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
-    Variant, chi_square_band,
+    Variant, chi_square_band, synthetic,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
 use vservo_schemas::{CameraSide, Preset, Scenario};
 use vservo_sim::{FRAME_DT_S, LED_COUNT, World};
-use vservo_vision::{
-    CameraView, fit_pose_and_scale, project_led, project_led_jacobian, triangulate,
-};
+use vservo_vision::{CameraView, project_led, project_led_jacobian, triangulate};
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     StandardNormal.sample(rng)
 }
 
-/// A world that moves and a sensor model over it: the true LED projections
-/// through the true cameras plus Gaussian noise of σ px, and the nominal
-/// kinematics at the encoders.
+/// A world that moves and the synthetic sensors over it.
 struct Stream {
     world: World,
     rng: ChaCha8Rng,
@@ -42,61 +38,21 @@ impl Stream {
     }
 
     fn geometry(&self) -> StereoGeometry {
-        let w_h_c = self.world.gaze.w_h_c();
-        StereoGeometry {
-            cameras: self
-                .world
-                .calibrated_rig
-                .cameras()
-                .map(|c| CameraView::new(&c, &w_h_c)),
-            e_g: self.world.gripper.e_g(),
-        }
+        synthetic::geometry(&self.world)
     }
 
     /// This frame's measurements; `blind[c]` hides camera c entirely.
     fn measure(&mut self, blind: [bool; 2]) -> Measurements {
-        let mut z = Measurements::default();
-        for (c, side) in [CameraSide::Left, CameraSide::Right]
-            .into_iter()
-            .enumerate()
-        {
-            let truth = self.world.led_truth(side);
-            for i in 0..LED_COUNT {
-                if let (false, true, Some([u, v])) = (blind[c], truth.visible[i], truth.leds[i]) {
-                    let (du, dv) = (gauss(&mut self.rng), gauss(&mut self.rng));
-                    z.leds[c][i] =
-                        Some(Point2::new(u + self.sigma_px * du, v + self.sigma_px * dv));
-                }
-            }
-        }
-        let q = self.world.encoders();
-        z.b_h_e = Some(self.world.kinematic_pose(&q));
-        z
+        synthetic::measure(&mut self.world, &mut self.rng, self.sigma_px, blind)
     }
 
-    /// A gentle, bounded motion in E: a few cm and a few degrees.
     fn move_arm(&mut self) {
-        let t = self.world.t;
-        let screw = Screw::new(
-            Vector3::new((0.7 * t).sin(), (0.5 * t).cos(), (0.9 * t).sin()) * 0.08,
-            Vector3::new((0.8 * t).sin(), (0.6 * t).cos(), (0.4 * t).sin()) * 0.03,
-        );
-        self.world.step(&screw);
+        self.world.step(&synthetic::wander(self.world.t));
     }
 
-    /// The initialisation's estimate from one frame: the eq. 5 fit of pose
-    /// and scale, and ᴮH_W = ᴮH_E (ᵂH_E)⁻¹.
     fn initial_state(&mut self) -> State {
         let z = self.measure([false; 2]);
-        let w = &self.world;
-        let fit = fit_pose_and_scale(&w.calibrated_rig, w.gaze, &w.gripper.e_g(), &z.leds)
-            .expect("the gripper is in view");
-        State {
-            w_h_e: fit.w_h_e,
-            velocity: Screw::ZERO,
-            b_h_w: z.b_h_e.unwrap() * fit.w_h_e.inverse(),
-            k1: fit.k1,
-        }
+        synthetic::initial_state(&self.world, &z).expect("the gripper is in view")
     }
 }
 
@@ -330,8 +286,8 @@ fn phase(
 ) -> (State, f64, f64) {
     let (expected, frozen): (Gating, &[usize]) = match blind {
         [false, false] => (Gating::Stereo, &[]),
-        [true, true] => (Gating::Kinematic, &[12, 13, 14, 15, 16, 17, 18]),
-        _ => (Gating::Monocular, &[18]),
+        [true, true] => (Gating::Kinematic, &[6, 7, 8, 9, 10, 11, 12]),
+        _ => (Gating::Monocular, &[SCALE]),
     };
     let before = *filter.state();
     let mut worst_mm = 0.0f64;

@@ -10,8 +10,8 @@ use vservo_vision::{CameraView, project_led_jacobian};
 
 use crate::model::kinematic_residual;
 use crate::state::{
-    Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, OMEGA, POS, ROT, SCALE, State, Tangent, VEL,
-    transition,
+    Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State, Tangent,
+    VEL, transition,
 };
 
 /// Rows of the full measurement vector: LED i of camera c at 4i + 2c (u, v),
@@ -127,11 +127,18 @@ impl FilterConfig {
     /// The diagonal initial covariance from `initial_sigma`.
     pub fn initial_covariance(&self) -> Covariance {
         let s = self.initial_sigma;
-        let per_block = [s[0], s[1], s[2], s[3], s[4], s[5]];
-        Covariance::from_diagonal(&Tangent::from_fn(|i, _| {
-            let sigma = if i == SCALE { s[6] } else { per_block[i / 3] };
-            sigma * sigma
-        }))
+        let blocks = [(POS, s[0]), (ROT, s[1]), (VEL, s[2]), (OMEGA, s[3])];
+        let blocks = blocks
+            .into_iter()
+            .chain([(HAND_EYE_POS, s[4]), (HAND_EYE_ROT, s[5])]);
+        let mut p = Covariance::zeros();
+        for (start, sigma) in blocks {
+            for k in start..start + 3 {
+                p[(k, k)] = sigma * sigma;
+            }
+        }
+        p[(SCALE, SCALE)] = s[6] * s[6];
+        p
     }
 
     /// Discrete process noise over `dt` (white-noise acceleration).
@@ -289,10 +296,13 @@ pub struct Filter {
     covariance: Covariance,
 }
 
-/// HᵀR⁻¹H and HᵀR⁻¹r of one linearisation, with rᵀR⁻¹r.
+/// Information of the measured states.
+type Info = SMatrix<f64, MEASURED, MEASURED>;
+
+/// HᵀR⁻¹H and HᵀR⁻¹r of one linearisation over the measured states, with rᵀR⁻¹r.
 struct Normal {
-    lambda: Covariance,
-    g: Tangent,
+    lambda: Info,
+    g: SVector<f64, MEASURED>,
     rr: f64,
 }
 
@@ -368,6 +378,10 @@ impl Filter {
     }
 
     /// Measurement update with one frame. On error nothing changes.
+    ///
+    /// The measurements see only the first `MEASURED` states, so the
+    /// Gauss-Newton iterations run on those (13x13) and the velocity follows
+    /// through its correlation: δv = P_vm P_mm⁻¹ δm.
     pub fn update(
         &mut self,
         geometry: &StereoGeometry,
@@ -391,10 +405,11 @@ impl Filter {
             return Ok(report);
         }
 
-        // Prior information of the active states; frozen ones are decoupled
-        // (identity rows), so their step is exactly zero.
-        let mut masked = self.covariance;
-        for i in (0..DIM).filter(|&i| !active[i]) {
+        // Prior information of the active measured states; frozen ones are
+        // decoupled (identity rows), so their step is exactly zero.
+        let p = &self.covariance;
+        let mut masked: Info = p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned();
+        for i in (0..MEASURED).filter(|&i| !active[i]) {
             masked.row_mut(i).fill(0.0);
             masked.column_mut(i).fill(0.0);
             masked[(i, i)] = 1.0;
@@ -403,7 +418,7 @@ impl Filter {
 
         let prior = self.state;
         let mut x = prior;
-        let mut delta = Tangent::zeros();
+        let mut delta = SVector::<f64, MEASURED>::zeros();
         let mut info_chol = None;
         for j in 0..self.config.max_iterations {
             let first = j == 0;
@@ -425,7 +440,7 @@ impl Filter {
                 report.nis = normal.rr - normal.g.dot(&next);
             }
             delta = next;
-            x = prior.plus(&delta);
+            x = prior.plus(&self.full_step(&delta, &prior_info));
             report.iterations = j + 1;
             let small = step.dot(&(a * step)) < self.config.step_tolerance;
             info_chol = Some(chol);
@@ -433,19 +448,17 @@ impl Filter {
                 break;
             }
         }
-        let posterior_cov = info_chol.ok_or(FusionError::Covariance)?.inverse();
-        let covariance = if active.iter().all(|a| *a) {
-            posterior_cov
-        } else {
-            // (I − KH) = A⁻¹P⁻¹ on the active block, identity on the frozen.
-            let mut p = posterior_cov * prior_info * self.covariance;
-            for i in (0..DIM).filter(|&i| !active[i]) {
-                for k in (0..DIM).filter(|&k| active[k]) {
-                    p[(i, k)] = p[(k, i)];
-                }
+        // P⁺ = P − P₍·,m₎ T P₍m,·₎ with T = P_mm⁻¹ − P_mm⁻¹ A⁻¹ P_mm⁻¹ (zero on
+        // frozen rows); the frozen block keeps its covariance.
+        let chol = info_chol.ok_or(FusionError::Covariance)?;
+        let t = prior_info - prior_info * chol.solve(&prior_info);
+        let p_m = p.fixed_view::<DIM, MEASURED>(0, 0).into_owned();
+        let mut covariance = p - (p_m * t) * p_m.transpose();
+        for i in (0..MEASURED).filter(|&i| !active[i]) {
+            for k in (0..MEASURED).filter(|&k| !active[k]) {
+                covariance[(i, k)] = p[(i, k)];
             }
-            p
-        };
+        }
         let covariance = (covariance + covariance.transpose()) * 0.5;
         if !x.is_finite() || !covariance.iter().all(|v| v.is_finite()) {
             return Err(FusionError::Covariance);
@@ -455,9 +468,21 @@ impl Filter {
         Ok(report)
     }
 
-    /// HᵀR⁻¹H and HᵀR⁻¹r at `x`, over the used measurements; frozen states'
-    /// Jacobian columns are zero. The first linearisation also fills the
-    /// report's innovation.
+    /// The whole error-state step from the measured states' step.
+    fn full_step(&self, delta: &SVector<f64, MEASURED>, prior_info: &Info) -> Tangent {
+        let p_vm = self
+            .covariance
+            .fixed_view::<{ DIM - MEASURED }, MEASURED>(MEASURED, 0);
+        let mut d = Tangent::zeros();
+        d.fixed_rows_mut::<MEASURED>(0).copy_from(delta);
+        d.fixed_rows_mut::<{ DIM - MEASURED }>(MEASURED)
+            .copy_from(&(p_vm * (prior_info * delta)));
+        d
+    }
+
+    /// HᵀR⁻¹H and HᵀR⁻¹r at `x` over the measured states, from the used
+    /// measurements; frozen states' Jacobian columns are zero. The first
+    /// linearisation also fills the report's innovation.
     #[allow(clippy::too_many_arguments)]
     fn linearise(
         &self,
@@ -469,8 +494,8 @@ impl Filter {
         active: &[bool; DIM],
         mut report: Option<&mut UpdateReport>,
     ) -> Normal {
-        let mut lambda = Covariance::zeros();
-        let mut g = Tangent::zeros();
+        let mut lambda = Info::zeros();
+        let mut g = SVector::<f64, MEASURED>::zeros();
         let mut rr = 0.0;
         let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
         let w_p_e = x.w_h_e.translation.vector;
@@ -509,9 +534,15 @@ impl Filter {
             }
         }
         let led_idx = [POS, POS + 1, POS + 2, ROT, ROT + 1, ROT + 2, SCALE];
-        scatter(&mut lambda, &mut g, &led_info, &led_g, &led_idx);
+        for (a, &ia) in led_idx.iter().enumerate() {
+            g[ia] += led_g[a];
+            for (b, &ib) in led_idx.iter().enumerate() {
+                lambda[(ia, ib)] += led_info[(a, b)];
+            }
+        }
 
-        // The kinematic pose depends on (δp, δθ) and the hand-eye (δp, δθ).
+        // The kinematic pose depends on the pose and the hand-eye transform,
+        // the first 12 states.
         if let (true, Some(b_h_e)) = (kinematic, &z.b_h_e) {
             let (r, mut h) = kinematic_residual(&x.b_h_w, &x.w_h_e, b_h_e);
             if !active[HAND_EYE_POS] {
@@ -527,11 +558,11 @@ impl Filter {
                 h.row_mut(k).scale_mut(w);
                 rw[k] *= w;
             }
-            let kin_info = h.transpose() * h;
-            let kin_g = h.transpose() * rw;
+            let mut block = lambda.fixed_view_mut::<12, 12>(POS, POS);
+            block += h.transpose() * h;
+            let mut rows = g.fixed_rows_mut::<12>(POS);
+            rows += h.transpose() * rw;
             rr += rw.norm_squared();
-            let kin_idx = [0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17];
-            scatter(&mut lambda, &mut g, &kin_info, &kin_g, &kin_idx);
             if let Some(rep) = report.as_deref_mut() {
                 rep.innovation
                     .fixed_rows_mut::<6>(KINEMATIC_ROW)
@@ -541,22 +572,6 @@ impl Filter {
             }
         }
         Normal { lambda, g, rr }
-    }
-}
-
-/// Adds a block over the state indices `idx` into the full normal equations.
-fn scatter<const N: usize>(
-    lambda: &mut Covariance,
-    g: &mut Tangent,
-    block: &SMatrix<f64, N, N>,
-    block_g: &SVector<f64, N>,
-    idx: &[usize; N],
-) {
-    for (a, &ia) in idx.iter().enumerate() {
-        g[ia] += block_g[a];
-        for (b, &ib) in idx.iter().enumerate() {
-            lambda[(ia, ib)] += block[(a, b)];
-        }
     }
 }
 

@@ -8,6 +8,7 @@ pub mod eol;
 pub mod filter;
 pub mod model;
 pub mod state;
+pub mod synthetic;
 
 pub use eol::Eol;
 pub use filter::{

@@ -7,14 +7,18 @@ use vservo_geometry::{Screw, so3};
 
 /// Dimension of the error state.
 pub const DIM: usize = 19;
-/// Where each block starts in the error state.
+/// Where each block starts in the error state. The states the measurements
+/// touch come first (pose, hand-eye, K1); the velocity, which no measurement
+/// sees directly, last.
 pub const POS: usize = 0;
 pub const ROT: usize = 3;
-pub const VEL: usize = 6;
-pub const OMEGA: usize = 9;
-pub const HAND_EYE_POS: usize = 12;
-pub const HAND_EYE_ROT: usize = 15;
-pub const SCALE: usize = 18;
+pub const HAND_EYE_POS: usize = 6;
+pub const HAND_EYE_ROT: usize = 9;
+pub const SCALE: usize = 12;
+/// The number of measured states.
+pub const MEASURED: usize = 13;
+pub const VEL: usize = 13;
+pub const OMEGA: usize = 16;
 
 pub type Tangent = SVector<f64, DIM>;
 pub type Covariance = SMatrix<f64, DIM, DIM>;
