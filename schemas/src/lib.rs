@@ -2,6 +2,9 @@
 //! every message on the Zenoh key space. Each type derives its JSON Schema;
 //! the checked-in copies under `schemas/json/` are kept current by a test.
 
+pub mod codec;
+pub mod keys;
+pub mod messages;
 pub mod scenario;
 
 pub use scenario::{
@@ -10,9 +13,13 @@ pub use scenario::{
 };
 
 /// The JSON Schemas vservo publishes, by file name under `schemas/json/`.
-pub fn json_schemas() -> Vec<(&'static str, serde_json::Value)> {
-    vec![(
-        "scenario.schema.json",
+pub fn json_schemas() -> Vec<(String, serde_json::Value)> {
+    let mut all = vec![(
+        "scenario.schema.json".to_string(),
         serde_json::to_value(schemars::schema_for!(Scenario)).expect("schema serialises"),
-    )]
+    )];
+    for (name, schema) in codec::message_schemas() {
+        all.push((format!("{name}.schema.json"), schema));
+    }
+    all
 }

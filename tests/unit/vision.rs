@@ -337,6 +337,7 @@ fn cold_start(baseline_scale: f64) {
             pan: -0.6,
             tilt: -0.2,
         },
+        true,
     )
     .unwrap();
     let (implied_pose, implied_k) = implied(&world, init.gaze);

@@ -4,6 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
+
+pub mod stack;
 use clap::{Parser, Subcommand};
 use vservo_schemas::{CameraSide, Preset, Scenario};
 use vservo_sim::{LED_COUNT, Renderer, World};
@@ -22,6 +24,23 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run one servo task on the embedded stack (every service in this
+    /// process, talking over Zenoh) and print its result.
+    Run {
+        /// hybrid, ecl or eol.
+        #[arg(long, default_value = "hybrid")]
+        controller: String,
+        /// A preset (table1, occlusion) or a scenario .json file.
+        #[arg(long, default_value = "table1")]
+        scenario: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// lockstep (deterministic) or realtime (25 Hz wall clock).
+        #[arg(long, default_value = "lockstep")]
+        clock: String,
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the full scenario JSON of a preset, every default filled in.
     Scenario {
         /// table1 or occlusion.
@@ -98,6 +117,13 @@ enum KinCommand {
 
 /// Runs the command line; errors become one line on stderr and a non-zero exit.
 pub fn main() -> ExitCode {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("VSERVO_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -130,6 +156,13 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::json!({ "T": rows }));
         }
         Command::Detect { image, predict } => detect(&image, predict.as_deref())?,
+        Command::Run {
+            controller,
+            scenario,
+            seed,
+            clock,
+            json,
+        } => run_embedded(&controller, &scenario, seed, &clock, json)?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
         } => bench_detect(iters, json)?,
@@ -351,6 +384,60 @@ fn bench_fusion(iters: usize, json: bool) -> Result<()> {
     } else {
         eprintln!(
             "fusion update (12 LED images + kinematic pose, {mean_iterations:.2} iterations): median {median:.1} us, p99 {p99:.1} us; predict median {predict_median:.1} us"
+        );
+    }
+    Ok(())
+}
+
+/// Parses a name against a serde enum's snake/kebab-case names.
+fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str, names: &str) -> Result<T> {
+    serde_json::from_value(serde_json::Value::String(name.to_string()))
+        .map_err(|_| anyhow::anyhow!("unknown {what} `{name}`; use one of {names}"))
+}
+
+fn run_embedded(
+    controller: &str,
+    scenario: &str,
+    seed: u64,
+    clock: &str,
+    json: bool,
+) -> Result<()> {
+    use vservo_schemas::messages::{Clock, Controller, TaskSpec};
+    let spec = TaskSpec {
+        id: stack::new_task_id(),
+        controller: parse_name::<Controller>("controller", controller, "hybrid, ecl, eol")?,
+        scenario: Scenario::load(scenario)?,
+        seed,
+        clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,
+        services: stack::PIPELINE.map(String::from).to_vec(),
+    };
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    let result = runtime.block_on(async {
+        let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
+        let _services = stack::spawn(&session, &spec.services);
+        stack::run_task(&session, &spec).await
+    })?;
+    if json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
+        eprintln!(
+            "{} {}: {:?} after {:.2} s ({} frames); e_T {} mm, e_theta {} rad (true {} mm, {} rad); K1 {}{}",
+            result.controller.name(),
+            result.id,
+            result.state,
+            result.sim_time_s,
+            result.frames,
+            f(result.e_t_mm, 2),
+            f(result.e_theta_rad, 4),
+            f(result.true_e_t_mm, 2),
+            f(result.true_e_theta_rad, 4),
+            f(result.k1, 4),
+            result
+                .error
+                .as_ref()
+                .map(|e| format!("; {e}"))
+                .unwrap_or_default()
         );
     }
     Ok(())

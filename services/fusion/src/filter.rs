@@ -269,6 +269,17 @@ pub enum Gating {
     None,
 }
 
+impl Gating {
+    pub fn name(self) -> &'static str {
+        match self {
+            Gating::Stereo => "stereo",
+            Gating::Monocular => "monocular",
+            Gating::Kinematic => "kinematic",
+            Gating::None => "none",
+        }
+    }
+}
+
 /// What one update did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateReport {

@@ -7,6 +7,7 @@
 pub mod eol;
 pub mod filter;
 pub mod model;
+pub mod service;
 pub mod state;
 pub mod synthetic;
 

@@ -3,7 +3,7 @@
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-/// A red blob: an LED or something that looks like one.
+/// A blob of the filter's colour: an LED (or something that looks like one), or a marker.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
     /// Intensity-weighted centre of mass (px).
@@ -61,12 +61,15 @@ impl Roi {
     }
 }
 
-/// The colour filter. A pixel is *red* when its red channel exceeds both others
-/// by `seed_margin`; the centre of mass weighs every pixel of the blob's
-/// neighbourhood by how far its redness exceeds `floor`, so that the faint rim
-/// counts and the centre stays unbiased.
+/// The colour filter. A pixel has the filter's colour when that channel
+/// exceeds both others by `seed_margin` (red for the LEDs; green and blue for
+/// the target markers); the centre of mass weighs every pixel of the blob's
+/// neighbourhood by how far its dominance exceeds `floor`, so that the faint
+/// rim counts and the centre stays unbiased.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ColourFilter {
+    /// 0 red, 1 green, 2 blue.
+    pub channel: usize,
     pub seed_margin: i16,
     pub floor: i16,
     /// Blobs smaller than this are noise.
@@ -78,10 +81,24 @@ pub struct ColourFilter {
 impl Default for ColourFilter {
     fn default() -> Self {
         Self {
+            channel: 0,
             seed_margin: 45,
             floor: 8,
             min_area_px: 2,
             rim_px: 2,
+        }
+    }
+}
+
+impl ColourFilter {
+    /// A target marker's filter: green (A) or blue (B) discs of a few dozen pixels.
+    pub fn marker(channel: usize) -> Self {
+        Self {
+            channel,
+            seed_margin: 60,
+            floor: 20,
+            min_area_px: 6,
+            rim_px: 1,
         }
     }
 }
@@ -96,9 +113,11 @@ pub struct Detector {
     stack: Vec<u32>,
 }
 
+/// How far channel `c` of a pixel exceeds the larger of the other two.
 #[inline]
-fn redness(p: &[u8]) -> i16 {
-    p[0] as i16 - (p[1].max(p[2]) as i16)
+fn dominance(p: &[u8], c: usize) -> i16 {
+    let (a, b) = ((c + 1) % 3, (c + 2) % 3);
+    p[c] as i16 - (p[a].max(p[b]) as i16)
 }
 
 impl Detector {
@@ -131,7 +150,7 @@ impl Detector {
             let row = (y * w) as usize;
             for x in roi.x0..roi.x1 {
                 let i = row + x as usize;
-                let red = redness(&raw[3 * i..3 * i + 3]) >= f.seed_margin;
+                let red = dominance(&raw[3 * i..3 * i + 3], f.channel) >= f.seed_margin;
                 self.mask[i] = red as u8;
                 any |= red;
             }
@@ -161,7 +180,8 @@ impl Detector {
                 for yy in y0..y1 {
                     for xx in x0..x1 {
                         let i = (yy * w + xx) as usize;
-                        let wgt = (redness(&raw[3 * i..3 * i + 3]) - f.floor).max(0) as i64;
+                        let wgt =
+                            (dominance(&raw[3 * i..3 * i + 3], f.channel) - f.floor).max(0) as i64;
                         sw += wgt;
                         sx += wgt * xx as i64;
                         sy += wgt * yy as i64;

@@ -60,12 +60,14 @@ fn difference(lit: &RgbImage, dark: &RgbImage, out: &mut RgbImage) {
     }
 }
 
-/// Runs the whole procedure on the calibrated `rig`, starting from `start`.
+/// Runs the whole procedure on the calibrated `rig`, starting from `start`;
+/// with `scan` false the head only looks where it starts.
 pub fn initialise(
     source: &mut dyn StereoSource,
     rig: &StereoRig,
     e_g: &[Point3<f64>; LED_COUNT],
     start: Gaze,
+    scan: bool,
 ) -> Result<Initialisation, InitError> {
     let mut detector = Detector::default();
     let (mut dark, mut diff) = (
@@ -77,14 +79,14 @@ pub fn initialise(
     let cams = rig.cameras();
 
     // 1. Scan: at each gaze a dark and a lit frame; LED light is what differs.
-    let mut scan = vec![start];
-    for tilt in [0.3, 0.5, 0.7, 0.1] {
+    let mut gazes = vec![start];
+    for tilt in [0.3, 0.5, 0.7, 0.1].into_iter().filter(|_| scan) {
         for pan in [0.0, 0.3, -0.3, 0.6, -0.6] {
-            scan.push(Gaze { pan, tilt });
+            gazes.push(Gaze { pan, tilt });
         }
     }
     let mut gaze = None;
-    for g in scan {
+    for g in gazes {
         for (k, img) in source
             .capture(g, [false; LED_COUNT])
             .into_iter()

@@ -6,8 +6,11 @@ pub mod associate;
 pub mod detect;
 pub mod init;
 pub mod model;
+pub mod object;
+pub mod service;
 
 pub use associate::{Association, Matcher};
 pub use detect::{Candidate, ColourFilter, Detector, Roi};
 pub use init::{InitError, Initialisation, PoseFit, StereoSource, fit_pose_and_scale, initialise};
 pub use model::{CameraView, project_led, project_led_jacobian, triangulate};
+pub use object::{ObjectTracker, ObjectView};

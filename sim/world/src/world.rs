@@ -18,6 +18,14 @@ use crate::target::Target;
 /// One camera frame at 25 Hz.
 pub const FRAME_DT_S: f64 = 0.04;
 
+/// The hand-eye transform ᴮH_W known from earlier trials: the true one times
+/// the scenario's `hand_eye_error`. What the robot may assume before it has
+/// seen its gripper.
+pub fn hand_eye_prior(scenario: &Scenario) -> Isometry3<f64> {
+    let he = &scenario.hand_eye_error;
+    true_w_h_b().inverse() * from_rotation_vector(he.translation_m.into(), he.rotation_rad.into())
+}
+
 /// The Puma base B in the head base W: the right shoulder of the torso, 0.25 m
 /// to the right of and 0.25 m below the head, facing forward (B: x forward,
 /// y left, z up; the shoulder is d1 = 0.672 m above B's origin).
@@ -101,9 +109,7 @@ impl World {
         let nominal = Puma560::nominal();
         let true_arm = Puma560::true_arm(&nominal, &scenario.kinematic_error.joint_offset_rad);
         let b_h_w = true_w_h_b().inverse();
-        let he = &scenario.hand_eye_error;
-        let b_h_w_prior =
-            b_h_w * from_rotation_vector(he.translation_m.into(), he.rotation_rad.into());
+        let b_h_w_prior = hand_eye_prior(scenario);
         let t = &scenario.target;
         let a = Point3::from(t.a_w_m);
         let target = Target {

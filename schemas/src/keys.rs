@@ -1,0 +1,127 @@
+//! The key-expression builders: everything a task publishes lies under
+//! `vservo/<task_id>/`. The list, with each key's message:
+//!
+//! | key | message |
+//! | --- | --- |
+//! | `vservo/<id>/task` | `TaskSpec` |
+//! | `vservo/<id>/ready/<service>` | `Ready` |
+//! | `vservo/<id>/start` | `Start` |
+//! | `vservo/<id>/capture` (queryable) | `CaptureRequest`, replied with an image pair |
+//! | `vservo/<id>/sim/image/left`, `.../right` | binary image (`codec::encode_image`) |
+//! | `vservo/<id>/sim/kinematics` | `KinematicPose` |
+//! | `vservo/<id>/sim/truth` | `GroundTruth` |
+//! | `vservo/<id>/vision/init` | `InitResult` |
+//! | `vservo/<id>/vision/leds/left`, `.../right` | `LedMeasurement` |
+//! | `vservo/<id>/vision/object` | `ObjectObservation` |
+//! | `vservo/<id>/fusion/estimate` | `Estimate` (also a queryable: the latest) |
+//! | `vservo/<id>/control/screw` | `ControlScrew` |
+//! | `vservo/<id>/control/head` | `HeadCommand` |
+//! | `vservo/<id>/status` | `Status` |
+//! | `vservo/<id>/result` | `TaskResult` |
+//! | `vservo/<id>/cancel` | `Ready` with the canceller's name |
+//! | `vservo/<id>/fault` | `Fault` |
+
+use crate::scenario::CameraSide;
+
+pub const ROOT: &str = "vservo";
+
+/// Every task's announcement: `vservo/*/task`.
+pub const ALL_TASKS: &str = "vservo/*/task";
+
+fn side(s: CameraSide) -> &'static str {
+    match s {
+        CameraSide::Left => "left",
+        CameraSide::Right => "right",
+    }
+}
+
+/// The keys of one task.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TaskKeys {
+    prefix: String,
+}
+
+impl TaskKeys {
+    pub fn new(task_id: &str) -> Self {
+        Self {
+            prefix: format!("{ROOT}/{task_id}"),
+        }
+    }
+
+    fn key(&self, rest: &str) -> String {
+        format!("{}/{rest}", self.prefix)
+    }
+
+    /// `vservo/<id>/**`: everything of the task.
+    pub fn all(&self) -> String {
+        self.key("**")
+    }
+    pub fn task(&self) -> String {
+        self.key("task")
+    }
+    pub fn ready(&self, service: &str) -> String {
+        self.key(&format!("ready/{service}"))
+    }
+    pub fn ready_all(&self) -> String {
+        self.key("ready/*")
+    }
+    pub fn start(&self) -> String {
+        self.key("start")
+    }
+    pub fn capture(&self) -> String {
+        self.key("capture")
+    }
+    pub fn image(&self, s: CameraSide) -> String {
+        self.key(&format!("sim/image/{}", side(s)))
+    }
+    pub fn kinematics(&self) -> String {
+        self.key("sim/kinematics")
+    }
+    pub fn truth(&self) -> String {
+        self.key("sim/truth")
+    }
+    pub fn init(&self) -> String {
+        self.key("vision/init")
+    }
+    pub fn leds(&self, s: CameraSide) -> String {
+        self.key(&format!("vision/leds/{}", side(s)))
+    }
+    pub fn object(&self) -> String {
+        self.key("vision/object")
+    }
+    pub fn estimate(&self) -> String {
+        self.key("fusion/estimate")
+    }
+    pub fn screw(&self) -> String {
+        self.key("control/screw")
+    }
+    pub fn head(&self) -> String {
+        self.key("control/head")
+    }
+    pub fn status(&self) -> String {
+        self.key("status")
+    }
+    pub fn result(&self) -> String {
+        self.key("result")
+    }
+    pub fn cancel(&self) -> String {
+        self.key("cancel")
+    }
+    pub fn fault(&self) -> String {
+        self.key("fault")
+    }
+}
+
+/// The task id of a key under `vservo/<id>/...`.
+pub fn task_of(key: &str) -> Option<&str> {
+    let rest = key.strip_prefix("vservo/")?;
+    rest.split('/').next().filter(|s| !s.is_empty())
+}
+
+/// Task ids are safe in keys and file names: 1 to 64 of `[A-Za-z0-9_-]`.
+pub fn valid_task_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}

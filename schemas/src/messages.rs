@@ -1,0 +1,388 @@
+//! Every message on the Zenoh key space (see `keys`). Small messages are JSON
+//! tagged with their schema name; images are binary (`codec`). Poses follow
+//! Foxglove's `Pose` shape, so the recordings plot as they are.
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::{CameraSide, Scenario};
+
+/// A point or vector (m).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Vec3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl From<Vector3<f64>> for Vec3 {
+    fn from(v: Vector3<f64>) -> Self {
+        Self {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
+    }
+}
+
+impl From<Point3<f64>> for Vec3 {
+    fn from(p: Point3<f64>) -> Self {
+        p.coords.into()
+    }
+}
+
+impl Vec3 {
+    pub fn vector(&self) -> Vector3<f64> {
+        Vector3::new(self.x, self.y, self.z)
+    }
+
+    pub fn point(&self) -> Point3<f64> {
+        Point3::new(self.x, self.y, self.z)
+    }
+}
+
+/// A unit quaternion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Quat {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+/// A rigid transform ᴬH_B: B's origin and axes in A.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    pub position: Vec3,
+    pub orientation: Quat,
+}
+
+impl From<&Isometry3<f64>> for Pose {
+    fn from(h: &Isometry3<f64>) -> Self {
+        let q = h.rotation.quaternion();
+        Self {
+            position: h.translation.vector.into(),
+            orientation: Quat {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
+        }
+    }
+}
+
+impl Pose {
+    /// The transform; the quaternion is normalised (None if it is zero or not finite).
+    pub fn isometry(&self) -> Option<Isometry3<f64>> {
+        let o = &self.orientation;
+        let q = Quaternion::new(o.w, o.x, o.y, o.z);
+        let n = q.norm();
+        let finite = [
+            o.x,
+            o.y,
+            o.z,
+            o.w,
+            self.position.x,
+            self.position.y,
+            self.position.z,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        (finite && n > 1e-9).then(|| {
+            Isometry3::from_parts(
+                Translation3::from(self.position.vector()),
+                UnitQuaternion::new_normalize(q),
+            )
+        })
+    }
+}
+
+/// A velocity screw: angular velocity Ω (rad/s) and linear velocity V (m/s).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Twist {
+    pub omega: [f64; 3],
+    pub v: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum Controller {
+    Hybrid,
+    Ecl,
+    Eol,
+}
+
+impl Controller {
+    pub fn name(self) -> &'static str {
+        match self {
+            Controller::Hybrid => "hybrid",
+            Controller::Ecl => "ecl",
+            Controller::Eol => "eol",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// The sim advances a frame only when the last frame's screw and status
+    /// are back: deterministic, as fast as the machine allows.
+    #[default]
+    Lockstep,
+    /// 25 Hz on the wall clock; late commands are held, then the arm stops.
+    Realtime,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskState {
+    Queued,
+    Running,
+    Converged,
+    TimedOut,
+    Failed,
+    Cancelled,
+}
+
+impl TaskState {
+    pub fn is_final(self) -> bool {
+        !matches!(self, TaskState::Queued | TaskState::Running)
+    }
+}
+
+/// `vservo/<task>/task`: announces a task to every service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    pub id: String,
+    pub controller: Controller,
+    pub scenario: Scenario,
+    pub seed: u64,
+    pub clock: Clock,
+    /// Services the sim waits for before the first frame.
+    pub services: Vec<String>,
+}
+
+/// `vservo/<task>/start`: every service is ready; the initialisation may begin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Start {
+    pub services: Vec<String>,
+}
+
+/// `vservo/<task>/ready/<service>`: a service has declared its subscribers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Ready {
+    pub service: String,
+}
+
+/// The header of a binary image message (`codec::encode_image`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ImageHeader {
+    pub frame: u64,
+    /// Sim time (s).
+    pub t: f64,
+    pub side: CameraSide,
+    pub width: u32,
+    pub height: u32,
+    /// Head pan and tilt when the image was taken (rad).
+    pub gaze: [f64; 2],
+    /// Which LEDs were lit.
+    pub lit: [bool; 6],
+}
+
+/// `vservo/<task>/sim/kinematics`: ᴮH_E from the encoders through the nominal model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct KinematicPose {
+    pub frame: u64,
+    pub t: f64,
+    pub encoders_rad: [f64; 6],
+    pub b_h_e: Pose,
+}
+
+/// `vservo/<task>/sim/truth`: what only the simulator knows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GroundTruth {
+    pub frame: u64,
+    pub t: f64,
+    pub w_h_e: Pose,
+    pub w_h_g: Pose,
+    pub w_h_o: Pose,
+    pub b_h_w: Pose,
+    /// True LED 3 and 5 (fingertips) and markers A and B, in W.
+    pub g3: Vec3,
+    pub g5: Vec3,
+    pub a: Vec3,
+    pub b: Vec3,
+    /// LEDs each camera can see (left, right).
+    pub visible: [[bool; 6]; 2],
+    pub joints_rad: [f64; 6],
+    /// The arm is held still: no fresh screw within the watchdog time.
+    pub arm_stopped: bool,
+    /// Largest joint speed over the last frame (rad/s).
+    pub max_joint_speed: f64,
+}
+
+/// `vservo/<task>/vision/leds/<side>`: the associated LEDs of one image.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LedMeasurement {
+    pub frame: u64,
+    pub t: f64,
+    pub side: CameraSide,
+    pub gaze: [f64; 2],
+    /// Image position (px) of LED 1..6 (index 0..5); null: not associated.
+    pub leds: [Option<[f64; 2]>; 6],
+    /// LED-coloured blobs the detector found.
+    pub candidates: usize,
+}
+
+/// `vservo/<task>/vision/init`: the autonomous initialisation's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct InitResult {
+    pub frame: u64,
+    pub t: f64,
+    /// The gaze the head ends on.
+    pub gaze: [f64; 2],
+    /// Whether the gripper was found; if not, the pose comes from the
+    /// kinematics through the prior hand-eye transform.
+    pub found: bool,
+    pub w_h_e: Option<Pose>,
+    pub k1: Option<f64>,
+    pub rms_px: Option<f64>,
+    /// Frames the procedure took.
+    pub frames: u32,
+    pub message: String,
+}
+
+/// `vservo/<task>/fault`: a service could not go on with the task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    pub service: String,
+    pub message: String,
+}
+
+/// `vservo/<task>/vision/object`: markers A and B triangulated with the
+/// calibrated cameras, and the object frame ᵂH_O built from them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectObservation {
+    pub frame: u64,
+    pub t: f64,
+    /// This frame's triangulations (null: the marker was not found in both images).
+    pub a: Option<Vec3>,
+    pub b: Option<Vec3>,
+    /// The filtered object frame (null until both markers were seen).
+    pub w_h_o: Option<Pose>,
+    /// The head's gaze for these images.
+    pub gaze: [f64; 2],
+}
+
+/// `vservo/<task>/fusion/estimate`: the end-effector estimate of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Estimate {
+    pub frame: u64,
+    pub t: f64,
+    pub controller: Controller,
+    pub w_h_e: Pose,
+    /// ᵂṙ_E (W axes); zero for EOL.
+    pub velocity: Twist,
+    pub b_h_w: Pose,
+    /// K1; null where the controller has none.
+    pub k1: Option<f64>,
+    /// The 19x19 error-state covariance, row-major, in the order of
+    /// `vservo_fusion::state` (position, rotation, hand-eye position and
+    /// rotation, K1, velocity, angular velocity); empty for EOL.
+    pub covariance: Vec<f64>,
+    /// `stereo`, `monocular`, `kinematic` or `none` (`kinematic` for EOL).
+    pub gating: String,
+    pub leds_used: [usize; 2],
+    pub iterations: u32,
+    pub nis: f64,
+    pub dof: usize,
+}
+
+/// `vservo/<task>/control/screw`: the tool screw for the arm, in E.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ControlScrew {
+    pub frame: u64,
+    pub t: f64,
+    pub e_screw: Twist,
+    /// The estimated grasp-to-object error |ᴳT_O| (m) and ᴳθ_O (rad);
+    /// null while there is no estimate or no object.
+    pub error_m: Option<f64>,
+    pub error_rad: Option<f64>,
+    /// The error has stayed under the threshold long enough.
+    pub converged: bool,
+    /// No fresh estimate: the screw is zero.
+    pub stale: bool,
+}
+
+/// `vservo/<task>/control/head`: gaze for the next frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HeadCommand {
+    pub frame: u64,
+    pub gaze: [f64; 2],
+}
+
+/// `vservo/<task>/capture` query payload: one still frame of the
+/// initialisation (the arm holds still).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureRequest {
+    /// Where to look (null: stay).
+    pub gaze: Option<[f64; 2]>,
+    pub lit: [bool; 6],
+}
+
+/// `vservo/<task>/status`: one control cycle as the supervisor sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Status {
+    pub frame: u64,
+    pub t: f64,
+    pub state: TaskState,
+    pub e_t_mm: Option<f64>,
+    pub e_theta_rad: Option<f64>,
+    pub true_e_t_mm: Option<f64>,
+    pub true_e_theta_rad: Option<f64>,
+    pub k1: Option<f64>,
+    /// Associated LEDs, left and right.
+    pub visible: [usize; 2],
+    pub gating: String,
+    pub error: Option<String>,
+}
+
+/// A task's result (contract, "Task result"); `vservo/<task>/result`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TaskResult {
+    pub id: String,
+    pub controller: Controller,
+    pub seed: u64,
+    pub state: TaskState,
+    pub sim_time_s: f64,
+    pub frames: u64,
+    pub e_t_mm: Option<f64>,
+    pub e_theta_rad: Option<f64>,
+    pub true_e_t_mm: Option<f64>,
+    pub true_e_theta_rad: Option<f64>,
+    pub k1: Option<f64>,
+    pub recording: Option<String>,
+    pub error: Option<String>,
+}

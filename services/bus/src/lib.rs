@@ -1,0 +1,248 @@
+//! The Zenoh side of every service: one set of common arguments that becomes
+//! a Zenoh `Config` (after zenoh's examples), typed publishing through the
+//! schemas' codecs, and an inbox that gathers a task's keys into one stream.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use tokio::sync::mpsc;
+use vservo_schemas::codec::{self, DecodeError, Message};
+use zenoh::bytes::Encoding;
+use zenoh::{Config, Session, Wait};
+
+pub use zenoh;
+
+/// How a process joins the Zenoh network. Peer mode, explicit endpoints,
+/// multicast scouting off unless asked for.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447.
+    #[arg(long = "listen")]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (other processes, or a zenohd router).
+    #[arg(long = "connect")]
+    pub connect: Vec<String>,
+    /// A Zenoh config file (JSON5) for anything else; the flags above override it.
+    #[arg(long = "zenoh-config")]
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// Find peers by UDP multicast scouting (off by default).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+}
+
+impl ZenohArgs {
+    pub fn config(&self) -> Result<Config> {
+        let mut config = match &self.zenoh_config {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("reading the Zenoh config {}", path.display()))?,
+            None => Config::default(),
+        };
+        let set = |config: &mut Config, key: &str, value: serde_json::Value| {
+            config
+                .insert_json5(key, &value.to_string())
+                .map_err(|e| anyhow::anyhow!("Zenoh config {key} = {value}: {e}"))
+        };
+        if self.zenoh_config.is_none() {
+            set(&mut config, "mode", "peer".into())?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", self.listen.clone().into())?;
+        }
+        if !self.connect.is_empty() {
+            set(
+                &mut config,
+                "connect/endpoints",
+                self.connect.clone().into(),
+            )?;
+        }
+        if self.zenoh_config.is_none() || self.multicast_scouting {
+            set(
+                &mut config,
+                "scouting/multicast/enabled",
+                self.multicast_scouting.into(),
+            )?;
+        }
+        Ok(config)
+    }
+}
+
+/// A session that talks only to itself: no listener, no connection, no
+/// scouting. The embedded stack's services share it.
+pub fn isolated_config() -> Result<Config> {
+    let mut config = Config::default();
+    for (key, value) in [
+        ("mode", "\"peer\""),
+        ("listen/endpoints", "[]"),
+        ("connect/endpoints", "[]"),
+        ("scouting/multicast/enabled", "false"),
+        ("scouting/gossip/enabled", "false"),
+    ] {
+        config
+            .insert_json5(key, value)
+            .map_err(|e| anyhow::anyhow!("Zenoh config {key}: {e}"))?;
+    }
+    Ok(config)
+}
+
+pub async fn open(config: Config) -> Result<Session> {
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("opening the Zenoh session (is the listen endpoint free?)")
+}
+
+fn json_encoding(schema: &str) -> Encoding {
+    Encoding::APPLICATION_JSON.with_schema(schema.to_string())
+}
+
+/// The encoding of binary images.
+pub fn image_encoding() -> Encoding {
+    Encoding::APPLICATION_OCTET_STREAM.with_schema(codec::IMAGE_SCHEMA.to_string())
+}
+
+/// Publishes a JSON message tagged with its schema name.
+pub async fn put<T: Message>(session: &Session, key: &str, msg: &T) -> Result<()> {
+    session
+        .put(key, codec::encode(msg))
+        .encoding(json_encoding(T::SCHEMA))
+        .await
+        .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
+}
+
+/// Publishes raw bytes (images) on `key`.
+pub async fn put_bytes(
+    session: &Session,
+    key: &str,
+    bytes: Vec<u8>,
+    encoding: Encoding,
+) -> Result<()> {
+    session
+        .put(key, bytes)
+        .encoding(encoding)
+        .await
+        .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
+}
+
+/// One sample of a task's key space.
+#[derive(Debug)]
+pub struct Incoming {
+    pub key: String,
+    pub payload: Vec<u8>,
+}
+
+impl Incoming {
+    pub fn decode<T: Message>(&self) -> Result<T, DecodeError> {
+        codec::decode(&self.payload)
+    }
+}
+
+/// Subscriptions whose samples all arrive on one channel, in order of arrival.
+/// Dropping the inbox undeclares them.
+pub struct Inbox {
+    pub rx: mpsc::UnboundedReceiver<Incoming>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Inbox {
+    pub async fn subscribe(session: &Session, keys: &[String]) -> Result<Inbox> {
+        let (tx, rx) = mpsc::unbounded_channel();
+        let mut subscribers = Vec::new();
+        for key in keys {
+            let tx = tx.clone();
+            let sub = session
+                .declare_subscriber(key.as_str())
+                .callback(move |sample| {
+                    let _ = tx.send(Incoming {
+                        key: sample.key_expr().as_str().to_string(),
+                        payload: sample.payload().to_bytes().into_owned(),
+                    });
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+            subscribers.push(sub);
+        }
+        Ok(Inbox {
+            rx,
+            _subscribers: subscribers,
+        })
+    }
+
+    /// The next sample, or None after `timeout` (or when the session closes).
+    pub async fn next(&mut self, timeout: Duration) -> Option<Incoming> {
+        tokio::time::timeout(timeout, self.rx.recv())
+            .await
+            .ok()
+            .flatten()
+    }
+}
+
+/// A blocking query with a JSON payload, for code that runs off the async
+/// runtime; returns the first reply's bytes.
+pub fn query_blocking<T: Message>(
+    session: &Session,
+    key: &str,
+    request: &T,
+    timeout: Duration,
+) -> Result<Vec<u8>> {
+    let replies = session
+        .get(key)
+        .payload(codec::encode(request))
+        .encoding(json_encoding(T::SCHEMA))
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
+    let reply = replies
+        .recv()
+        .map_err(|_| anyhow::anyhow!("no reply on {key} within {timeout:?}"))?;
+    match reply.result() {
+        Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+        Err(e) => anyhow::bail!(
+            "{key} replied with an error: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        ),
+    }
+}
+
+/// Logs a payload that failed to decode; the caller drops it and carries on.
+pub fn dropped(key: &str, error: &dyn std::fmt::Display) {
+    tracing::warn!(%key, "dropped a malformed message: {error}");
+}
+
+/// Runs `run` for every task announced on `vservo/*/task` that lists
+/// `service`, once per task id. A task that fails reports a `Fault`.
+pub async fn serve<F, Fut>(session: Session, service: &'static str, run: F) -> Result<()>
+where
+    F: Fn(Session, vservo_schemas::messages::TaskSpec) -> Fut + Send + Sync + 'static,
+    Fut: std::future::Future<Output = Result<()>> + Send + 'static,
+{
+    use vservo_schemas::keys::{ALL_TASKS, TaskKeys};
+    use vservo_schemas::messages::{Fault, TaskSpec};
+    let mut inbox = Inbox::subscribe(&session, &[ALL_TASKS.to_string()]).await?;
+    let mut seen = std::collections::HashSet::new();
+    while let Some(msg) = inbox.rx.recv().await {
+        let spec: TaskSpec = match msg.decode() {
+            Ok(spec) => spec,
+            Err(e) => {
+                dropped(&msg.key, &e);
+                continue;
+            }
+        };
+        if !spec.services.iter().any(|s| s == service) || !seen.insert(spec.id.clone()) {
+            continue;
+        }
+        let (session, id) = (session.clone(), spec.id.clone());
+        let task = run(session.clone(), spec);
+        tokio::spawn(async move {
+            if let Err(e) = task.await {
+                tracing::error!(service, task = %id, "{e:#}");
+                let fault = Fault {
+                    service: service.to_string(),
+                    message: format!("{e:#}"),
+                };
+                let _ = put(&session, &TaskKeys::new(&id).fault(), &fault).await;
+            }
+        });
+    }
+    Ok(())
+}

@@ -1,0 +1,199 @@
+//! The visual servo controller (section III) and active vision (section V),
+//! as pure functions of the estimates; the service wiring lives elsewhere.
+
+pub mod service;
+
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+use vservo_geometry::{Screw, angle_axis};
+
+/// Gains, limits and termination of the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// k1 of eq. 2 (1/s): rotation.
+    pub k_rotation: f64,
+    /// k2 of eq. 3 (1/s): translation.
+    pub k_translation: f64,
+    /// Speed limits of the grasp frame (m/s, rad/s); a faster screw is scaled down whole.
+    pub max_speed_m_s: f64,
+    pub max_rate_rad_s: f64,
+    /// The task is done when |ᴳT_O| and ᴳθ_O stay under these for `settle_frames`.
+    pub done_m: f64,
+    pub done_rad: f64,
+    pub settle_frames: u32,
+    /// Above this estimated error the head tracks the object alone (m).
+    pub gaze_switch_m: f64,
+    /// Head speed limit (rad/s).
+    pub gaze_rate_rad_s: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            k_rotation: 0.8,
+            k_translation: 0.8,
+            max_speed_m_s: 0.1,
+            max_rate_rad_s: 0.4,
+            done_m: 0.001,
+            done_rad: 0.01,
+            settle_frames: 10,
+            gaze_switch_m: 0.05,
+            gaze_rate_rad_s: 0.6,
+        }
+    }
+}
+
+/// Eq. 1: ᴳH_O = (ᵂH_E · ᴱH_G)⁻¹ · ᵂH_O, the control error.
+pub fn control_error(
+    w_h_e: &Isometry3<f64>,
+    e_h_g: &Isometry3<f64>,
+    w_h_o: &Isometry3<f64>,
+) -> Isometry3<f64> {
+    (w_h_e * e_h_g).inverse() * w_h_o
+}
+
+/// Eq. 2: ᴳΩ = k1 ᴳθ_O ᴳA_O.
+pub fn angular_velocity(g_h_o: &Isometry3<f64>, k1: f64) -> Vector3<f64> {
+    let (theta, axis) = angle_axis(&g_h_o.rotation);
+    axis.into_inner() * (k1 * theta)
+}
+
+/// Eq. 3: ᴳV = k2 ᴳT_O − ᴳΩ × ᴳT_O.
+pub fn linear_velocity(g_h_o: &Isometry3<f64>, omega: &Vector3<f64>, k2: f64) -> Vector3<f64> {
+    let t = g_h_o.translation.vector;
+    t * k2 - omega.cross(&t)
+}
+
+/// ᴱH_G with its translation scaled by K1: the grasp frame of the scaled LED
+/// model, which is where the hybrid filter's pose puts it.
+pub fn scaled_grasp(e_h_g: &Isometry3<f64>, k1: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(e_h_g.translation.vector * k1),
+        e_h_g.rotation,
+    )
+}
+
+/// The controller's output for one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// The tool screw in E for the Cartesian controller.
+    pub e_screw: Screw,
+    pub error_m: f64,
+    pub error_rad: f64,
+}
+
+/// The screw that drives the grasp frame onto the object. `k1` is the scale
+/// of the space the estimates live in (1 for ECL and EOL): the error is
+/// measured there, so the translational velocity is divided by it to act in
+/// the true world. The result is carried to E through ᴱH_G (tool-tip mode).
+pub fn servo(
+    config: &ControlConfig,
+    w_h_e: &Isometry3<f64>,
+    e_h_g: &Isometry3<f64>,
+    k1: f64,
+    w_h_o: &Isometry3<f64>,
+) -> Command {
+    let g_h_o = control_error(w_h_e, &scaled_grasp(e_h_g, k1), w_h_o);
+    let omega = angular_velocity(&g_h_o, config.k_rotation);
+    let v = linear_velocity(&g_h_o, &omega, config.k_translation) / k1;
+    let scale = (config.max_speed_m_s / v.norm())
+        .min(config.max_rate_rad_s / omega.norm())
+        .min(1.0);
+    let g_screw = Screw::new(omega * scale, v * scale);
+    Command {
+        e_screw: g_screw.transform(e_h_g),
+        error_m: g_h_o.translation.vector.norm() / k1,
+        error_rad: angle_axis(&g_h_o.rotation).0,
+    }
+}
+
+/// Counts the frames the error has stayed under the thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Settling {
+    frames: u32,
+}
+
+impl Settling {
+    /// True once the error has been small for `settle_frames` frames in a row.
+    pub fn update(&mut self, config: &ControlConfig, command: &Command) -> bool {
+        let small = command.error_m < config.done_m && command.error_rad < config.done_rad;
+        self.frames = if small { self.frames + 1 } else { 0 };
+        self.frames >= config.settle_frames
+    }
+}
+
+/// Active vision: where the head should look. While the error is large, at
+/// the object; once it is small, at the midpoint of object and grasp point.
+pub fn gaze_point(
+    config: &ControlConfig,
+    w_o: &Point3<f64>,
+    w_g: Option<&Point3<f64>>,
+    error_m: f64,
+) -> Point3<f64> {
+    match w_g {
+        Some(g) if error_m < config.gaze_switch_m => nalgebra::center(w_o, g),
+        _ => *w_o,
+    }
+}
+
+/// One frame's head motion towards `target` (pan, tilt), within the rate limit.
+pub fn gaze_step(config: &ControlConfig, current: [f64; 2], target: [f64; 2], dt: f64) -> [f64; 2] {
+    let max = config.gaze_rate_rad_s * dt;
+    [0, 1].map(|i| current[i] + (target[i] - current[i]).clamp(-max, max))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vservo_geometry::from_rotation_vector;
+
+    #[test]
+    fn the_screw_shrinks_the_error() {
+        // Integrate the commanded E screw on the true pose: the error decays.
+        let config = ControlConfig::default();
+        let e_h_g =
+            from_rotation_vector(Vector3::new(0.01, 0.0, 0.13), Vector3::new(0.0, 0.0, 0.2));
+        let w_h_o = from_rotation_vector(Vector3::new(0.05, 0.3, 0.6), Vector3::new(1.2, 0.3, 0.1));
+        let mut w_h_e = w_h_o
+            * from_rotation_vector(
+                Vector3::new(0.06, -0.05, -0.06),
+                Vector3::new(0.1, -0.15, 0.15),
+            )
+            * e_h_g.inverse();
+        let dt = 0.002;
+        let start = servo(&config, &w_h_e, &e_h_g, 1.0, &w_h_o);
+        for _ in 0..5000 {
+            let c = servo(&config, &w_h_e, &e_h_g, 1.0, &w_h_o);
+            // A screw in E moves E by exp(dt [ω, v]) on the right.
+            let s = c.e_screw;
+            let step = Isometry3::new(s.v() * dt, s.omega() * dt);
+            w_h_e *= step;
+        }
+        let end = servo(&config, &w_h_e, &e_h_g, 1.0, &w_h_o);
+        assert!(
+            start.error_m > 0.09 && end.error_m < 1e-4 && end.error_rad < 1e-3,
+            "{start:?} -> {end:?}"
+        );
+    }
+
+    #[test]
+    fn speed_is_limited_and_the_scale_only_changes_the_gain() {
+        let config = ControlConfig::default();
+        let e_h_g = Isometry3::translation(0.0, 0.0, 0.12);
+        let w_h_o = Isometry3::translation(0.0, 0.5, 0.6);
+        let w_h_e = Isometry3::translation(0.0, 0.1, 0.5);
+        let c = servo(&config, &w_h_e, &e_h_g, 1.0, &w_h_o);
+        assert!((c.e_screw.v().norm() - config.max_speed_m_s).abs() < 1e-12);
+        // The same configuration seen in a space scaled by 1.3 commands the same motion.
+        let scaled = |h: &Isometry3<f64>| {
+            Isometry3::from_parts(Translation3::from(h.translation.vector * 1.3), h.rotation)
+        };
+        let near = Isometry3::translation(0.0, 0.48, 0.48);
+        let a = servo(&config, &near, &e_h_g, 1.0, &w_h_o);
+        let b = servo(&config, &scaled(&near), &e_h_g, 1.3, &scaled(&w_h_o));
+        assert!(
+            (a.e_screw.v() - b.e_screw.v()).norm() < 1e-12 && (a.error_m - b.error_m).abs() < 1e-12
+        );
+    }
+}

@@ -1,0 +1,134 @@
+//! The control service: per frame, the estimate and the object into the tool
+//! screw for the arm and the gaze for the head. With no fresh estimate it
+//! sends a zero screw marked stale.
+
+use anyhow::Result;
+use nalgebra::Point3;
+use vservo_bus::zenoh::Session;
+use vservo_bus::{Inbox, dropped, put};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::*;
+use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
+
+use crate::{ControlConfig, Settling, gaze_point, gaze_step, scaled_grasp, servo};
+
+pub const NAME: &str = "control";
+/// An estimate this many frames behind the images is stale.
+const STALE_FRAMES: u64 = 3;
+
+pub async fn serve(session: Session) -> Result<()> {
+    vservo_bus::serve(session, NAME, run_task).await
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let config = ControlConfig::default();
+    let e_h_g = Gripper::default().e_h_g();
+    let mut inbox = Inbox::subscribe(
+        &session,
+        &[keys.estimate(), keys.object(), keys.status(), keys.cancel()],
+    )
+    .await?;
+    put(
+        &session,
+        &keys.ready(NAME),
+        &Ready {
+            service: NAME.into(),
+        },
+    )
+    .await?;
+
+    let mut settling = Settling::default();
+    let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
+    let mut done_through = None;
+    loop {
+        let Some(msg) = inbox.rx.recv().await else {
+            return Ok(());
+        };
+        if msg.key == keys.cancel() {
+            return Ok(());
+        } else if msg.key == keys.status() {
+            if msg.decode::<Status>().is_ok_and(|s| s.state.is_final()) {
+                return Ok(());
+            }
+            continue;
+        } else if msg.key == keys.estimate() {
+            match msg.decode::<Estimate>() {
+                Ok(e)
+                    if e.w_h_e.isometry().is_some()
+                        && e.k1.is_none_or(|k| k.is_finite() && k > 0.0) =>
+                {
+                    estimate = Some(e)
+                }
+                Ok(_) => dropped(&msg.key, &"an estimate with a degenerate pose or scale"),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else if msg.key == keys.object() {
+            match msg.decode::<ObjectObservation>() {
+                Ok(o) => object = Some(o),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        }
+        let Some(obs) = &object else { continue };
+        let frame = obs.frame;
+        if done_through.is_some_and(|d| d >= frame) {
+            continue;
+        }
+        let current = estimate.as_ref().filter(|e| e.frame == frame);
+        let stale = estimate
+            .as_ref()
+            .is_none_or(|e| e.frame + STALE_FRAMES < frame);
+        // Lockstep: wait for this frame's estimate; realtime: go on without it.
+        if current.is_none() && !(spec.clock == Clock::Realtime && stale) {
+            continue;
+        }
+        let gaze_now = obs.gaze;
+        let (screw, head) = match (current, obs.w_h_o.and_then(|p| p.isometry())) {
+            (Some(e), Some(w_h_o)) => {
+                let w_h_e = e.w_h_e.isometry().expect("checked");
+                let k1 = e.k1.unwrap_or(1.0);
+                let c = servo(&config, &w_h_e, &e_h_g, k1, &w_h_o);
+                let converged = settling.update(&config, &c);
+                let grasp = w_h_e * scaled_grasp(&e_h_g, k1) * Point3::origin();
+                let look = gaze_point(
+                    &config,
+                    &(w_h_o * Point3::origin()),
+                    Some(&grasp),
+                    c.error_m,
+                );
+                let target = Gaze::looking_at(&look);
+                let s = c.e_screw;
+                (
+                    ControlScrew {
+                        frame,
+                        t: obs.t,
+                        e_screw: Twist {
+                            omega: s.omega,
+                            v: s.v,
+                        },
+                        error_m: Some(c.error_m),
+                        error_rad: Some(c.error_rad),
+                        converged,
+                        stale: false,
+                    },
+                    gaze_step(&config, gaze_now, [target.pan, target.tilt], FRAME_DT_S),
+                )
+            }
+            (current, _) => (
+                ControlScrew {
+                    frame,
+                    t: obs.t,
+                    e_screw: Twist::default(),
+                    error_m: None,
+                    error_rad: None,
+                    converged: false,
+                    stale: current.is_none(),
+                },
+                gaze_now,
+            ),
+        };
+        put(&session, &keys.head(), &HeadCommand { frame, gaze: head }).await?;
+        put(&session, &keys.screw(), &screw).await?;
+        done_through = Some(frame);
+    }
+}

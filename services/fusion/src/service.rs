@@ -1,0 +1,285 @@
+//! The fusion service: per frame, the two cameras' LED measurements and the
+//! kinematic pose into the task's estimator (hybrid, ECL or EOL), published on
+//! `fusion/estimate`; the same key is a queryable that answers with the
+//! latest estimate and its covariance.
+
+use std::sync::{Arc, Mutex};
+
+use anyhow::{Result, bail};
+use nalgebra::{Isometry3, Point2};
+use vservo_bus::zenoh::{Session, Wait};
+use vservo_bus::{Inbox, Incoming, dropped, put};
+use vservo_schemas::CameraSide;
+use vservo_schemas::codec::{Message, encode};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::*;
+use vservo_sim::world::hand_eye_prior;
+use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
+use vservo_vision::CameraView;
+
+use crate::model::pose_from_kinematics;
+use crate::{Eol, Filter, FilterConfig, Measurements, State, StereoGeometry, Variant};
+
+pub const NAME: &str = "fusion";
+
+pub async fn serve(session: Session) -> Result<()> {
+    vservo_bus::serve(session, NAME, run_task).await
+}
+
+enum Estimator {
+    Filter(Box<Filter>),
+    Eol(Eol),
+}
+
+/// One frame's inputs as they arrive.
+#[derive(Default)]
+struct Pending {
+    leds: [Option<LedMeasurement>; 2],
+    kinematics: Option<KinematicPose>,
+}
+
+impl Pending {
+    /// The frame all three inputs agree on.
+    fn complete(&self) -> Option<u64> {
+        let [Some(l), Some(r)] = &self.leds else {
+            return None;
+        };
+        let k = self.kinematics.as_ref()?;
+        (l.frame == r.frame && r.frame == k.frame).then_some(k.frame)
+    }
+
+    fn take(&mut self, msg: &Incoming, keys: &TaskKeys) {
+        if msg.key == keys.kinematics() {
+            match msg.decode::<KinematicPose>() {
+                Ok(k) => self.kinematics = Some(k),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else {
+            match msg.decode::<LedMeasurement>() {
+                Ok(m) => {
+                    let k = m.side as usize;
+                    self.leds[k] = Some(m);
+                }
+                Err(e) => dropped(&msg.key, &e),
+            }
+        }
+    }
+}
+
+fn view_of(rig: &StereoRig, gaze: [f64; 2]) -> [CameraView; 2] {
+    let w_h_c = Gaze {
+        pan: gaze[0],
+        tilt: gaze[1],
+    }
+    .w_h_c();
+    rig.cameras().map(|c| CameraView::new(&c, &w_h_c))
+}
+
+/// The first estimate: from the initialisation when it found the gripper
+/// (ᴮH_W = ᴮH_E (ᵂH_E)⁻¹), else from the kinematics through the prior.
+fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<Estimator> {
+    let prior = hand_eye_prior(&spec.scenario);
+    let found = init.w_h_e.and_then(|p| p.isometry());
+    let (state, config) = match found {
+        Some(w_h_e) => (
+            State {
+                w_h_e,
+                velocity: Default::default(),
+                b_h_w: b_h_e * w_h_e.inverse(),
+                k1: init.k1.unwrap_or(1.0),
+            },
+            FilterConfig::default(),
+        ),
+        None => {
+            if spec.controller == Controller::Ecl {
+                bail!("ECL needs the gripper in view: {}", init.message);
+            }
+            let mut config = FilterConfig::default();
+            // The prior is off by centimetres; so is a pose seen through it.
+            config.initial_sigma[0] = 0.05;
+            config.initial_sigma[1] = 0.05;
+            let state = State {
+                w_h_e: pose_from_kinematics(&prior, b_h_e),
+                velocity: Default::default(),
+                b_h_w: prior,
+                k1: 1.0,
+            };
+            (state, config)
+        }
+    };
+    Ok(match spec.controller {
+        Controller::Eol => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
+        Controller::Hybrid => {
+            Estimator::Filter(Box::new(Filter::new(Variant::Hybrid, config, state)?))
+        }
+        Controller::Ecl => Estimator::Filter(Box::new(Filter::new(Variant::Ecl, config, state)?)),
+    })
+}
+
+fn measurements(pending: &Pending, b_h_e: Isometry3<f64>) -> Measurements {
+    let mut z = Measurements {
+        b_h_e: Some(b_h_e),
+        ..Default::default()
+    };
+    for (k, m) in pending.leds.iter().enumerate() {
+        if let Some(m) = m {
+            for i in 0..LED_COUNT {
+                z.leds[k][i] = m.leds[i].map(|[u, v]| Point2::new(u, v));
+            }
+        }
+    }
+    z
+}
+
+fn estimate_of(
+    spec: &TaskSpec,
+    estimator: &mut Estimator,
+    geometry: &StereoGeometry,
+    z: &Measurements,
+    frame: u64,
+    t: f64,
+    dt: f64,
+) -> Result<Estimate, crate::FusionError> {
+    let b_h_e = z.b_h_e.expect("kinematics are part of every frame");
+    Ok(match estimator {
+        Estimator::Eol(eol) => Estimate {
+            frame,
+            t,
+            controller: spec.controller,
+            w_h_e: Pose::from(&eol.w_h_e(&b_h_e)),
+            velocity: Twist::default(),
+            b_h_w: Pose::from(&eol.b_h_w),
+            k1: None,
+            covariance: Vec::new(),
+            gating: "kinematic".into(),
+            leds_used: [0; 2],
+            iterations: 0,
+            nis: 0.0,
+            dof: 0,
+        },
+        Estimator::Filter(filter) => {
+            if dt > 0.0 {
+                filter.predict(dt)?;
+            }
+            let report = filter.update(geometry, z)?;
+            let x = filter.state();
+            Estimate {
+                frame,
+                t,
+                controller: spec.controller,
+                w_h_e: Pose::from(&x.w_h_e),
+                velocity: Twist {
+                    omega: x.velocity.omega,
+                    v: x.velocity.v,
+                },
+                b_h_w: Pose::from(&x.b_h_w),
+                k1: (filter.variant() == Variant::Hybrid).then_some(x.k1),
+                covariance: filter.covariance().transpose().iter().copied().collect(),
+                gating: report.gating.name().into(),
+                leds_used: report.leds_used,
+                iterations: report.iterations,
+                nis: report.nis,
+                dof: report.dof,
+            }
+        }
+    })
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let rig = StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
+    let e_g = Gripper::default().e_g();
+    let mut inbox = Inbox::subscribe(
+        &session,
+        &[
+            keys.init(),
+            keys.leds(CameraSide::Left),
+            keys.leds(CameraSide::Right),
+            keys.kinematics(),
+            keys.status(),
+            keys.cancel(),
+        ],
+    )
+    .await?;
+    let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+    let served = latest.clone();
+    let _queryable = session
+        .declare_queryable(keys.estimate())
+        .callback(move |query| {
+            let bytes = served.lock().expect("estimate lock").clone();
+            let _ = match bytes {
+                Some(b) => query
+                    .reply(query.key_expr().clone(), b)
+                    .encoding(
+                        vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON
+                            .with_schema(Estimate::SCHEMA),
+                    )
+                    .wait(),
+                None => query.reply_err("no estimate yet").wait(),
+            };
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the estimate queryable: {e}"))?;
+    put(
+        &session,
+        &keys.ready(NAME),
+        &Ready {
+            service: NAME.into(),
+        },
+    )
+    .await?;
+
+    let mut init = None;
+    let mut estimator = None;
+    let mut pending = Pending::default();
+    let mut last_t = None;
+    loop {
+        let Some(msg) = inbox.rx.recv().await else {
+            return Ok(());
+        };
+        if msg.key == keys.cancel() {
+            return Ok(());
+        } else if msg.key == keys.status() {
+            if msg.decode::<Status>().is_ok_and(|s| s.state.is_final()) {
+                return Ok(());
+            }
+            continue;
+        } else if msg.key == keys.init() {
+            match msg.decode::<InitResult>() {
+                Ok(i) => init = Some(i),
+                Err(e) => dropped(&msg.key, &e),
+            }
+            continue;
+        }
+        pending.take(&msg, &keys);
+        let Some(frame) = pending.complete() else {
+            continue;
+        };
+        let Some(init) = &init else { continue };
+        let kin = pending.kinematics.clone().expect("complete");
+        let Some(b_h_e) = kin.b_h_e.isometry() else {
+            dropped(&keys.kinematics(), &"a degenerate kinematic pose");
+            continue;
+        };
+        let estimator = match &mut estimator {
+            Some(e) => e,
+            None => estimator.insert(start(&spec, init, &b_h_e)?),
+        };
+        let gaze = pending.leds[0].as_ref().expect("complete").gaze;
+        let geometry = StereoGeometry {
+            cameras: view_of(&rig, gaze),
+            e_g,
+        };
+        let z = measurements(&pending, b_h_e);
+        let dt = last_t.map_or(0.0, |t| kin.t - t);
+        match estimate_of(&spec, estimator, &geometry, &z, frame, kin.t, dt) {
+            Ok(estimate) => {
+                last_t = Some(kin.t);
+                *latest.lock().expect("estimate lock") = Some(encode(&estimate));
+                put(&session, &keys.estimate(), &estimate).await?;
+            }
+            Err(e) => tracing::warn!(task = %spec.id, frame, "frame rejected: {e}"),
+        }
+        pending = Pending::default();
+    }
+}

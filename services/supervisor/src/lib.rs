@@ -1,0 +1,452 @@
+//! The task supervisor: starts a task (announces it until every service is
+//! ready), measures it each frame with the paper's e_T and e_θ (eqs. 17 and
+//! 18) from stereo reconstructions averaged over ten frames and from the
+//! ground truth, and ends it: converged, timed out, failed or cancelled.
+
+use std::collections::{HashSet, VecDeque};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Point2, Point3};
+use vservo_bus::zenoh::Session;
+use vservo_bus::{Inbox, Incoming, dropped, put};
+use vservo_schemas::CameraSide;
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::*;
+use vservo_sim::{Camera, Gaze, Gripper, StereoRig, World};
+use vservo_vision::triangulate;
+
+pub const NAME: &str = "supervisor";
+/// Reconstructions averaged for e_T and e_θ, as in the paper.
+pub const AVERAGED_FRAMES: usize = 10;
+/// A lockstep task that makes no progress for this long has failed.
+pub const STALL: Duration = Duration::from_secs(5);
+/// A realtime task fails when the estimates fall this many frames behind.
+pub const REALTIME_LAG_FRAMES: u64 = 12;
+
+/// Eq. 17: e_T = |½(Ĝ3 + Ĝ5) − Â|.
+pub fn e_t(g3: &Point3<f64>, g5: &Point3<f64>, a: &Point3<f64>) -> f64 {
+    (nalgebra::center(g3, g5) - a).norm()
+}
+
+/// Eq. 18: e_θ, the angle between the lines (Â, B̂) and (Ĝ3, Ĝ5).
+pub fn e_theta(g3: &Point3<f64>, g5: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let (g, o) = (g5 - g3, b - a);
+    (g.dot(&o) / (g.norm() * o.norm())).clamp(-1.0, 1.0).acos()
+}
+
+/// The four reconstructed points of one frame: G3, G5, A, B.
+pub type Points = [Point3<f64>; 4];
+
+/// e_T (m) and e_θ (rad) of points averaged over frames.
+pub fn errors(frames: &VecDeque<Points>) -> Option<(f64, f64)> {
+    let n = frames.len();
+    if n == 0 {
+        return None;
+    }
+    let mean = |i: usize| {
+        Point3::from(
+            frames
+                .iter()
+                .map(|p| p[i].coords)
+                .sum::<nalgebra::Vector3<f64>>()
+                / n as f64,
+        )
+    };
+    let [g3, g5, a, b] = [0, 1, 2, 3].map(mean);
+    Some((e_t(&g3, &g5, &a), e_theta(&g3, &g5, &a, &b)))
+}
+
+/// Checks a task and announces it until every service it lists is ready.
+pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Result<()> {
+    World::new(&spec.scenario, spec.seed).context("the scenario cannot be built")?;
+    let keys = TaskKeys::new(&spec.id);
+    let mut inbox = Inbox::subscribe(session, &[keys.ready_all(), keys.fault()]).await?;
+    let mut waiting: HashSet<String> = spec.services.iter().cloned().collect();
+    let deadline = Instant::now() + timeout;
+    while !waiting.is_empty() {
+        if Instant::now() > deadline {
+            let mut missing: Vec<_> = waiting.into_iter().collect();
+            missing.sort();
+            bail!(
+                "services not ready within {timeout:?}: {} (are they running and connected?)",
+                missing.join(", ")
+            );
+        }
+        put(session, &keys.task(), spec).await?;
+        let until = Instant::now() + Duration::from_millis(200);
+        while let Some(msg) = inbox
+            .next(until.saturating_duration_since(Instant::now()))
+            .await
+        {
+            if msg.key == keys.fault() {
+                if let Ok(f) = msg.decode::<Fault>() {
+                    bail!("{} could not start the task: {}", f.service, f.message);
+                }
+            } else if let Ok(r) = msg.decode::<Ready>() {
+                waiting.remove(&r.service);
+            }
+        }
+    }
+    put(
+        session,
+        &keys.start(),
+        &Start {
+            services: spec.services.clone(),
+        },
+    )
+    .await
+}
+
+pub async fn serve(session: Session) -> Result<()> {
+    vservo_bus::serve(session, NAME, run_task).await
+}
+
+/// One frame's inputs.
+#[derive(Default, Clone)]
+struct Pending {
+    truth: Option<GroundTruth>,
+    estimate: Option<Estimate>,
+    object: Option<ObjectObservation>,
+    leds: [Option<LedMeasurement>; 2],
+    screw: Option<ControlScrew>,
+}
+
+impl Pending {
+    fn missing(&self) -> Vec<&'static str> {
+        let mut m = Vec::new();
+        for (have, what) in [
+            (self.truth.is_some(), "ground truth from sim"),
+            (
+                self.leds.iter().all(Option::is_some),
+                "LED measurements from vision",
+            ),
+            (self.object.is_some(), "the object from vision"),
+            (self.estimate.is_some(), "an estimate from fusion"),
+            (self.screw.is_some(), "a screw from control"),
+        ] {
+            if !have {
+                m.push(what);
+            }
+        }
+        m
+    }
+}
+
+struct Supervisor {
+    spec: TaskSpec,
+    cams: [Camera; 2],
+    e_g: [Point3<f64>; 6],
+    measured: VecDeque<Points>,
+    last_markers: [Option<Point3<f64>>; 2],
+    last: Option<Status>,
+    k1: Option<f64>,
+    frames: u64,
+}
+
+impl Supervisor {
+    /// This frame's reconstructions: G3 and G5 triangulated from their LED
+    /// images where both cameras saw them (else where the estimate puts
+    /// them), A and B from the object tracker (else their last position).
+    fn reconstruct(&mut self, p: &Pending) -> Option<Points> {
+        let estimate = p.estimate.as_ref()?;
+        let w_h_e = estimate.w_h_e.isometry()?;
+        let k1 = estimate.k1.unwrap_or(1.0);
+        let [l, r] = [&p.leds[0], &p.leds[1]].map(|m| m.as_ref().expect("complete"));
+        let w_h_c = Gaze {
+            pan: l.gaze[0],
+            tilt: l.gaze[1],
+        }
+        .w_h_c();
+        let led = |i: usize| {
+            match (l.leds[i], r.leds[i]) {
+                (Some(a), Some(b)) => triangulate(
+                    &self.cams[0],
+                    &self.cams[1],
+                    &w_h_c,
+                    &Point2::from(a),
+                    &Point2::from(b),
+                ),
+                _ => None,
+            }
+            .unwrap_or_else(|| w_h_e * Point3::from(self.e_g[i].coords * k1))
+        };
+        let object = p.object.as_ref()?;
+        for (slot, seen) in self.last_markers.iter_mut().zip([object.a, object.b]) {
+            if let Some(v) = seen {
+                *slot = Some(v.point());
+            }
+        }
+        let [Some(a), Some(b)] = self.last_markers else {
+            return None;
+        };
+        Some([led(2), led(4), a, b])
+    }
+
+    fn status(&mut self, p: &Pending) -> Status {
+        let truth = p.truth.as_ref().expect("complete");
+        let estimate = p.estimate.as_ref().expect("complete");
+        if let Some(points) = self.reconstruct(p) {
+            self.measured.push_back(points);
+            if self.measured.len() > AVERAGED_FRAMES {
+                self.measured.pop_front();
+            }
+        }
+        let measured = errors(&self.measured);
+        let true_points = [truth.g3, truth.g5, truth.a, truth.b].map(|v| v.point());
+        let (true_t, true_theta) = (
+            e_t(&true_points[0], &true_points[1], &true_points[2]),
+            e_theta(
+                &true_points[0],
+                &true_points[1],
+                &true_points[2],
+                &true_points[3],
+            ),
+        );
+        let screw = p.screw.as_ref().expect("complete");
+        let state = if screw.converged {
+            TaskState::Converged
+        } else if truth.t >= self.spec.scenario.max_time_s {
+            TaskState::TimedOut
+        } else {
+            TaskState::Running
+        };
+        self.k1 = estimate.k1;
+        self.frames = truth.frame;
+        let visible = [0, 1].map(|k| {
+            p.leds[k]
+                .as_ref()
+                .map_or(0, |m| m.leds.iter().flatten().count())
+        });
+        Status {
+            frame: truth.frame,
+            t: truth.t,
+            state,
+            e_t_mm: measured.map(|m| m.0 * 1e3),
+            e_theta_rad: measured.map(|m| m.1),
+            true_e_t_mm: Some(true_t * 1e3),
+            true_e_theta_rad: Some(true_theta),
+            k1: estimate.k1,
+            visible,
+            gating: estimate.gating.clone(),
+            error: None,
+        }
+    }
+
+    /// A status that ends the task for `reason`, carrying the last measurements.
+    fn ended(&self, state: TaskState, reason: Option<String>) -> Status {
+        let mut s = self.last.clone().unwrap_or(Status {
+            frame: self.frames,
+            t: 0.0,
+            state,
+            e_t_mm: None,
+            e_theta_rad: None,
+            true_e_t_mm: None,
+            true_e_theta_rad: None,
+            k1: None,
+            visible: [0; 2],
+            gating: "none".into(),
+            error: None,
+        });
+        s.state = state;
+        s.error = reason;
+        s
+    }
+
+    fn result(&self, status: &Status) -> TaskResult {
+        TaskResult {
+            id: self.spec.id.clone(),
+            controller: self.spec.controller,
+            seed: self.spec.seed,
+            state: status.state,
+            sim_time_s: status.t,
+            frames: status.frame,
+            e_t_mm: status.e_t_mm,
+            e_theta_rad: status.e_theta_rad,
+            true_e_t_mm: status.true_e_t_mm,
+            true_e_theta_rad: status.true_e_theta_rad,
+            k1: self.k1,
+            recording: None,
+            error: status.error.clone(),
+        }
+    }
+}
+
+fn take(
+    pending: &mut std::collections::BTreeMap<u64, Pending>,
+    msg: &Incoming,
+    keys: &TaskKeys,
+) -> Option<u64> {
+    macro_rules! slot {
+        ($t:ty, $field:ident) => {
+            match msg.decode::<$t>() {
+                Ok(m) => {
+                    let f = m.frame;
+                    pending.entry(f).or_default().$field = Some(m);
+                    Some(f)
+                }
+                Err(e) => {
+                    dropped(&msg.key, &e);
+                    None
+                }
+            }
+        };
+    }
+    if msg.key == keys.truth() {
+        slot!(GroundTruth, truth)
+    } else if msg.key == keys.estimate() {
+        slot!(Estimate, estimate)
+    } else if msg.key == keys.object() {
+        slot!(ObjectObservation, object)
+    } else if msg.key == keys.screw() {
+        slot!(ControlScrew, screw)
+    } else if msg.key == keys.leds(CameraSide::Left) || msg.key == keys.leds(CameraSide::Right) {
+        match msg.decode::<LedMeasurement>() {
+            Ok(m) => {
+                let (f, k) = (m.frame, m.side as usize);
+                pending.entry(f).or_default().leds[k] = Some(m);
+                Some(f)
+            }
+            Err(e) => {
+                dropped(&msg.key, &e);
+                None
+            }
+        }
+    } else {
+        None
+    }
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let rig = StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
+    let mut inbox = Inbox::subscribe(
+        &session,
+        &[
+            keys.truth(),
+            keys.estimate(),
+            keys.object(),
+            keys.screw(),
+            keys.leds(CameraSide::Left),
+            keys.leds(CameraSide::Right),
+            keys.fault(),
+            keys.cancel(),
+        ],
+    )
+    .await?;
+    put(
+        &session,
+        &keys.ready(NAME),
+        &Ready {
+            service: NAME.into(),
+        },
+    )
+    .await?;
+    let mut sup = Supervisor {
+        cams: rig.cameras(),
+        e_g: Gripper::default().e_g(),
+        spec,
+        measured: VecDeque::new(),
+        last_markers: [None; 2],
+        last: None,
+        k1: None,
+        frames: 0,
+    };
+    let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
+    let mut last_estimate = None;
+    let mut last_progress = Instant::now();
+    let lockstep = sup.spec.clock == Clock::Lockstep;
+    let end = loop {
+        let msg = inbox.next(Duration::from_millis(250)).await;
+        if let Some(msg) = &msg {
+            if msg.key == keys.cancel() {
+                break sup.ended(TaskState::Cancelled, Some("cancelled".into()));
+            }
+            if msg.key == keys.fault() {
+                let reason = match msg.decode::<Fault>() {
+                    Ok(f) => format!("{}: {}", f.service, f.message),
+                    Err(e) => format!("a service failed (its fault message was unreadable: {e})"),
+                };
+                break sup.ended(TaskState::Failed, Some(reason));
+            }
+            if msg.key == keys.estimate()
+                && let Ok(e) = msg.decode::<Estimate>()
+            {
+                last_estimate = Some(e.frame);
+            }
+            take(&mut pending, msg, &keys);
+        }
+        // Frames complete in order; in realtime an incomplete older frame
+        // is dropped once a newer one completes.
+        let complete = pending
+            .iter()
+            .find(|(_, p)| p.missing().is_empty())
+            .map(|(f, _)| *f);
+        if let Some(frame) = complete {
+            let p = pending.remove(&frame).expect("present");
+            pending.retain(|f, _| *f > frame);
+            last_progress = Instant::now();
+            let status = sup.status(&p);
+            tracing::debug!(
+                task = %sup.spec.id, frame, gating = %status.gating, visible = ?status.visible,
+                e_t_mm = ?status.e_t_mm, true_e_t_mm = ?status.true_e_t_mm, error_m = ?p.screw.as_ref().and_then(|s| s.error_m),
+                "status"
+            );
+            sup.last = Some(status.clone());
+            if status.state.is_final() {
+                break status;
+            }
+            put(&session, &keys.status(), &status).await?;
+            continue;
+        }
+        // Realtime: the newest truth shows how far the estimates lag.
+        let newest_truth = pending
+            .iter()
+            .rev()
+            .find_map(|(f, p)| p.truth.as_ref().map(|_| *f));
+        if !lockstep
+            && let Some(t) = newest_truth
+            && t > last_estimate.unwrap_or(0) + REALTIME_LAG_FRAMES
+            && last_estimate.is_some()
+        {
+            let reason = format!(
+                "no estimate from fusion since frame {} ({} frames behind); the arm was stopped",
+                last_estimate.unwrap_or(0),
+                t - last_estimate.unwrap_or(0)
+            );
+            break sup.ended(TaskState::Failed, Some(reason));
+        }
+        // The first frame waits for the initialisation too.
+        let patience = if sup.last.is_some() { STALL } else { STALL * 6 };
+        if last_progress.elapsed() > patience {
+            let (frame, missing) = pending
+                .iter()
+                .next()
+                .map(|(f, p)| (*f, p.missing().join(", ")))
+                .unwrap_or((sup.frames + 1, "message at all".into()));
+            let reason = format!(
+                "stalled at frame {frame} for {patience:?}: no {missing} (are the services running?)"
+            );
+            break sup.ended(TaskState::Failed, Some(reason));
+        }
+    };
+    put(&session, &keys.status(), &end).await?;
+    put(&session, &keys.result(), &sup.result(&end)).await?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eq17_and_eq18() {
+        let (g3, g5) = (Point3::new(0.0, -0.03, 0.0), Point3::new(0.0, 0.03, 0.0));
+        let (a, b) = (
+            Point3::new(0.0, 0.0, 0.004),
+            Point3::new(0.0, 0.06, 0.004 + 0.06 * 0.1f64.tan()),
+        );
+        assert!((e_t(&g3, &g5, &a) - 0.004).abs() < 1e-15);
+        assert!((e_theta(&g3, &g5, &a, &b) - 0.1).abs() < 1e-12);
+    }
+}

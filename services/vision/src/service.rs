@@ -1,0 +1,383 @@
+//! The vision service: the autonomous initialisation (through the sim's
+//! capture queryable), then per frame the LEDs of each image, associated with
+//! the LEDs the latest estimate predicts, and the target markers.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use image::RgbImage;
+use nalgebra::{Isometry3, Translation3};
+use vservo_bus::zenoh::Session;
+use vservo_bus::{Inbox, Incoming, dropped, put, query_blocking};
+use vservo_geometry::so3;
+use vservo_schemas::codec::{decode_image, decode_pair};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::*;
+use vservo_schemas::{CameraSide, Scenario};
+use vservo_sim::{Camera, Gaze, Gripper, LED_COUNT, StereoRig};
+
+use crate::{
+    Candidate, Detector, Matcher, ObjectTracker, Roi, StereoSource, initialise, project_led,
+};
+
+pub const NAME: &str = "vision";
+/// Margin of the LED region of interest around the predictions (px).
+const ROI_MARGIN_PX: f64 = 30.0;
+
+pub async fn serve(session: Session) -> Result<()> {
+    vservo_bus::serve(session, NAME, run_task).await
+}
+
+/// The initialisation's images, one capture query per frame.
+struct Captures {
+    session: Session,
+    key: String,
+    images: [RgbImage; 2],
+    gaze: [f64; 2],
+    failure: Option<anyhow::Error>,
+}
+
+impl Captures {
+    fn capture_with(&mut self, gaze: Option<[f64; 2]>, lit: [bool; LED_COUNT]) -> Result<()> {
+        let bytes = query_blocking(
+            &self.session,
+            &self.key,
+            &CaptureRequest { gaze, lit },
+            Duration::from_secs(10),
+        )?;
+        for (k, (header, rgb)) in decode_pair(&bytes)?.into_iter().enumerate() {
+            self.images[k] = RgbImage::from_raw(header.width, header.height, rgb.to_vec())
+                .context("capture image size")?;
+            self.gaze = header.gaze;
+        }
+        Ok(())
+    }
+}
+
+impl StereoSource for Captures {
+    fn capture(&mut self, gaze: Gaze, lit: [bool; LED_COUNT]) -> [&RgbImage; 2] {
+        if self.failure.is_none()
+            && let Err(e) = self.capture_with(Some([gaze.pan, gaze.tilt]), lit)
+        {
+            self.failure = Some(e);
+        }
+        [&self.images[0], &self.images[1]]
+    }
+}
+
+/// Runs the initialisation where the head looks now; no scan, so a gripper
+/// out of view is left to the kinematics and the prior hand-eye transform.
+fn initialisation(session: Session, keys: &TaskKeys, rig: StereoRig) -> Result<InitResult> {
+    let mut source = Captures {
+        session,
+        key: keys.capture(),
+        images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
+        gaze: [0.0; 2],
+        failure: None,
+    };
+    source.capture_with(None, [false; LED_COUNT])?;
+    let start = Gaze {
+        pan: source.gaze[0],
+        tilt: source.gaze[1],
+    };
+    let e_g = Gripper::default().e_g();
+    let outcome = initialise(&mut source, &rig, &e_g, start, false);
+    if let Some(e) = source.failure.take() {
+        return Err(e.context("the initialisation's capture failed"));
+    }
+    Ok(match outcome {
+        Ok(init) => InitResult {
+            frame: 0,
+            t: 0.0,
+            gaze: [init.gaze.pan, init.gaze.tilt],
+            found: true,
+            w_h_e: Some(Pose::from(&init.w_h_e)),
+            k1: Some(init.k1),
+            rms_px: Some(init.rms_px),
+            frames: init.frames,
+            message: format!("gripper found; eq. 5 fit {:.3} px RMS", init.rms_px),
+        },
+        Err(e) => InitResult {
+            frame: 0,
+            t: 0.0,
+            gaze: source.gaze,
+            found: false,
+            w_h_e: None,
+            k1: None,
+            rms_px: None,
+            frames: 0,
+            message: e.to_string(),
+        },
+    })
+}
+
+/// Where the LEDs should be: a pose and scale, with the velocity to carry
+/// it to the image's time.
+#[derive(Clone, Copy)]
+struct Prediction {
+    frame: Option<u64>,
+    t: f64,
+    w_h_e: Isometry3<f64>,
+    velocity: Twist,
+    k1: f64,
+}
+
+impl Prediction {
+    fn at(&self, t: f64) -> Isometry3<f64> {
+        let dt = (t - self.t).clamp(0.0, 0.5);
+        let v = nalgebra::Vector3::from(self.velocity.v) * dt;
+        let w = nalgebra::Vector3::from(self.velocity.omega) * dt;
+        Isometry3::from_parts(
+            Translation3::from(self.w_h_e.translation.vector + v),
+            so3::exp(&w) * self.w_h_e.rotation,
+        )
+    }
+}
+
+struct Frame {
+    header: Option<ImageHeader>,
+    image: RgbImage,
+}
+
+struct Vision {
+    cams: [Camera; 2],
+    e_g: [nalgebra::Point3<f64>; LED_COUNT],
+    detector: Detector,
+    matcher: Matcher,
+    tracker: ObjectTracker,
+    found: Vec<Candidate>,
+    frames: [Frame; 2],
+}
+
+impl Vision {
+    fn leds(&mut self, k: usize, prediction: Option<&Prediction>) -> LedMeasurement {
+        let header = self.frames[k].header.clone().expect("a complete frame");
+        let w_h_c = Gaze {
+            pan: header.gaze[0],
+            tilt: header.gaze[1],
+        }
+        .w_h_c();
+        let mut leds = [None; LED_COUNT];
+        self.found.clear();
+        if let Some(p) = prediction {
+            let w_h_e = p.at(header.t);
+            let c_h_w = w_h_c.inverse();
+            let predicted: [Option<[f64; 2]>; LED_COUNT] = std::array::from_fn(|i| {
+                project_led(&self.cams[k], &c_h_w, &w_h_e, p.k1, &self.e_g[i])
+                    .filter(|uv| self.cams[k].intrinsics.contains(uv))
+                    .map(|uv| [uv.x, uv.y])
+            });
+            let (w, h) = self.frames[k].image.dimensions();
+            if let Some(roi) = Roi::around(predicted.iter().flatten().copied(), ROI_MARGIN_PX, w, h)
+            {
+                self.detector
+                    .detect(&self.frames[k].image, Some(roi), &mut self.found);
+                for a in self.matcher.associate(&predicted, &self.found) {
+                    let c = self.found[a.candidate];
+                    leds[a.led] = Some([c.x, c.y]);
+                }
+            }
+        }
+        LedMeasurement {
+            frame: header.frame,
+            t: header.t,
+            side: header.side,
+            gaze: header.gaze,
+            leds,
+            candidates: self.found.len(),
+        }
+    }
+
+    fn object(&mut self) -> ObjectObservation {
+        let header = self.frames[0].header.clone().expect("a complete frame");
+        let w_h_c = Gaze {
+            pan: header.gaze[0],
+            tilt: header.gaze[1],
+        }
+        .w_h_c();
+        let view = self.tracker.observe(
+            [&self.frames[0].image, &self.frames[1].image],
+            &self.cams,
+            &w_h_c,
+        );
+        ObjectObservation {
+            frame: header.frame,
+            t: header.t,
+            a: view.a.map(Into::into),
+            b: view.b.map(Into::into),
+            w_h_o: view.w_h_o.as_ref().map(Pose::from),
+            gaze: header.gaze,
+        }
+    }
+
+    /// Takes an image into its side's buffer, reusing the allocation.
+    fn take_image(&mut self, msg: &Incoming) {
+        match decode_image(&msg.payload) {
+            Ok((header, rgb)) => {
+                let k = header.side as usize;
+                let slot = &mut self.frames[k];
+                if slot.image.dimensions() != (header.width, header.height) {
+                    slot.image = RgbImage::new(header.width, header.height);
+                }
+                slot.image.copy_from_slice(rgb);
+                slot.header = Some(header);
+            }
+            Err(e) => dropped(&msg.key, &e),
+        }
+    }
+
+    /// The frame whose two images are in, if they match.
+    fn complete(&self) -> Option<(u64, f64)> {
+        match (&self.frames[0].header, &self.frames[1].header) {
+            (Some(l), Some(r)) if l.frame == r.frame => Some((l.frame, l.t)),
+            _ => None,
+        }
+    }
+}
+
+fn calibrated_rig(scenario: &Scenario) -> StereoRig {
+    StereoRig::from_setup(&scenario.head).calibrated(&scenario.camera_error)
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let rig = calibrated_rig(&spec.scenario);
+    let mut inbox = Inbox::subscribe(
+        &session,
+        &[
+            keys.start(),
+            keys.image(CameraSide::Left),
+            keys.image(CameraSide::Right),
+            keys.estimate(),
+            keys.status(),
+            keys.cancel(),
+        ],
+    )
+    .await?;
+    put(
+        &session,
+        &keys.ready(NAME),
+        &Ready {
+            service: NAME.into(),
+        },
+    )
+    .await?;
+
+    // Everyone is listening once the supervisor says start.
+    loop {
+        let Some(msg) = inbox.rx.recv().await else {
+            return Ok(());
+        };
+        if msg.key == keys.cancel() {
+            return Ok(());
+        }
+        if msg.key == keys.start() {
+            break;
+        }
+    }
+
+    let init = {
+        let (session, keys) = (session.clone(), keys.clone());
+        tokio::task::spawn_blocking(move || initialisation(session, &keys, rig)).await??
+    };
+    tracing::info!(task = %spec.id, found = init.found, "{}", init.message);
+    put(&session, &keys.init(), &init).await?;
+
+    let mut vision = Vision {
+        cams: rig.cameras(),
+        e_g: Gripper::default().e_g(),
+        detector: Detector::default(),
+        matcher: Matcher::default(),
+        tracker: ObjectTracker::default(),
+        found: Vec::with_capacity(64),
+        frames: [0, 1].map(|_| Frame {
+            header: None,
+            image: RgbImage::new(1, 1),
+        }),
+    };
+    let mut prediction = init
+        .w_h_e
+        .and_then(|p| p.isometry())
+        .map(|w_h_e| Prediction {
+            frame: None,
+            t: init.t,
+            w_h_e,
+            velocity: Twist::default(),
+            k1: init.k1.unwrap_or(1.0),
+        });
+    let mut first_frame = None;
+    let lockstep = spec.clock == Clock::Lockstep;
+    loop {
+        let Some(msg) = inbox.rx.recv().await else {
+            return Ok(());
+        };
+        if msg.key == keys.cancel() {
+            return Ok(());
+        } else if msg.key == keys.status() {
+            if msg.decode::<Status>().is_ok_and(|s| s.state.is_final()) {
+                return Ok(());
+            }
+            continue;
+        } else if msg.key == keys.estimate() {
+            match msg.decode::<Estimate>() {
+                Ok(e) => match e.w_h_e.isometry() {
+                    Some(w_h_e) => {
+                        prediction = Some(Prediction {
+                            frame: Some(e.frame),
+                            t: e.t,
+                            w_h_e,
+                            velocity: e.velocity,
+                            k1: e.k1.unwrap_or(1.0),
+                        })
+                    }
+                    None => dropped(&msg.key, &"an estimate with a degenerate pose"),
+                },
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else if msg.key.contains("/sim/image/") {
+            vision.take_image(&msg);
+        } else {
+            continue;
+        }
+        let Some((frame, _)) = vision.complete() else {
+            continue;
+        };
+        let first = *first_frame.get_or_insert(frame);
+        // In lockstep the previous frame's estimate comes first, so every run
+        // associates against the same prediction.
+        let predicted_through = prediction.and_then(|p| p.frame);
+        if lockstep && frame > first && predicted_through.is_none_or(|f| f + 1 < frame) {
+            continue;
+        }
+        for k in 0..2 {
+            let m = vision.leds(k, prediction.as_ref());
+            put(&session, &keys.leds(m.side), &m).await?;
+        }
+        let object = vision.object();
+        put(&session, &keys.object(), &object).await?;
+        for f in &mut vision.frames {
+            f.header = None;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prediction_carries_the_pose_forward() {
+        let p = Prediction {
+            frame: Some(1),
+            t: 1.0,
+            w_h_e: Isometry3::translation(0.0, 0.0, 0.5),
+            velocity: Twist {
+                omega: [0.0; 3],
+                v: [0.1, 0.0, 0.0],
+            },
+            k1: 1.0,
+        };
+        let at = p.at(1.04);
+        assert!((at.translation.vector.x - 0.004).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,312 @@
+//! The sim service: the world behind the Zenoh keys. Each frame it renders the
+//! stereo pair, reports the kinematic pose from the encoders through the
+//! nominal model and the ground truth on its own key, then moves the arm by
+//! the frame's control screw (lockstep) or by the freshest one (realtime,
+//! with a watchdog). Before the loop it answers the initialisation's captures.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use image::RgbImage;
+use vservo_bus::zenoh::Session;
+use vservo_bus::{Inbox, image_encoding, put, put_bytes};
+use vservo_geometry::Screw;
+use vservo_schemas::CameraSide;
+use vservo_schemas::codec::{self, encode_image, encode_pair};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::*;
+use vservo_sim::{FRAME_DT_S, Gaze, LED_COUNT, Renderer, World};
+
+pub const NAME: &str = "sim";
+/// The arm stops when no fresh screw arrived within this time (realtime).
+pub const WATCHDOG: Duration = Duration::from_millis(100);
+/// Head joint limits (rad).
+const PAN_LIMIT: f64 = 1.2;
+const TILT_LIMIT: f64 = 1.0;
+
+pub async fn serve(session: Session) -> Result<()> {
+    vservo_bus::serve(session, NAME, run_task).await
+}
+
+struct Sim {
+    world: World,
+    renderer: Renderer,
+    images: [RgbImage; 2],
+    bufs: [Vec<u8>; 2],
+}
+
+impl Sim {
+    /// Renders both cameras into the image buffers and their messages.
+    fn render(&mut self) -> [[bool; LED_COUNT]; 2] {
+        let mut visible = [[false; LED_COUNT]; 2];
+        for (k, side) in [CameraSide::Left, CameraSide::Right]
+            .into_iter()
+            .enumerate()
+        {
+            let truth = self
+                .world
+                .render(&mut self.renderer, side, &mut self.images[k]);
+            visible[k] = truth.visible;
+            let header = ImageHeader {
+                frame: self.world.frame,
+                t: self.world.t,
+                side,
+                width: self.images[k].width(),
+                height: self.images[k].height(),
+                gaze: [self.world.gaze.pan, self.world.gaze.tilt],
+                lit: self.world.gripper.lit,
+            };
+            encode_image(&header, self.images[k].as_raw(), &mut self.bufs[k]);
+        }
+        visible
+    }
+
+    fn look(&mut self, gaze: [f64; 2]) {
+        if gaze.iter().all(|g| g.is_finite()) {
+            self.world.gaze = Gaze {
+                pan: gaze[0].clamp(-PAN_LIMIT, PAN_LIMIT),
+                tilt: gaze[1].clamp(-TILT_LIMIT, TILT_LIMIT),
+            };
+        }
+    }
+
+    fn truth(&self, visible: [[bool; LED_COUNT]; 2], arm_stopped: bool, speed: f64) -> GroundTruth {
+        let w = &self.world;
+        let w_h_e = w.w_h_e();
+        let e_g = w.gripper.e_g();
+        GroundTruth {
+            frame: w.frame,
+            t: w.t,
+            w_h_e: Pose::from(&w_h_e),
+            w_h_g: Pose::from(&w.w_h_g()),
+            w_h_o: Pose::from(&w.target.w_h_o()),
+            b_h_w: Pose::from(&w.b_h_w),
+            g3: (w_h_e * e_g[2]).into(),
+            g5: (w_h_e * e_g[4]).into(),
+            a: w.target.a.into(),
+            b: w.target.b.into(),
+            visible,
+            joints_rad: w.q,
+            arm_stopped,
+            max_joint_speed: speed,
+        }
+    }
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let world = World::new(&spec.scenario, spec.seed).context("building the world")?;
+    let mut sim = Sim {
+        world,
+        renderer: Renderer::new(spec.seed),
+        images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
+        bufs: [Vec::new(), Vec::new()],
+    };
+    let mut inbox = Inbox::subscribe(
+        &session,
+        &[
+            keys.init(),
+            keys.head(),
+            keys.screw(),
+            keys.status(),
+            keys.cancel(),
+        ],
+    )
+    .await?;
+    let captures = session
+        .declare_queryable(keys.capture())
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
+    put(
+        &session,
+        &keys.ready(NAME),
+        &Ready {
+            service: NAME.into(),
+        },
+    )
+    .await?;
+
+    // The initialisation: still frames on request, until its result.
+    loop {
+        tokio::select! {
+            query = captures.recv_async() => {
+                let Ok(query) = query else { return Ok(()) };
+                let request = query.payload().map(|p| codec::decode::<CaptureRequest>(&p.to_bytes()));
+                match request {
+                    Some(Ok(req)) => {
+                        if let Some(g) = req.gaze {
+                            sim.look(g);
+                        }
+                        sim.world.gripper.lit = req.lit;
+                        sim.world.step(&Screw::ZERO);
+                        sim.render();
+                        let pair = encode_pair(&sim.bufs[0], &sim.bufs[1]);
+                        let _ = query.reply(query.key_expr().clone(), pair).encoding(image_encoding()).await;
+                    }
+                    Some(Err(e)) => {
+                        vservo_bus::dropped(query.key_expr().as_str(), &e);
+                        let _ = query.reply_err(e.to_string()).await;
+                    }
+                    None => {
+                        let _ = query.reply_err("a capture needs a CaptureRequest payload").await;
+                    }
+                }
+            }
+            msg = inbox.rx.recv() => {
+                let Some(msg) = msg else { return Ok(()) };
+                if msg.key == keys.init() {
+                    match msg.decode::<InitResult>() {
+                        Ok(init) => {
+                            sim.look(init.gaze);
+                            break;
+                        }
+                        Err(e) => vservo_bus::dropped(&msg.key, &e),
+                    }
+                } else if msg.key == keys.cancel() || is_final(&msg, &keys) {
+                    return Ok(());
+                }
+            }
+        }
+    }
+    drop(captures);
+    sim.world.gripper.lit = [true; LED_COUNT];
+    run_loop(&session, &keys, &spec, &mut sim, &mut inbox).await
+}
+
+fn is_final(msg: &vservo_bus::Incoming, keys: &TaskKeys) -> bool {
+    msg.key == keys.status() && msg.decode::<Status>().is_ok_and(|s| s.state.is_final())
+}
+
+/// What came back for the frames.
+#[derive(Default)]
+struct Commands {
+    screw: Option<(ControlScrew, Instant)>,
+    head: Option<HeadCommand>,
+    status: Option<Status>,
+    cancelled: bool,
+}
+
+impl Commands {
+    fn take(&mut self, msg: vservo_bus::Incoming, keys: &TaskKeys) {
+        let bad = |e: &dyn std::fmt::Display| vservo_bus::dropped(&msg.key, e);
+        if msg.key == keys.screw() {
+            match msg.decode::<ControlScrew>() {
+                Ok(s) if finite_twist(&s.e_screw) => self.screw = Some((s, Instant::now())),
+                Ok(_) => bad(&"a screw with a non-finite component"),
+                Err(e) => bad(&e),
+            }
+        } else if msg.key == keys.head() {
+            match msg.decode::<HeadCommand>() {
+                Ok(h) => self.head = Some(h),
+                Err(e) => bad(&e),
+            }
+        } else if msg.key == keys.status() {
+            match msg.decode::<Status>() {
+                Ok(s) => self.status = Some(s),
+                Err(e) => bad(&e),
+            }
+        } else if msg.key == keys.cancel() {
+            self.cancelled = true;
+        }
+    }
+
+    fn finished(&self) -> bool {
+        self.cancelled || self.status.as_ref().is_some_and(|s| s.state.is_final())
+    }
+
+    /// Lockstep: the screw, head and status of `frame` are all in.
+    fn complete(&self, frame: u64) -> bool {
+        self.screw.as_ref().is_some_and(|(s, _)| s.frame == frame)
+            && self.head.as_ref().is_some_and(|h| h.frame == frame)
+            && self.status.as_ref().is_some_and(|s| s.frame == frame)
+    }
+}
+
+fn finite_twist(t: &Twist) -> bool {
+    t.omega.iter().chain(&t.v).all(|v| v.is_finite())
+}
+
+async fn run_loop(
+    session: &Session,
+    keys: &TaskKeys,
+    spec: &TaskSpec,
+    sim: &mut Sim,
+    inbox: &mut Inbox,
+) -> Result<()> {
+    let image_keys = [keys.image(CameraSide::Left), keys.image(CameraSide::Right)];
+    let mut commands = Commands::default();
+    let (mut arm_stopped, mut speed) = (false, 0.0);
+    let mut next_tick = Instant::now();
+    loop {
+        let visible = sim.render();
+        for k in 0..2 {
+            put_bytes(
+                session,
+                &image_keys[k],
+                sim.bufs[k].clone(),
+                image_encoding(),
+            )
+            .await?;
+        }
+        let encoders = sim.world.encoders();
+        let kin = KinematicPose {
+            frame: sim.world.frame,
+            t: sim.world.t,
+            encoders_rad: encoders,
+            b_h_e: Pose::from(&sim.world.kinematic_pose(&encoders)),
+        };
+        put(session, &keys.kinematics(), &kin).await?;
+        put(
+            session,
+            &keys.truth(),
+            &sim.truth(visible, arm_stopped, speed),
+        )
+        .await?;
+
+        let frame = sim.world.frame;
+        let screw = match spec.clock {
+            Clock::Lockstep => {
+                while !commands.complete(frame) && !commands.finished() {
+                    match inbox.rx.recv().await {
+                        Some(msg) => commands.take(msg, keys),
+                        None => return Ok(()),
+                    }
+                }
+                arm_stopped = commands.screw.as_ref().is_none_or(|(s, _)| s.stale);
+                commands.screw.as_ref().map(|(s, _)| s.e_screw)
+            }
+            Clock::Realtime => {
+                next_tick += Duration::from_secs_f64(FRAME_DT_S);
+                while let Ok(Some(msg)) =
+                    tokio::time::timeout_at(next_tick.into(), inbox.rx.recv()).await
+                {
+                    commands.take(msg, keys);
+                }
+                let fresh = commands
+                    .screw
+                    .as_ref()
+                    .filter(|(s, at)| at.elapsed() <= WATCHDOG && !s.stale);
+                arm_stopped = fresh.is_none();
+                fresh.map(|(s, _)| s.e_screw)
+            }
+        };
+        if commands.finished() {
+            return Ok(());
+        }
+        if let Some(h) = &commands.head {
+            sim.look(h.gaze);
+        }
+        let screw = screw.map_or(Screw::ZERO, |t| Screw {
+            omega: t.omega,
+            v: t.v,
+        });
+        let before = sim.world.q;
+        sim.world
+            .step(if arm_stopped { &Screw::ZERO } else { &screw });
+        speed = before
+            .iter()
+            .zip(&sim.world.q)
+            .map(|(a, b)| (b - a).abs() / FRAME_DT_S)
+            .fold(0.0, f64::max);
+    }
+}
