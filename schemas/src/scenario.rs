@@ -1,6 +1,7 @@
 //! The scenario: everything that makes one servo task's world (contract,
-//! "Scenario"). Every field is optional; a missing one takes the `table1`
-//! value. Unknown fields are an error.
+//! "Scenario"). Every field is optional: a missing top-level field takes the
+//! `table1` value, a missing field inside a given object its neutral value
+//! (no error, no noise). Unknown fields are an error.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -230,7 +231,13 @@ impl Preset {
                 translation_m: [0.06, -0.05, -0.06],
                 rotation_rad: [0.1, -0.15, 0.15],
             },
-            camera_error: CameraError::default(),
+            // The paper's head was calibrated by hand and its baseline and
+            // verge drift as it moves: 5 % of baseline, half a degree of verge.
+            camera_error: CameraError {
+                baseline_scale: 0.95,
+                verge_offset_rad: 0.01,
+                focal_scale: 1.0,
+            },
             // A prior from earlier trials that is off by 20 mm and 0.03 rad.
             hand_eye_error: PoseError {
                 translation_m: [0.012, -0.01, 0.013],

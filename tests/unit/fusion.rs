@@ -13,7 +13,7 @@ use vservo_fusion::{
     Variant, chi_square_band, synthetic,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
-use vservo_schemas::{CameraSide, Preset, Scenario};
+use vservo_schemas::{CameraSide, Scenario};
 use vservo_sim::{FRAME_DT_S, LED_COUNT, World};
 use vservo_vision::{CameraView, project_led, project_led_jacobian, triangulate};
 
@@ -66,7 +66,7 @@ fn rotation_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
 
 #[test]
 fn led_jacobian_matches_finite_differences() {
-    let world = World::new(&Preset::Table1.scenario(), 3).unwrap();
+    let world = World::new(&crate::calibrated_table1(), 3).unwrap();
     let w_h_c = world.gaze.w_h_c();
     let e_g = world.gripper.e_g();
     let eps = 1e-7;
@@ -177,7 +177,7 @@ fn measured_e_t_mm(filter: &mut Filter, stream: &mut Stream) -> f64 {
 /// One task's end state: K1 and the measured e_T of the hybrid filter and ECL.
 fn aligned_bias(scale: f64, sigma_px: f64) -> (f64, [f64; 2]) {
     // The gripper truly aligned with the object: any e_T seen is bias.
-    let mut scenario = Preset::Table1.scenario();
+    let mut scenario = crate::calibrated_table1();
     scenario.initial_error = Default::default();
     scenario.camera_error.baseline_scale = scale;
     let mut out = [0.0; 2];
@@ -234,7 +234,7 @@ fn scale_follows_the_baseline_and_removes_the_eq14_bias() {
 fn hand_eye_converges_while_both_cameras_see_the_gripper() {
     // Exact kinematics, so the true hand-eye transform is well defined; the
     // filter starts from the scenario's prior, with the pose from kinematics.
-    let mut scenario = Preset::Table1.scenario();
+    let mut scenario = crate::calibrated_table1();
     scenario.kinematic_error = Default::default();
     let mut stream = Stream::new(&scenario, 5, 0.3);
     let prior = stream.world.b_h_w_prior;
@@ -321,7 +321,7 @@ fn phase(
 
 #[test]
 fn gating_freezes_what_occlusions_make_unobservable() {
-    let mut stream = Stream::new(&Preset::Table1.scenario(), 7, 0.3);
+    let mut stream = Stream::new(&crate::calibrated_table1(), 7, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::Hybrid, FilterConfig::default(), initial).unwrap();
     run(&mut filter, &mut stream, 50, true);
@@ -379,7 +379,7 @@ fn nis_and_nees_are_consistent_over_long_runs() {
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let (mut nis, mut nees, mut inside, mut dof) = (Vec::new(), Vec::new(), 0, 0);
     for run in 0..runs {
-        let stream = Stream::new(&Preset::Table1.scenario(), run, 0.0);
+        let stream = Stream::new(&crate::calibrated_table1(), run, 0.0);
         let geometry = stream.geometry();
         let (cams, e_g) = (
             stream.world.calibrated_rig.cameras(),
@@ -457,7 +457,7 @@ fn nis_and_nees_are_consistent_over_long_runs() {
 
 #[test]
 fn non_finite_inputs_are_rejected_and_change_nothing() {
-    let mut stream = Stream::new(&Preset::Table1.scenario(), 2, 0.3);
+    let mut stream = Stream::new(&crate::calibrated_table1(), 2, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::Hybrid, FilterConfig::default(), initial).unwrap();
     run(&mut filter, &mut stream, 5, false);
@@ -512,7 +512,7 @@ fn non_finite_inputs_are_rejected_and_change_nothing() {
 
 #[test]
 fn ecl_ignores_kinematics_and_eol_ignores_vision() {
-    let mut stream = Stream::new(&Preset::Table1.scenario(), 9, 0.3);
+    let mut stream = Stream::new(&crate::calibrated_table1(), 9, 0.3);
     let initial = stream.initial_state();
     let mut ecl = Filter::new(Variant::Ecl, FilterConfig::default(), initial).unwrap();
     run(&mut ecl, &mut stream, 10, true);
@@ -533,7 +533,7 @@ fn ecl_ignores_kinematics_and_eol_ignores_vision() {
 
     // EOL keeps the initialisation's hand-eye transform; the nominal model's
     // joint errors then show up as the arm moves away from where it was found.
-    let mut stream = Stream::new(&Preset::Table1.scenario(), 9, 0.0);
+    let mut stream = Stream::new(&crate::calibrated_table1(), 9, 0.0);
     let eol = Eol {
         b_h_w: stream.initial_state().b_h_w,
     };

@@ -36,3 +36,12 @@ pub fn scratch(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// table1 seen through perfectly calibrated cameras, for tests about
+/// something other than calibration.
+pub fn calibrated_table1() -> vservo_schemas::Scenario {
+    vservo_schemas::Scenario {
+        camera_error: vservo_schemas::CameraError::default(),
+        ..vservo_schemas::Preset::Table1.scenario()
+    }
+}

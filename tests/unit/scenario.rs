@@ -21,10 +21,14 @@ fn presets_round_trip_through_json() {
 }
 
 #[test]
-fn missing_fields_take_the_table1_values() {
+fn missing_fields_take_table1_values_at_the_top_and_neutral_ones_inside() {
     let s = Scenario::from_json(r#"{"camera_error": {"baseline_scale": 1.3}}"#).unwrap();
     assert_eq!(s.camera_error.baseline_scale, 1.3);
     assert_eq!(s.camera_error.verge_offset_rad, 0.0);
+    assert_eq!(s.camera_error.focal_scale, 1.0);
+    let t = Scenario::from_json("{}").unwrap();
+    assert_eq!(t, Preset::Table1.scenario());
+    assert_eq!(t.camera_error.baseline_scale, 0.95);
     assert_eq!(s.initial_error, Preset::Table1.scenario().initial_error);
 }
 

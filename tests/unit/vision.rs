@@ -4,7 +4,7 @@
 use image::RgbImage;
 use nalgebra::{Point2, Point3, Vector3};
 use vservo_geometry::from_rotation_vector;
-use vservo_schemas::{CameraSide, Occlusion, Preset, Scenario};
+use vservo_schemas::{CameraSide, Occlusion, Scenario};
 use vservo_sim::{CameraTruth, Gaze, LED_COUNT, Renderer, World};
 use vservo_vision::{Candidate, Detector, Matcher, Roi, StereoSource, initialise, project_led};
 
@@ -40,7 +40,7 @@ fn render(world: &World, renderer: &mut Renderer, side: CameraSide) -> (RgbImage
 /// For each LED that is visible and well apart from the others, the distance
 /// from its true projection to the nearest candidate.
 fn centroid_errors(noise: f64) -> Vec<f64> {
-    let mut base = Preset::Table1.scenario();
+    let mut base = crate::calibrated_table1();
     base.noise.pixel_sigma_px = noise;
     let mut rng = Lcg(7);
     let mut renderer = Renderer::new(3);
@@ -88,7 +88,7 @@ fn noise_free_centroids_are_within_a_tenth_of_a_pixel() {
 
 #[test]
 fn centroids_with_default_noise_are_within_three_tenths() {
-    let e = centroid_errors(Preset::Table1.scenario().noise.pixel_sigma_px);
+    let e = centroid_errors(crate::calibrated_table1().noise.pixel_sigma_px);
     let worst = e.iter().cloned().fold(0.0, f64::max);
     eprintln!("default noise: {} LEDs, worst {worst:.4} px", e.len());
     assert!(
@@ -99,7 +99,7 @@ fn centroids_with_default_noise_are_within_three_tenths() {
 
 #[test]
 fn roi_detection_finds_what_full_frame_detection_finds_inside_it() {
-    let world = World::new(&Preset::Table1.scenario(), 1).unwrap();
+    let world = World::new(&crate::calibrated_table1(), 1).unwrap();
     let (img, truth) = render(&world, &mut Renderer::new(1), CameraSide::Left);
     let mut d = Detector::default();
     let (mut full, mut roi) = (Vec::new(), Vec::new());
@@ -146,7 +146,7 @@ fn judge(
 
 #[test]
 fn global_matching_in_clutter_is_right_and_never_wrong() {
-    let mut base = Preset::Table1.scenario();
+    let mut base = crate::calibrated_table1();
     base.distractors = 5;
     let mut rng = Lcg(11);
     let mut renderer = Renderer::new(5);
@@ -317,7 +317,7 @@ fn implied(world: &World, gaze: Gaze) -> (nalgebra::Isometry3<f64>, f64) {
 }
 
 fn cold_start(baseline_scale: f64) {
-    let mut s = Preset::Table1.scenario();
+    let mut s = crate::calibrated_table1();
     s.camera_error.baseline_scale = baseline_scale;
     let mut world = World::new(&s, 1).unwrap();
     let truth = world.w_h_e();

@@ -13,7 +13,8 @@ use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 use crate::{ControlConfig, Settling, gaze_point, gaze_step, scaled_grasp, servo};
 
 pub const NAME: &str = "control";
-/// An estimate this many frames behind the images is stale.
+/// An estimate this many frames behind the images, or this many frames
+/// without any measurement behind it, is stale.
 const STALE_FRAMES: u64 = 3;
 
 pub async fn serve(session: Session) -> Result<()> {
@@ -41,6 +42,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut settling = Settling::default();
     let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
     let mut done_through = None;
+    let mut unmeasured = 0;
     loop {
         let Some(msg) = inbox.rx.recv().await else {
             return Ok(());
@@ -82,6 +84,15 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         if current.is_none() && !(spec.clock == Clock::Realtime && stale) {
             continue;
         }
+        if let Some(e) = current {
+            unmeasured = if e.gating == "none" {
+                unmeasured + 1
+            } else {
+                0
+            };
+        }
+        // A filter running on its motion model alone drifts: stop the arm.
+        let current = current.filter(|_| unmeasured <= STALE_FRAMES);
         let gaze_now = obs.gaze;
         let (screw, head) = match (current, obs.w_h_o.and_then(|p| p.isometry())) {
             (Some(e), Some(w_h_o)) => {

@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use nalgebra::{Point2, Point3};
 use vservo_bus::zenoh::Session;
 use vservo_bus::{Inbox, Incoming, dropped, put};
+use vservo_geometry::similarity_fit;
 use vservo_schemas::CameraSide;
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
@@ -21,6 +22,9 @@ pub const NAME: &str = "supervisor";
 pub const AVERAGED_FRAMES: usize = 10;
 /// A lockstep task that makes no progress for this long has failed.
 pub const STALL: Duration = Duration::from_secs(5);
+/// A task whose estimate has had no measurement for this many frames (2 s)
+/// has lost the gripper.
+pub const LOST_FRAMES: u64 = 50;
 /// A realtime task fails when the estimates fall this many frames behind.
 pub const REALTIME_LAG_FRAMES: u64 = 12;
 
@@ -145,9 +149,10 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    /// This frame's reconstructions: G3 and G5 triangulated from their LED
-    /// images where both cameras saw them (else where the estimate puts
-    /// them), A and B from the object tracker (else their last position).
+    /// This frame's reconstructions. G3 and G5: the LED model fitted, with
+    /// free scale, to every LED both cameras saw (three at least), so the
+    /// measurement is the cameras' and not the estimator's; with fewer, where
+    /// the estimate puts them. A and B: the object tracker's, else their last.
     fn reconstruct(&mut self, p: &Pending) -> Option<Points> {
         let estimate = p.estimate.as_ref()?;
         let w_h_e = estimate.w_h_e.isometry()?;
@@ -158,19 +163,23 @@ impl Supervisor {
             tilt: l.gaze[1],
         }
         .w_h_c();
-        let led = |i: usize| {
-            match (l.leds[i], r.leds[i]) {
-                (Some(a), Some(b)) => triangulate(
+        let (mut model, mut seen) = (Vec::with_capacity(6), Vec::with_capacity(6));
+        for (i, (a, b)) in l.leds.iter().zip(&r.leds).enumerate() {
+            if let (Some(a), Some(b)) = (a, b)
+                && let Some(x) = triangulate(
                     &self.cams[0],
                     &self.cams[1],
                     &w_h_c,
-                    &Point2::from(a),
-                    &Point2::from(b),
-                ),
-                _ => None,
+                    &Point2::from(*a),
+                    &Point2::from(*b),
+                )
+            {
+                model.push(self.e_g[i]);
+                seen.push(x);
             }
-            .unwrap_or_else(|| w_h_e * Point3::from(self.e_g[i].coords * k1))
-        };
+        }
+        let (scale, w_h_e) = similarity_fit(&model, &seen).unwrap_or((k1, w_h_e));
+        let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
         let object = p.object.as_ref()?;
         for (slot, seen) in self.last_markers.iter_mut().zip([object.a, object.b]) {
             if let Some(v) = seen {
@@ -355,6 +364,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
     let mut last_estimate = None;
     let mut last_progress = Instant::now();
+    let mut unmeasured = 0;
     let lockstep = sup.spec.clock == Clock::Lockstep;
     let end = loop {
         let msg = inbox.next(Duration::from_millis(250)).await;
@@ -395,6 +405,19 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             sup.last = Some(status.clone());
             if status.state.is_final() {
                 break status;
+            }
+            unmeasured = if status.gating == "none" {
+                unmeasured + 1
+            } else {
+                0
+            };
+            if unmeasured >= LOST_FRAMES {
+                let reason = format!(
+                    "lost the gripper: no LED or kinematic measurement for {LOST_FRAMES} frames \
+                     (since t = {:.2} s); the arm was stopped",
+                    status.t - (LOST_FRAMES - 1) as f64 * vservo_sim::FRAME_DT_S
+                );
+                break sup.ended(TaskState::Failed, Some(reason));
             }
             put(&session, &keys.status(), &status).await?;
             continue;

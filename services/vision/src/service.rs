@@ -147,9 +147,32 @@ struct Vision {
     tracker: ObjectTracker,
     found: Vec<Candidate>,
     frames: [Frame; 2],
+    /// Each camera's LEDs of the last frame; the head moves by a few pixels
+    /// a frame at most, well inside the matcher's gate.
+    last: [Leds; 2],
 }
 
+type Leds = [Option<[f64; 2]>; LED_COUNT];
+
 impl Vision {
+    /// Detects in the region around `predicted` and associates.
+    fn associate(&mut self, k: usize, predicted: &Leds) -> Leds {
+        let mut leds = [None; LED_COUNT];
+        let (w, h) = self.frames[k].image.dimensions();
+        if let Some(roi) = Roi::around(predicted.iter().flatten().copied(), ROI_MARGIN_PX, w, h) {
+            self.detector
+                .detect(&self.frames[k].image, Some(roi), &mut self.found);
+            for a in self.matcher.associate(predicted, &self.found) {
+                let c = self.found[a.candidate];
+                leds[a.led] = Some([c.x, c.y]);
+            }
+        }
+        leds
+    }
+
+    /// The LEDs of camera `k`, where the estimate predicts them; failing
+    /// that, where this camera last saw them, so that the measurement (and
+    /// the supervisor's e_T) does not depend on the estimator staying right.
     fn leds(&mut self, k: usize, prediction: Option<&Prediction>) -> LedMeasurement {
         let header = self.frames[k].header.clone().expect("a complete frame");
         let w_h_c = Gaze {
@@ -162,22 +185,20 @@ impl Vision {
         if let Some(p) = prediction {
             let w_h_e = p.at(header.t);
             let c_h_w = w_h_c.inverse();
-            let predicted: [Option<[f64; 2]>; LED_COUNT] = std::array::from_fn(|i| {
+            let predicted: Leds = std::array::from_fn(|i| {
                 project_led(&self.cams[k], &c_h_w, &w_h_e, p.k1, &self.e_g[i])
                     .filter(|uv| self.cams[k].intrinsics.contains(uv))
                     .map(|uv| [uv.x, uv.y])
             });
-            let (w, h) = self.frames[k].image.dimensions();
-            if let Some(roi) = Roi::around(predicted.iter().flatten().copied(), ROI_MARGIN_PX, w, h)
-            {
-                self.detector
-                    .detect(&self.frames[k].image, Some(roi), &mut self.found);
-                for a in self.matcher.associate(&predicted, &self.found) {
-                    let c = self.found[a.candidate];
-                    leds[a.led] = Some([c.x, c.y]);
-                }
-            }
+            leds = self.associate(k, &predicted);
         }
+        let seen = |l: &Leds| l.iter().flatten().count();
+        let last = self.last[k];
+        if seen(&leds) < 3 && seen(&last) >= 3 {
+            self.found.clear();
+            leds = self.associate(k, &last);
+        }
+        self.last[k] = leds;
         LedMeasurement {
             frame: header.frame,
             t: header.t,
@@ -294,6 +315,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             header: None,
             image: RgbImage::new(1, 1),
         }),
+        last: [[None; LED_COUNT]; 2],
     };
     let mut prediction = init
         .w_h_e

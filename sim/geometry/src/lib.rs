@@ -9,10 +9,12 @@
 
 mod pose;
 mod screw;
+mod similarity;
 pub mod so3;
 
 pub use pose::{PoseVector, angle_axis, from_rotation_vector, rotation_vector};
 pub use screw::{Screw, adjoint};
+pub use similarity::similarity_fit;
 
 pub use nalgebra::{
     Isometry3, Matrix3, Matrix6, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
