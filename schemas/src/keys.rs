@@ -119,6 +119,18 @@ pub fn task_of(key: &str) -> Option<&str> {
 }
 
 /// Task ids are safe in keys and file names: 1 to 64 of `[A-Za-z0-9_-]`.
+/// A task id unique across processes and machines in practice: the time,
+/// the process id and a per-process counter.
+pub fn new_task_id() -> String {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    format!("t{nanos:x}{:04x}{n:x}", std::process::id() & 0xffff)
+}
+
 pub fn valid_task_id(id: &str) -> bool {
     (1..=64).contains(&id.len())
         && id

@@ -41,6 +41,21 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run a long-lived stack: all services, or a subset so that the stack
+    /// can be split over processes and machines that share Zenoh.
+    Up {
+        /// Address of the HTTP API (when `api` is among the services).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        http: String,
+        /// Services to run here: sim, vision, fusion, control, supervisor, api.
+        #[arg(long, default_value = "sim,vision,fusion,control,supervisor,api")]
+        services: String,
+        /// Where task recordings go.
+        #[arg(long, default_value = "recordings")]
+        recordings: PathBuf,
+        #[command(flatten)]
+        zenoh: vservo_bus::ZenohArgs,
+    },
     /// Print the full scenario JSON of a preset, every default filled in.
     Scenario {
         /// table1 or occlusion.
@@ -135,6 +150,12 @@ pub fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Up {
+            http,
+            services,
+            recordings,
+            zenoh,
+        } => up(&http, &services, &recordings, zenoh)?,
         Command::Scenario { preset } => {
             let scenario = Preset::from_name(&preset)?.scenario();
             println!("{}", serde_json::to_string_pretty(&scenario)?);
@@ -389,6 +410,74 @@ fn bench_fusion(iters: usize, json: bool) -> Result<()> {
     Ok(())
 }
 
+fn up(
+    http: &str,
+    services: &str,
+    recordings: &std::path::Path,
+    mut zenoh: vservo_bus::ZenohArgs,
+) -> Result<()> {
+    let names = stack::parse_services(services)?;
+    if zenoh.listen.is_empty() && zenoh.connect.is_empty() && zenoh.zenoh_config.is_none() {
+        zenoh.listen.push("tcp/127.0.0.1:7447".into());
+    }
+    std::fs::create_dir_all(recordings)
+        .with_context(|| format!("creating the recordings folder {}", recordings.display()))?;
+    let config = zenoh.config()?;
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    runtime.block_on(async {
+        let session = vservo_bus::open(config).await?;
+        let mut running = stack::spawn(&session, &names);
+        if names.iter().any(|n| n == "api") {
+            let api = vservo_api::Api::new(session.clone(), names.clone());
+            let (addr, server) = vservo_api::bind(api, http).await?;
+            eprintln!("vservo up: HTTP API on http://{addr}/api/v1");
+            running.push(server);
+        }
+        let endpoints: Vec<String> = zenoh.listen.iter().chain(&zenoh.connect).cloned().collect();
+        eprintln!(
+            "vservo up: running {} (Zenoh {}); Ctrl-C stops",
+            names.join(","),
+            endpoints.join(" ")
+        );
+        until_stopped(running).await
+    })
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown() -> Result<()> {
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .context("installing the SIGTERM handler")?;
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    Ok(())
+}
+
+/// Waits for SIGINT/SIGTERM, or for the first service to end (with its
+/// error, if it failed).
+async fn until_stopped(running: Vec<tokio::task::JoinHandle<Result<()>>>) -> Result<()> {
+    let mut set = tokio::task::JoinSet::new();
+    for handle in running {
+        set.spawn(handle);
+    }
+    tokio::select! {
+        r = shutdown() => r,
+        Some(ended) = set.join_next() => match ended {
+            Ok(Ok(Ok(()))) => Ok(()),
+            Ok(Ok(Err(e))) => Err(e.context("a service stopped")),
+            Ok(Err(e)) | Err(e) => Err(anyhow::anyhow!("a service panicked: {e}")),
+        },
+    }
+}
+
 /// Parses a name against a serde enum's snake/kebab-case names.
 fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str, names: &str) -> Result<T> {
     serde_json::from_value(serde_json::Value::String(name.to_string()))
@@ -404,18 +493,18 @@ fn run_embedded(
 ) -> Result<()> {
     use vservo_schemas::messages::{Clock, Controller, TaskSpec};
     let spec = TaskSpec {
-        id: stack::new_task_id(),
+        id: vservo_schemas::keys::new_task_id(),
         controller: parse_name::<Controller>("controller", controller, "hybrid, ecl, eol")?,
         scenario: Scenario::load(scenario)?,
         seed,
         clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,
-        services: stack::PIPELINE.map(String::from).to_vec(),
+        services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
     };
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     let result = runtime.block_on(async {
         let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
         let _services = stack::spawn(&session, &spec.services);
-        stack::run_task(&session, &spec).await
+        vservo_supervisor::follow(&session, &spec, |_| {}).await
     })?;
     if json {
         println!("{}", serde_json::to_string(&result)?);

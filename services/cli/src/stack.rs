@@ -1,33 +1,26 @@
-//! The stack: which services run in this process, and how a task is run on
-//! them. `vservo run` puts every service on one isolated Zenoh session.
+//! The stack: which services run in this process. `vservo run` puts every
+//! service on one isolated Zenoh session; `vservo up` runs any subset on a
+//! session that reaches other processes and machines.
 
-use std::time::Duration;
-
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use tokio::task::JoinHandle;
 use vservo_bus::zenoh::Session;
-use vservo_bus::{Inbox, dropped};
-use vservo_schemas::keys::TaskKeys;
-use vservo_schemas::messages::{TaskResult, TaskSpec};
 
-/// The services a task needs, in pipeline order.
-pub const PIPELINE: [&str; 5] = ["sim", "vision", "fusion", "control", "supervisor"];
 /// Every name `--services` accepts.
 pub const ALL: [&str; 6] = ["sim", "vision", "fusion", "control", "supervisor", "api"];
 
 /// Checks a comma-separated `--services` list.
 pub fn parse_services(list: &str) -> Result<Vec<String>> {
-    let names: Vec<String> = list
-        .split(',')
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect();
-    for n in &names {
-        if !ALL.contains(&n.as_str()) {
+    let mut names: Vec<String> = Vec::new();
+    for n in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        if !ALL.contains(&n) {
             bail!(
                 "unknown service `{n}` in --services; the names are {}",
                 ALL.join(", ")
             );
+        }
+        if !names.iter().any(|m| m == n) {
+            names.push(n.to_string());
         }
     }
     if names.is_empty() {
@@ -36,7 +29,8 @@ pub fn parse_services(list: &str) -> Result<Vec<String>> {
     Ok(names)
 }
 
-/// Starts the pipeline services among `names` on `session`.
+/// Starts the pipeline services among `names` on `session` (the API is
+/// started by its caller, which knows the address).
 pub fn spawn(session: &Session, names: &[String]) -> Vec<JoinHandle<Result<()>>> {
     names
         .iter()
@@ -52,31 +46,4 @@ pub fn spawn(session: &Session, names: &[String]) -> Vec<JoinHandle<Result<()>>>
             })
         })
         .collect()
-}
-
-/// Runs one task to its end on whatever services are reachable.
-pub async fn run_task(session: &Session, spec: &TaskSpec) -> Result<TaskResult> {
-    let keys = TaskKeys::new(&spec.id);
-    let mut results = Inbox::subscribe(session, &[keys.result()]).await?;
-    vservo_supervisor::launch(session, spec, Duration::from_secs(20)).await?;
-    loop {
-        let msg = results
-            .rx
-            .recv()
-            .await
-            .context("the Zenoh session closed")?;
-        match msg.decode::<TaskResult>() {
-            Ok(r) => return Ok(r),
-            Err(e) => dropped(&msg.key, &e),
-        }
-    }
-}
-
-/// A task id that is unique enough for one machine: time and process.
-pub fn new_task_id() -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    format!("t{:x}{:04x}", nanos, std::process::id() & 0xffff)
 }

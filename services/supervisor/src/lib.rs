@@ -18,6 +18,8 @@ use vservo_sim::{Camera, Gaze, Gripper, StereoRig, World};
 use vservo_vision::triangulate;
 
 pub const NAME: &str = "supervisor";
+/// The services every task needs, in pipeline order.
+pub const TASK_SERVICES: [&str; 5] = ["sim", "vision", "fusion", "control", "supervisor"];
 /// Reconstructions averaged for e_T and e_θ, as in the paper.
 pub const AVERAGED_FRAMES: usize = 10;
 /// A lockstep task that makes no progress for this long has failed.
@@ -104,6 +106,42 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
 
 pub async fn serve(session: Session) -> Result<()> {
     vservo_bus::serve(session, NAME, run_task).await
+}
+
+/// Runs a task from outside the pipeline: launches it, hands every status to
+/// `on_status` and returns the result.
+pub async fn follow(
+    session: &Session,
+    spec: &TaskSpec,
+    mut on_status: impl FnMut(&Status),
+) -> Result<TaskResult> {
+    let keys = TaskKeys::new(&spec.id);
+    let mut inbox = Inbox::subscribe(session, &[keys.status(), keys.result()]).await?;
+    launch(session, spec, Duration::from_secs(20)).await?;
+    loop {
+        let msg = inbox.rx.recv().await.context("the Zenoh session closed")?;
+        if msg.key == keys.status() {
+            match msg.decode::<Status>() {
+                Ok(s) => on_status(&s),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else {
+            match msg.decode::<TaskResult>() {
+                Ok(r) => return Ok(r),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        }
+    }
+}
+
+/// Asks every service of a task to stop; the supervisor ends it `cancelled`.
+pub async fn cancel(session: &Session, id: &str, by: &str) -> Result<()> {
+    put(
+        session,
+        &TaskKeys::new(id).cancel(),
+        &Ready { service: by.into() },
+    )
+    .await
 }
 
 /// One frame's inputs.
