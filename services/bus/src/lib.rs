@@ -135,6 +135,23 @@ impl Incoming {
     pub fn decode<T: Message>(&self) -> Result<T, DecodeError> {
         codec::decode(&self.payload)
     }
+
+    /// Whether this sample ends the task: a cancel, or a final status. A
+    /// malformed one is logged and ends nothing.
+    pub fn ends_task(&self, keys: &vservo_schemas::keys::TaskKeys) -> bool {
+        use vservo_schemas::messages::{Ready, Status};
+        let ends = if self.key == keys.cancel() {
+            self.decode::<Ready>().map(|_| true)
+        } else if self.key == keys.status() {
+            self.decode::<Status>().map(|s| s.state.is_final())
+        } else {
+            return false;
+        };
+        ends.unwrap_or_else(|e| {
+            dropped(&self.key, &e);
+            false
+        })
+    }
 }
 
 /// Subscriptions whose samples all arrive on one channel, in order of arrival.

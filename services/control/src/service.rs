@@ -47,12 +47,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         let Some(msg) = inbox.rx.recv().await else {
             return Ok(());
         };
-        if msg.key == keys.cancel() {
+        if msg.ends_task(&keys) {
             return Ok(());
-        } else if msg.key == keys.status() {
-            if msg.decode::<Status>().is_ok_and(|s| s.state.is_final()) {
-                return Ok(());
-            }
+        } else if msg.key == keys.status() || msg.key == keys.cancel() {
             continue;
         } else if msg.key == keys.estimate() {
             match msg.decode::<Estimate>() {

@@ -407,15 +407,19 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let end = loop {
         let msg = inbox.next(Duration::from_millis(250)).await;
         if let Some(msg) = &msg {
-            if msg.key == keys.cancel() {
+            if msg.ends_task(&keys) {
                 break sup.ended(TaskState::Cancelled, Some("cancelled".into()));
             }
             if msg.key == keys.fault() {
-                let reason = match msg.decode::<Fault>() {
-                    Ok(f) => format!("{}: {}", f.service, f.message),
-                    Err(e) => format!("a service failed (its fault message was unreadable: {e})"),
-                };
-                break sup.ended(TaskState::Failed, Some(reason));
+                match msg.decode::<Fault>() {
+                    Ok(f) => {
+                        break sup.ended(
+                            TaskState::Failed,
+                            Some(format!("{}: {}", f.service, f.message)),
+                        );
+                    }
+                    Err(e) => dropped(&msg.key, &e),
+                }
             }
             if msg.key == keys.estimate()
                 && let Ok(e) = msg.decode::<Estimate>()

@@ -162,7 +162,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                         }
                         Err(e) => vservo_bus::dropped(&msg.key, &e),
                     }
-                } else if msg.key == keys.cancel() || is_final(&msg, &keys) {
+                } else if msg.ends_task(&keys) {
                     return Ok(());
                 }
             }
@@ -171,10 +171,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     drop(captures);
     sim.world.gripper.lit = [true; LED_COUNT];
     run_loop(&session, &keys, &spec, &mut sim, &mut inbox).await
-}
-
-fn is_final(msg: &vservo_bus::Incoming, keys: &TaskKeys) -> bool {
-    msg.key == keys.status() && msg.decode::<Status>().is_ok_and(|s| s.state.is_final())
 }
 
 /// What came back for the frames.
@@ -205,7 +201,7 @@ impl Commands {
                 Ok(s) => self.status = Some(s),
                 Err(e) => bad(&e),
             }
-        } else if msg.key == keys.cancel() {
+        } else if msg.ends_task(keys) {
             self.cancelled = true;
         }
     }

@@ -1,0 +1,174 @@
+//! What the service, stack and fault tiers share: `vservo` processes on
+//! loopback, an HTTP client, and a Zenoh session of the test's own.
+#![allow(dead_code)] // each tier uses its own part of this
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+pub const VSERVO: &str = env!("CARGO_BIN_EXE_vservo");
+
+/// A port nobody listens on right now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// One `vservo up` process; killed when dropped. Its stderr is kept.
+pub struct Up {
+    pub child: Child,
+    pub http: Option<String>,
+    pub log: Arc<Mutex<Vec<String>>>,
+}
+
+impl Up {
+    /// Starts `vservo up` with `args` and waits until it runs.
+    pub fn start(args: &[&str]) -> Up {
+        let mut child = Command::new(VSERVO)
+            .arg("up")
+            .args(args)
+            .env("VSERVO_LOG", "warn,zenoh=error")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("vservo up starts");
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let stderr = child.stderr.take().unwrap();
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = tx.send(line.clone());
+                sink.lock().unwrap().push(line);
+            }
+        });
+        let mut http = None;
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let line = rx
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .unwrap_or_else(|_| panic!("vservo up {args:?} did not start"));
+            if let Some(rest) = line.strip_prefix("vservo up: HTTP API on http://") {
+                http = Some(format!("http://{}", rest.trim_end_matches("/api/v1")));
+            }
+            if line.starts_with("vservo up: running") {
+                break;
+            }
+        }
+        Up { child, http, log }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!(
+            "{}{path}",
+            self.http.as_ref().expect("this process serves HTTP")
+        )
+    }
+
+    pub fn log(&self) -> String {
+        self.log.lock().unwrap().join("\n")
+    }
+
+    pub fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// An HTTP client that hands back 4xx and 5xx answers instead of failing.
+pub fn http() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(30)))
+        .build()
+        .into()
+}
+
+/// (status, JSON body) of a GET.
+pub fn get(url: &str) -> (u16, Value) {
+    let mut r = http().get(url).call().expect("HTTP GET");
+    let status = r.status().as_u16();
+    (status, r.body_mut().read_json().unwrap_or(Value::Null))
+}
+
+/// Starts a task through the API; returns its id.
+pub fn post_task(up: &Up, body: &Value) -> String {
+    let mut r = http()
+        .post(&up.url("/api/v1/tasks"))
+        .send_json(body)
+        .expect("HTTP POST");
+    assert_eq!(r.status().as_u16(), 201);
+    let location = r
+        .headers()
+        .get("location")
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .to_string();
+    let v: Value = r.body_mut().read_json().unwrap();
+    let id = v["id"].as_str().unwrap().to_string();
+    assert_eq!(location, format!("/api/v1/tasks/{id}"));
+    assert!(matches!(v["state"].as_str(), Some("queued" | "running")));
+    id
+}
+
+/// Polls a task until it ends; panics after `timeout`.
+pub fn wait_task(up: &Up, id: &str, timeout: Duration) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let (status, v) = get(&up.url(&format!("/api/v1/tasks/{id}")));
+        assert_eq!(status, 200, "{v}");
+        if !matches!(v["state"].as_str(), Some("queued" | "running")) {
+            return v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "task {id} still {v} after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// `vservo run ... --json`: the embedded stack's result.
+pub fn run_embedded(args: &[&str]) -> Value {
+    let out = Command::new(VSERVO)
+        .arg("run")
+        .args(args)
+        .arg("--json")
+        .output()
+        .expect("vservo run");
+    assert!(
+        out.status.success(),
+        "vservo run {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON document")
+}
+
+/// A result without its task id, for comparing runs.
+pub fn without_id(mut v: Value) -> Value {
+    v.as_object_mut().unwrap().remove("id");
+    v
+}
+
+/// A Zenoh session of the test's own, connected to `endpoint`.
+pub async fn zenoh_to(endpoint: &str) -> vservo_bus::zenoh::Session {
+    let args = vservo_bus::ZenohArgs {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    };
+    vservo_bus::open(args.config().unwrap()).await.unwrap()
+}
