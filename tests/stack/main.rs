@@ -1,0 +1,186 @@
+//! Stack tier: `vservo up` processes that share nothing but Zenoh over TCP on
+//! loopback, driven through the HTTP API over real TCP.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+use std::time::Duration;
+
+use common::{Up, free_port, get, http, post_task, run_embedded, wait_task, without_id};
+use serde_json::{Value, json};
+
+#[test]
+fn a_stack_split_over_two_processes_gives_the_embedded_result() {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let _sensing = Up::start(&["--services", "sim,vision", "--listen", &zenoh]);
+    let rest = Up::start(&[
+        "--services",
+        "fusion,control,supervisor,api",
+        "--connect",
+        &zenoh,
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let (status, health) = get(&rest.url("/api/v1/health"));
+    assert_eq!(status, 200);
+    assert_eq!(health["status"], "ok");
+    for (controller, seed) in [("hybrid", 3), ("eol", 4)] {
+        let id = post_task(
+            &rest,
+            &json!({"controller": controller, "scenario": {"preset": "table1"}, "seed": seed}),
+        );
+        let split = wait_task(&rest, &id, Duration::from_secs(120));
+        let embedded = run_embedded(&["--controller", controller, "--seed", &seed.to_string()]);
+        assert_eq!(split["state"], "converged", "{split}");
+        assert_eq!(without_id(split), without_id(embedded));
+    }
+}
+
+#[test]
+fn task_life_cycle_through_the_api() {
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let first = post_task(&up, &json!({}));
+    // A full scenario object; its missing fields take the table1 values.
+    let second = post_task(
+        &up,
+        &json!({"controller": "ecl", "seed": 2, "scenario": {"camera_error": {"baseline_scale": 1.0}}}),
+    );
+    let (status, list) = get(&up.url("/api/v1/tasks"));
+    assert_eq!(status, 200);
+    let ids: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, [second.as_str(), first.as_str()], "newest first");
+    let a = wait_task(&up, &first, Duration::from_secs(120));
+    let b = wait_task(&up, &second, Duration::from_secs(120));
+    assert_eq!(a["state"], "converged", "{a}");
+    assert_eq!(a["controller"], "hybrid");
+    assert!(a["true_e_t_mm"].as_f64().unwrap() < 5.4, "{a}");
+    assert_eq!(b["state"], "converged", "{b}");
+    // With calibrated cameras ECL has no bias left to show.
+    assert!(b["true_e_t_mm"].as_f64().unwrap() < 5.4, "{b}");
+
+    // A realtime task runs on the wall clock: it is live while it runs, and
+    // a cancel stops it.
+    let rt = post_task(&up, &json!({"clock": "realtime"}));
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let (_, v) = get(&up.url(&format!("/api/v1/tasks/{rt}")));
+        if v["state"] == "running" && v["frames"].as_u64().unwrap() >= 10 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "{v}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut r = http()
+        .delete(&up.url(&format!("/api/v1/tasks/{rt}")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let _: Value = r.body_mut().read_json().unwrap();
+    let end = wait_task(&up, &rt, Duration::from_secs(10));
+    assert_eq!(end["state"], "cancelled", "{end}");
+    // Cancelling what has ended is a conflict, not a crash.
+    let r = http()
+        .delete(&up.url(&format!("/api/v1/tasks/{rt}")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 409);
+}
+
+#[test]
+fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+        "--services",
+        "api",
+    ]);
+    let agent = http();
+    let post = |body: &str, content_type: &str| {
+        let mut r = agent
+            .post(&up.url("/api/v1/tasks"))
+            .header("content-type", content_type)
+            .send(body)
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.body_mut().read_json::<Value>().unwrap())
+    };
+    let json_type = "application/json";
+    let big = format!("{{\"seed\": 1, \"pad\": \"{}\"}}", "x".repeat(300 * 1024));
+    let cases: Vec<(&str, &str, u16, &str)> = vec![
+        ("{", json_type, 400, "not valid JSON"),
+        ("[1, 2]", json_type, 400, "JSON object"),
+        (r#"{"controller": "pid"}"#, json_type, 400, "controller"),
+        (r#"{"seed": -3}"#, json_type, 400, "seed"),
+        (r#"{"seed": 1.5}"#, json_type, 400, "seed"),
+        (r#"{"clock": "fast"}"#, json_type, 400, "clock"),
+        (r#"{"colour": "red"}"#, json_type, 400, "colour"),
+        (r#"{"scenario": "table1"}"#, json_type, 400, "scenario"),
+        (
+            r#"{"scenario": {"preset": "moon"}}"#,
+            json_type,
+            400,
+            "moon",
+        ),
+        (
+            r#"{"scenario": {"preset": "table1", "seed": 2}}"#,
+            json_type,
+            400,
+            "preset",
+        ),
+        (
+            r#"{"scenario": {"camera_error": {"baseline_scale": 0}}}"#,
+            json_type,
+            422,
+            "camera_error.baseline_scale",
+        ),
+        (
+            r#"{"scenario": {"max_time_s": 1e9}}"#,
+            json_type,
+            422,
+            "max_time_s",
+        ),
+        (r#"{"scenario": {"wind": 3}}"#, json_type, 422, "wind"),
+        (r#"{"seed": 1}"#, "text/plain", 415, "JSON"),
+        (&big, json_type, 413, "bytes"),
+    ];
+    for (body, ct, want, mentions) in &cases {
+        let (status, v) = post(body, ct);
+        let short = &body[..body.len().min(60)];
+        assert_eq!(status, *want, "{short}: {v}");
+        let message = v["error"]["message"].as_str().unwrap_or_default();
+        assert!(v["error"]["code"].is_string(), "{short}: {v}");
+        assert!(message.contains(mentions), "{short}: {message}");
+    }
+    for (method, path, want) in [
+        ("GET", "/api/v1/tasks/nosuchtask", 404),
+        ("GET", "/api/v1/tasks/bad%20id", 400),
+        ("DELETE", "/api/v1/tasks/nosuchtask", 404),
+        ("PUT", "/api/v1/tasks", 405),
+        ("GET", "/api/v2/everything", 404),
+    ] {
+        let req = ureq::http::Request::builder()
+            .method(method)
+            .uri(up.url(path))
+            .body(())
+            .unwrap();
+        let mut r = agent.run(req).unwrap();
+        assert_eq!(r.status().as_u16(), want, "{method} {path}");
+        let v: Value = r.body_mut().read_json().unwrap();
+        assert!(v["error"]["message"].is_string(), "{method} {path}: {v}");
+    }
+    // Nothing was started, and the server is still up.
+    let (status, list) = get(&up.url("/api/v1/tasks"));
+    assert_eq!((status, list), (200, json!([])));
+}
