@@ -1,0 +1,193 @@
+//! Fault tier: a service killed mid-task, and garbage on every key of a
+//! running task. Nothing hangs, nothing crashes, the result says why.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{Up, free_port, post_task, run_embedded, wait_task, without_id, zenoh_to};
+use serde_json::json;
+use vservo_bus::zenoh::Wait;
+use vservo_bus::{Inbox, put_bytes};
+use vservo_schemas::CameraSide;
+use vservo_schemas::codec::decode;
+use vservo_schemas::keys::{TaskKeys, task_of};
+use vservo_schemas::messages::{Estimate, GroundTruth, Status};
+
+#[test]
+fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let up = Up::start(&[
+        "--services",
+        "sim,vision,control,supervisor,api",
+        "--listen",
+        &zenoh,
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let mut fusion = Up::start(&["--services", "fusion", "--connect", &zenoh]);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let session = rt.block_on(zenoh_to(&zenoh));
+    let mut inbox = rt
+        .block_on(Inbox::subscribe(
+            &session,
+            &[
+                "vservo/*/sim/truth".into(),
+                "vservo/*/fusion/estimate".into(),
+            ],
+        ))
+        .unwrap();
+    let id = post_task(&up, &json!({"clock": "realtime", "seed": 2}));
+    let (mut last_estimate_t, mut killed_at) = (0.0_f64, None);
+    let mut truths_after = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while Instant::now() < deadline {
+        let Some(msg) = rt.block_on(inbox.next(Duration::from_millis(500))) else {
+            if killed_at.is_some() {
+                break; // the sim has stopped publishing: the task ended
+            }
+            continue;
+        };
+        if task_of(&msg.key) != Some(id.as_str()) {
+            continue;
+        }
+        if msg.key.ends_with("/fusion/estimate") {
+            let e: Estimate = msg.decode().unwrap();
+            last_estimate_t = last_estimate_t.max(e.t);
+            if e.frame >= 40 && killed_at.is_none() {
+                fusion.child.kill().unwrap();
+                fusion.child.wait().unwrap();
+                killed_at = Some(e.t);
+            }
+        } else if killed_at.is_some() {
+            truths_after.push(msg.decode::<GroundTruth>().unwrap());
+        }
+    }
+    assert!(killed_at.is_some(), "the task never reached frame 40");
+    // The last screw from a real estimate was for `last_estimate_t`. The sim
+    // checks the watchdog (100 ms) at each 40 ms tick, and the screw itself
+    // arrives up to a frame late: by then plus two frames the arm holds.
+    let limit = last_estimate_t + 0.1 + 0.08 + 1e-9;
+    let late: Vec<_> = truths_after.iter().filter(|t| t.t > limit).collect();
+    assert!(
+        late.len() >= 3,
+        "the sim ran on after the kill: {}",
+        late.len()
+    );
+    for t in &late {
+        assert!(
+            t.arm_stopped,
+            "arm moving at t = {} (last estimate {last_estimate_t})",
+            t.t
+        );
+    }
+    for t in late.iter().skip(1) {
+        assert_eq!(t.max_joint_speed, 0.0, "t = {}", t.t);
+    }
+    let r = wait_task(&up, &id, Duration::from_secs(15));
+    let first_stop = truths_after.iter().find(|t| t.arm_stopped).map(|t| t.t);
+    eprintln!(
+        "last estimate t = {last_estimate_t:.2} s, arm stopped from t = {first_stop:?}, {} frames after; {r}",
+        late.len()
+    );
+    assert_eq!(r["state"], "failed", "{r}");
+    let why = r["error"].as_str().unwrap();
+    assert!(why.contains("fusion") && why.contains("stopped"), "{why}");
+}
+
+#[test]
+fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let mut up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let session = rt.block_on(zenoh_to(&zenoh));
+    let mut statuses = rt
+        .block_on(Inbox::subscribe(&session, &["vservo/*/status".into()]))
+        .unwrap();
+    let id = post_task(&up, &json!({"seed": 5}));
+    let k = TaskKeys::new(&id);
+    let keys = [
+        k.task(),
+        k.ready("sim"),
+        k.start(),
+        k.image(CameraSide::Left),
+        k.image(CameraSide::Right),
+        k.kinematics(),
+        k.truth(),
+        k.init(),
+        k.leds(CameraSide::Left),
+        k.leds(CameraSide::Right),
+        k.object(),
+        k.estimate(),
+        k.screw(),
+        k.head(),
+        k.status(),
+        k.result(),
+        k.cancel(),
+        k.fault(),
+        "vservo/x/task".to_string(),
+    ];
+    let garbage: [&[u8]; 6] = [
+        b"\x00\xff\x13garbage",
+        b"{}",
+        b"null",
+        br#"{"frame": "seven", "t": 1e999}"#,
+        b"\x10\x00\x00\x00{\"frame\":",
+        br#"{"service": 3}"#,
+    ];
+    let mut injections = 0;
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while injections < 3 && Instant::now() < deadline {
+        let Some(msg) = rt.block_on(statuses.next(Duration::from_secs(1))) else {
+            continue;
+        };
+        let Ok(s) = decode::<Status>(&msg.payload) else {
+            continue;
+        };
+        if task_of(&msg.key) != Some(id.as_str()) || s.frame % 30 != 1 {
+            continue;
+        }
+        for key in &keys {
+            for g in garbage {
+                rt.block_on(put_bytes(
+                    &session,
+                    key,
+                    g.to_vec(),
+                    vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON,
+                ))
+                .unwrap();
+            }
+        }
+        // The estimate queryable answers a garbage query with the latest estimate.
+        let replies = session
+            .get(k.estimate())
+            .payload(b"\xffnot a query".to_vec())
+            .timeout(Duration::from_secs(5))
+            .wait()
+            .unwrap();
+        let reply = replies.recv().expect("a reply from fusion");
+        let e: Estimate = decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
+        assert_eq!(e.covariance.len(), 19 * 19);
+        assert!(
+            e.frame + 1 >= s.frame,
+            "estimate {} at status {}",
+            e.frame,
+            s.frame
+        );
+        injections += 1;
+    }
+    assert_eq!(
+        injections, 3,
+        "the task ended before the garbage was all sent"
+    );
+    let r = wait_task(&up, &id, Duration::from_secs(120));
+    assert!(up.alive(), "vservo up died: {}", up.log());
+    assert!(
+        up.log().contains("dropped a malformed message"),
+        "{}",
+        up.log()
+    );
+    let clean = run_embedded(&["--seed", "5"]);
+    assert_eq!(without_id(r), without_id(clean));
+}
