@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
+mod bench_loop;
 pub mod stack;
 use clap::{Parser, Subcommand};
 use vservo_schemas::{CameraSide, Preset, Scenario};
@@ -117,6 +118,15 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Stereo image pair published to control screw received, over Zenoh on
+    /// TCP loopback (frames of lockstep table1 tasks), and a bare Zenoh
+    /// ping-pong of the same payloads in the same run.
+    Loop {
+        #[arg(long, default_value_t = 500)]
+        iters: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -190,6 +200,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Fusion { iters, json },
         } => bench_fusion(iters, json)?,
+        Command::Bench {
+            command: BenchCommand::Loop { iters, json },
+        } => bench_loop::run(iters, json)?,
         Command::Render {
             scenario,
             seed,
