@@ -185,6 +185,23 @@ impl Inbox {
         })
     }
 
+    /// The next sample that is not the task's own status or cancel; None
+    /// once the task has ended (a cancel, a final status) or the session closed.
+    pub async fn next_of_task(
+        &mut self,
+        keys: &vservo_schemas::keys::TaskKeys,
+    ) -> Option<Incoming> {
+        loop {
+            let msg = self.rx.recv().await?;
+            if msg.ends_task(keys) {
+                return None;
+            }
+            if msg.key != keys.status() && msg.key != keys.cancel() {
+                return Some(msg);
+            }
+        }
+    }
+
     /// The next sample, or None after `timeout` (or when the session closes).
     pub async fn next(&mut self, timeout: Duration) -> Option<Incoming> {
         tokio::time::timeout(timeout, self.rx.recv())
@@ -219,6 +236,18 @@ pub fn query_blocking<T: Message>(
             String::from_utf8_lossy(&e.payload().to_bytes())
         ),
     }
+}
+
+/// Tells the task's launcher that `service` has declared its subscribers.
+pub async fn ready(
+    session: &Session,
+    keys: &vservo_schemas::keys::TaskKeys,
+    service: &str,
+) -> Result<()> {
+    let msg = vservo_schemas::messages::Ready {
+        service: service.to_string(),
+    };
+    put(session, &keys.ready(service), &msg).await
 }
 
 /// Logs a payload that failed to decode; the caller drops it and carries on.

@@ -30,28 +30,17 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         &[keys.estimate(), keys.object(), keys.status(), keys.cancel()],
     )
     .await?;
-    put(
-        &session,
-        &keys.ready(NAME),
-        &Ready {
-            service: NAME.into(),
-        },
-    )
-    .await?;
+    vservo_bus::ready(&session, &keys, NAME).await?;
 
     let mut settling = Settling::default();
     let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
     let mut done_through = None;
     let mut unmeasured = 0;
     loop {
-        let Some(msg) = inbox.rx.recv().await else {
+        let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
         };
-        if msg.ends_task(&keys) {
-            return Ok(());
-        } else if msg.key == keys.status() || msg.key == keys.cancel() {
-            continue;
-        } else if msg.key == keys.estimate() {
+        if msg.key == keys.estimate() {
             match msg.decode::<Estimate>() {
                 Ok(e)
                     if e.w_h_e.isometry().is_some()

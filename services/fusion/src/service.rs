@@ -220,28 +220,17 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("declaring the estimate queryable: {e}"))?;
-    put(
-        &session,
-        &keys.ready(NAME),
-        &Ready {
-            service: NAME.into(),
-        },
-    )
-    .await?;
+    vservo_bus::ready(&session, &keys, NAME).await?;
 
     let mut init = None;
     let mut estimator = None;
     let mut pending = Pending::default();
     let mut last_t = None;
     loop {
-        let Some(msg) = inbox.rx.recv().await else {
+        let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
         };
-        if msg.ends_task(&keys) {
-            return Ok(());
-        } else if msg.key == keys.status() || msg.key == keys.cancel() {
-            continue;
-        } else if msg.key == keys.init() {
+        if msg.key == keys.init() {
             match msg.decode::<InitResult>() {
                 Ok(i) => init = Some(i),
                 Err(e) => dropped(&msg.key, &e),

@@ -381,14 +381,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    put(
-        &session,
-        &keys.ready(NAME),
-        &Ready {
-            service: NAME.into(),
-        },
-    )
-    .await?;
+    vservo_bus::ready(&session, &keys, NAME).await?;
     let mut sup = Supervisor {
         cams: rig.cameras(),
         e_g: Gripper::default().e_g(),

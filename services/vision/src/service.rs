@@ -275,14 +275,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    put(
-        &session,
-        &keys.ready(NAME),
-        &Ready {
-            service: NAME.into(),
-        },
-    )
-    .await?;
+    vservo_bus::ready(&session, &keys, NAME).await?;
 
     // Everyone is listening once the supervisor says start.
     loop {
@@ -330,14 +323,10 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut first_frame = None;
     let lockstep = spec.clock == Clock::Lockstep;
     loop {
-        let Some(msg) = inbox.rx.recv().await else {
+        let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
         };
-        if msg.ends_task(&keys) {
-            return Ok(());
-        } else if msg.key == keys.status() || msg.key == keys.cancel() {
-            continue;
-        } else if msg.key == keys.estimate() {
+        if msg.key == keys.estimate() {
             match msg.decode::<Estimate>() {
                 Ok(e) => match e.w_h_e.isometry() {
                     Some(w_h_e) => {

@@ -117,14 +117,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         .declare_queryable(keys.capture())
         .await
         .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
-    put(
-        &session,
-        &keys.ready(NAME),
-        &Ready {
-            service: NAME.into(),
-        },
-    )
-    .await?;
+    vservo_bus::ready(&session, &keys, NAME).await?;
 
     // The initialisation: still frames on request, until its result.
     loop {
