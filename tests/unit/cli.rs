@@ -190,3 +190,40 @@ fn bench_detect_prints_one_json_document() {
     assert!(median > 0.0 && p99 >= median);
     assert!(doc["roi_median_us"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn run_and_up_refuse_bad_arguments_with_one_line_naming_them() {
+    for (args, mentions) in [
+        (&["run", "--controller", "pid"][..], "pid"),
+        (&["run", "--clock", "fast"][..], "fast"),
+        (
+            &["run", "--scenario", "/nonexistent/s.json"][..],
+            "/nonexistent/s.json",
+        ),
+        (&["up", "--services", "sim,moon"][..], "moon"),
+        (&["up", "--services", ","][..], "empty"),
+    ] {
+        let (ok, out, err) = crate::vservo(args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(out.is_empty(), "{args:?} printed {out}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(mentions), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bench_loop_prints_one_json_document_with_the_bare_zenoh_figures() {
+    let (ok, out, err) = crate::vservo(&["bench", "loop", "--iters", "30", "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(doc["name"], "loop");
+    assert_eq!(doc["iters"], 30);
+    let (median, p99) = (
+        doc["median_us"].as_f64().unwrap(),
+        doc["p99_us"].as_f64().unwrap(),
+    );
+    assert!(median > 0.0 && p99 >= median);
+    let bare = doc["bare_zenoh"]["median_us"].as_f64().unwrap();
+    // The loop carries the same images and does real work on them.
+    assert!(bare > 0.0 && median > bare, "{doc}");
+}
