@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use tokio::sync::mpsc;
 use vservo_schemas::codec::{self, DecodeError, Message};
 use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
 use zenoh::{Config, Session, Wait};
 
 pub use zenoh;
@@ -101,16 +102,21 @@ pub fn image_encoding() -> Encoding {
     Encoding::APPLICATION_OCTET_STREAM.with_schema(codec::IMAGE_SCHEMA.to_string())
 }
 
-/// Publishes a JSON message tagged with its schema name.
+/// Publishes a JSON message tagged with its schema name. Nothing is ever
+/// dropped (a lockstep run needs every message), and small messages skip
+/// batching.
 pub async fn put<T: Message>(session: &Session, key: &str, msg: &T) -> Result<()> {
     session
         .put(key, codec::encode(msg))
         .encoding(json_encoding(T::SCHEMA))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
         .await
         .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
 }
 
-/// Publishes raw bytes (images) on `key`.
+/// Publishes raw bytes (images) on `key`, waiting rather than dropping when
+/// the link is full.
 pub async fn put_bytes(
     session: &Session,
     key: &str,
@@ -120,6 +126,7 @@ pub async fn put_bytes(
     session
         .put(key, bytes)
         .encoding(encoding)
+        .congestion_control(CongestionControl::Block)
         .await
         .map_err(|e| anyhow::anyhow!("publishing on {key}: {e}"))
 }

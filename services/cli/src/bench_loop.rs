@@ -10,6 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, ensure};
+use vservo_bus::zenoh::qos::CongestionControl;
 use vservo_bus::zenoh::{self, Session};
 use vservo_bus::{ZenohArgs, open};
 use vservo_schemas::codec::{decode, decode_image};
@@ -143,9 +144,11 @@ async fn bare_ping_pong(
         .map_err(err)?;
     let (left, right) = (
         a.declare_publisher("vservo-bench/ping/left")
+            .congestion_control(CongestionControl::Block)
             .await
             .map_err(err)?,
         a.declare_publisher("vservo-bench/ping/right")
+            .congestion_control(CongestionControl::Block)
             .await
             .map_err(err)?,
     );

@@ -6,7 +6,7 @@ use nalgebra::{Isometry3, Point2, Point3};
 use vservo_sim::Camera;
 use vservo_sim::target::object_frame;
 
-use crate::detect::{Candidate, ColourFilter, Detector};
+use crate::detect::{Candidate, ColourFilter, Detector, Roi};
 use crate::model::triangulate;
 
 /// One frame's view of the target.
@@ -25,8 +25,14 @@ pub struct ObjectTracker {
     detectors: [Detector; 2],
     found: Vec<Candidate>,
     smoothed: [Option<Point3<f64>>; 2],
+    /// Where each marker was last seen in each image, to search around.
+    last_px: [[Option<[f64; 2]>; 2]; 2],
     pub gain: f64,
 }
+
+/// Search margin around a marker's last image position (px): the head turns
+/// by about 11 px a frame at most.
+const MARKER_MARGIN_PX: f64 = 40.0;
 
 impl Default for ObjectTracker {
     fn default() -> Self {
@@ -34,20 +40,29 @@ impl Default for ObjectTracker {
             detectors: [1, 2].map(|c| Detector::new(ColourFilter::marker(c))),
             found: Vec::with_capacity(16),
             smoothed: [None; 2],
+            last_px: [[None; 2]; 2],
             gain: 0.3,
         }
     }
 }
 
 impl ObjectTracker {
-    /// The centre of the largest blob of marker `m` (0: A, 1: B).
-    fn marker(&mut self, m: usize, image: &RgbImage) -> Option<Point2<f64>> {
+    fn largest(&mut self, m: usize, image: &RgbImage, roi: Option<Roi>) -> Option<Candidate> {
         self.found.clear();
-        self.detectors[m].detect(image, None, &mut self.found);
-        self.found
-            .iter()
-            .max_by_key(|c| c.area_px)
-            .map(|c| Point2::new(c.x, c.y))
+        self.detectors[m].detect(image, roi, &mut self.found);
+        self.found.iter().max_by_key(|c| c.area_px).copied()
+    }
+
+    /// The centre of the largest blob of marker `m` (0: A, 1: B) in camera
+    /// `k`'s image: near where it was last, else anywhere.
+    fn marker(&mut self, m: usize, k: usize, image: &RgbImage) -> Option<Point2<f64>> {
+        let (w, h) = image.dimensions();
+        let near = self.last_px[k][m].and_then(|p| Roi::around([p], MARKER_MARGIN_PX, w, h));
+        let best = near
+            .and_then(|roi| self.largest(m, image, Some(roi)))
+            .or_else(|| self.largest(m, image, None));
+        self.last_px[k][m] = best.map(|c| [c.x, c.y]);
+        best.map(|c| Point2::new(c.x, c.y))
     }
 
     pub fn observe(
@@ -58,7 +73,7 @@ impl ObjectTracker {
     ) -> ObjectView {
         let mut seen = [None; 2];
         for (m, slot) in seen.iter_mut().enumerate() {
-            let (l, r) = (self.marker(m, images[0]), self.marker(m, images[1]));
+            let (l, r) = (self.marker(m, 0, images[0]), self.marker(m, 1, images[1]));
             *slot = match (l, r) {
                 (Some(l), Some(r)) => triangulate(&cameras[0], &cameras[1], w_h_c, &l, &r),
                 _ => None,
