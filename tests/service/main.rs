@@ -4,8 +4,13 @@
 #[path = "../common/mod.rs"]
 mod common;
 
-use common::{run_embedded, without_id};
+use std::time::{Duration, Instant};
+
+use common::{Up, free_port, post_task, run_embedded, wait_task, without_id, zenoh_to};
 use serde_json::Value;
+use vservo_bus::Inbox;
+use vservo_schemas::keys::task_of;
+use vservo_schemas::messages::Status;
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"))
@@ -71,4 +76,70 @@ fn the_same_seed_gives_bit_identical_results() {
     // Another seed changes the noise, so the figures differ.
     let c = without_id(run_embedded(&["--controller", "hybrid", "--seed", "8"]));
     assert_ne!(a["e_t_mm"], c["e_t_mm"]);
+}
+
+#[test]
+fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let session = rt.block_on(zenoh_to(&zenoh));
+    let mut inbox = rt
+        .block_on(Inbox::subscribe(&session, &["vservo/*/status".into()]))
+        .unwrap();
+    let id = post_task(
+        &up,
+        &serde_json::json!({"scenario": {"preset": "occlusion"}}),
+    );
+    let mut statuses: Vec<Status> = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline {
+        let Some(msg) = rt.block_on(inbox.next(Duration::from_millis(500))) else {
+            continue;
+        };
+        if task_of(&msg.key) != Some(id.as_str()) {
+            continue;
+        }
+        let s: Status = msg.decode().unwrap();
+        let end = s.state.is_final();
+        statuses.push(s);
+        if end {
+            break;
+        }
+    }
+    let r = wait_task(&up, &id, Duration::from_secs(10));
+    assert_eq!(r["state"], "converged", "{r}");
+    // While no camera sees the gripper the filter runs on the kinematics,
+    // and the controller keeps closing the gap.
+    let blind: Vec<&Status> = statuses
+        .iter()
+        .filter(|s| s.gating == "kinematic")
+        .collect();
+    assert!(
+        blind.len() >= 15,
+        "{} frames on kinematics alone",
+        blind.len()
+    );
+    let (first, last) = (blind[0], blind[blind.len() - 1]);
+    let closed = first.true_e_t_mm.unwrap() - last.true_e_t_mm.unwrap();
+    eprintln!(
+        "{} frames on kinematics ({:.2} to {:.2} s), true e_T {:.1} -> {:.1} mm",
+        blind.len(),
+        first.t,
+        last.t,
+        first.true_e_t_mm.unwrap(),
+        last.true_e_t_mm.unwrap()
+    );
+    assert!(closed > 50.0, "moved only {closed:.1} mm on kinematics");
+    // From 6 s the left image is occluded: one camera at most, K1 frozen.
+    let after: Vec<&Status> = statuses.iter().filter(|s| s.t > 6.2).collect();
+    assert!(
+        after.iter().all(|s| s.gating != "stereo"),
+        "stereo after 6 s"
+    );
+    let k1: Vec<f64> = after.iter().filter_map(|s| s.k1).collect();
+    assert!(
+        k1.len() > 10 && k1.iter().all(|k| *k == k1[0]),
+        "K1 moved: {k1:?}"
+    );
 }

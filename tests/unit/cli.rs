@@ -202,6 +202,10 @@ fn run_and_up_refuse_bad_arguments_with_one_line_naming_them() {
         ),
         (&["up", "--services", "sim,moon"][..], "moon"),
         (&["up", "--services", ","][..], "empty"),
+        (
+            &["up", "--zenoh-config", "/nonexistent/z.json5"][..],
+            "/nonexistent/z.json5",
+        ),
     ] {
         let (ok, out, err) = crate::vservo(args);
         assert!(!ok, "{args:?} succeeded");
