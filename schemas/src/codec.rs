@@ -27,6 +27,7 @@ macro_rules! messages {
 
 messages!(
     TaskSpec,
+    Recorded,
     Ready,
     Start,
     ImageHeader,

@@ -20,6 +20,7 @@
 //! | `vservo/<id>/result` | `TaskResult` |
 //! | `vservo/<id>/cancel` | `Ready` with the canceller's name |
 //! | `vservo/<id>/fault` | `Fault` |
+//! | `vservo/<id>/recorded` | `Recorded` (the recorder finished the file) |
 
 use crate::scenario::CameraSide;
 
@@ -109,6 +110,9 @@ impl TaskKeys {
     }
     pub fn fault(&self) -> String {
         self.key("fault")
+    }
+    pub fn recorded(&self) -> String {
+        self.key("recorded")
     }
 }
 

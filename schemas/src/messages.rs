@@ -167,6 +167,10 @@ pub struct TaskSpec {
     pub clock: Clock,
     /// Services the sim waits for before the first frame.
     pub services: Vec<String>,
+    /// Where the recorder writes this task's MCAP file (a path on the
+    /// recorder's machine); null: `<recordings>/<id>.mcap`.
+    #[serde(default)]
+    pub recording: Option<String>,
 }
 
 /// `vservo/<task>/start`: every service is ready; the initialisation may begin.
@@ -385,4 +389,13 @@ pub struct TaskResult {
     pub k1: Option<f64>,
     pub recording: Option<String>,
     pub error: Option<String>,
+}
+
+/// `vservo/<task>/recorded`: the recorder has finished the task's file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Recorded {
+    pub path: String,
+    pub messages: u64,
+    pub bytes: u64,
 }

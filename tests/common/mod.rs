@@ -30,7 +30,13 @@ pub struct Up {
 impl Up {
     /// Starts `vservo up` with `args` and waits until it runs.
     pub fn start(args: &[&str]) -> Up {
+        // Its own folder, so that `./recordings` lands outside the repository.
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("vservo-up-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
         let mut child = Command::new(VSERVO)
+            .current_dir(&dir)
             .arg("up")
             .args(args)
             .env("VSERVO_LOG", "warn,zenoh=error")

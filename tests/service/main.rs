@@ -143,3 +143,100 @@ fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
         "K1 moved: {k1:?}"
     );
 }
+
+/// The Python `mcap` package's view of a recording: the summary's channels
+/// with schema and count, the metadata, and whether every message decodes as
+/// JSON of its schema's name.
+const READ_BACK: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    channels = {}
+    for cid, ch in summary.channels.items():
+        schema = summary.schemas.get(ch.schema_id)
+        channels[ch.topic.split("/", 2)[2]] = {
+            "encoding": ch.message_encoding,
+            "schema": schema.name if schema else None,
+            "schema_encoding": schema.encoding if schema else None,
+            "count": summary.statistics.channel_message_counts.get(cid, 0),
+        }
+    metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    counted, last_seq, ordered = 0, {}, True
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        counted += 1
+        if message.sequence <= last_seq.get(channel.id, -1):
+            ordered = False
+        last_seq[channel.id] = message.sequence
+        if channel.message_encoding == "json":
+            json.loads(message.data)
+print(json.dumps({"channels": channels, "metadata": metadata,
+                  "messages": summary.statistics.message_count, "counted": counted,
+                  "chunks": summary.statistics.chunk_count, "sequences_ordered": ordered}))
+"#;
+
+#[test]
+fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
+    let dir = std::env::temp_dir().join(format!("vservo-rec-{}", std::process::id()));
+    let path = dir.join("table1.mcap");
+    let r = run_embedded(&["--seed", "2", "--record", path.to_str().unwrap()]);
+    assert_eq!(r["recording"], path.to_str().unwrap());
+    let out = std::process::Command::new("python3")
+        .args(["-c", READ_BACK, path.to_str().unwrap()])
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "the mcap reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let ch = &v["channels"];
+    assert_eq!(
+        v["messages"], v["counted"],
+        "the summary's count is the file's"
+    );
+    assert_eq!(v["sequences_ordered"], true);
+    assert!(v["chunks"].as_u64().unwrap() >= 2, "{v}");
+    // One of each per frame, from the first frame after the initialisation to the last.
+    let frames = r["frames"].as_u64().unwrap();
+    let init_frames = ch["vision/init"]["count"].as_u64().unwrap();
+    assert_eq!(init_frames, 1);
+    let per_frame = ch["sim/truth"]["count"].as_u64().unwrap();
+    assert!(
+        per_frame > 100 && per_frame <= frames,
+        "{per_frame} of {frames}"
+    );
+    for key in [
+        "sim/image/left",
+        "sim/image/right",
+        "sim/kinematics",
+        "vision/leds/left",
+        "vision/leds/right",
+        "vision/object",
+        "fusion/estimate",
+        "control/screw",
+        "control/head",
+        "status",
+    ] {
+        assert_eq!(ch[key]["count"].as_u64(), Some(per_frame), "{key}: {v}");
+    }
+    for (key, schema) in [
+        ("task", "vservo.TaskSpec"),
+        ("fusion/estimate", "vservo.Estimate"),
+        ("status", "vservo.Status"),
+        ("result", "vservo.TaskResult"),
+    ] {
+        assert_eq!(ch[key]["schema"], schema, "{key}");
+        assert_eq!(ch[key]["schema_encoding"], "jsonschema", "{key}");
+        assert_eq!(ch[key]["encoding"], "json", "{key}");
+    }
+    assert_eq!(ch["result"]["count"], 1);
+    assert_eq!(ch["sim/image/left"]["encoding"], "vservo.image");
+    let meta = &v["metadata"]["vservo.task"];
+    assert_eq!(meta["task_id"], r["id"]);
+    assert_eq!(meta["seed"], "2");
+    assert_eq!(meta["controller"], "hybrid");
+    let _ = std::fs::remove_dir_all(&dir);
+}

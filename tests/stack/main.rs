@@ -15,7 +15,7 @@ fn a_stack_split_over_two_processes_gives_the_embedded_result() {
     let _sensing = Up::start(&["--services", "sim,vision", "--listen", &zenoh]);
     let rest = Up::start(&[
         "--services",
-        "fusion,control,supervisor,api",
+        "fusion,control,supervisor,record,api",
         "--connect",
         &zenoh,
         "--http",
@@ -29,9 +29,16 @@ fn a_stack_split_over_two_processes_gives_the_embedded_result() {
             &rest,
             &json!({"controller": controller, "scenario": {"preset": "table1"}, "seed": seed}),
         );
-        let split = wait_task(&rest, &id, Duration::from_secs(120));
+        let mut split = wait_task(&rest, &id, Duration::from_secs(120));
         let embedded = run_embedded(&["--controller", controller, "--seed", &seed.to_string()]);
         assert_eq!(split["state"], "converged", "{split}");
+        // The API records every task, into `vservo up`'s recordings folder.
+        let recording = split["recording"].as_str().unwrap().to_string();
+        assert!(
+            recording.ends_with(&format!("recordings/{id}.mcap")),
+            "{recording}"
+        );
+        split["recording"] = Value::Null;
         assert_eq!(without_id(split), without_id(embedded));
     }
 }

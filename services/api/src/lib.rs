@@ -134,14 +134,21 @@ pub struct Api {
     tasks: Arc<Mutex<Tasks>>,
     /// The services of this process, for `health`.
     local_services: Vec<String>,
+    /// Every task is recorded to `<recordings>/<id>.mcap`.
+    recordings: std::path::PathBuf,
 }
 
 impl Api {
-    pub fn new(session: Session, local_services: Vec<String>) -> Self {
+    pub fn new(
+        session: Session,
+        local_services: Vec<String>,
+        recordings: std::path::PathBuf,
+    ) -> Self {
         Self {
             session,
             tasks: Arc::default(),
             local_services,
+            recordings,
         }
     }
 
@@ -175,7 +182,7 @@ fn queued(spec: &TaskSpec) -> TaskResult {
         true_e_t_mm: None,
         true_e_theta_rad: None,
         k1: None,
-        recording: None,
+        recording: spec.recording.clone(),
         error: None,
     }
 }
@@ -251,13 +258,22 @@ async fn create(
     }
     let request: TaskRequest = serde_path_to_error::deserialize(value)
         .map_err(|e| ApiError::bad_request(format!("`{}`: {}", e.path(), e.inner())))?;
+    let id = new_task_id();
+    let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
+    services.push("record".into());
     let spec = TaskSpec {
-        id: new_task_id(),
+        recording: Some(
+            api.recordings
+                .join(format!("{id}.mcap"))
+                .display()
+                .to_string(),
+        ),
+        id,
         controller: request.controller,
         scenario: scenario_of(request.scenario)?,
         seed: request.seed,
         clock: request.clock,
-        services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
+        services,
     };
     let result = queued(&spec);
     {

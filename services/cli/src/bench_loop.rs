@@ -54,6 +54,7 @@ async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>,
     let _rest = crate::stack::spawn(
         b,
         &["vision", "fusion", "control", "supervisor"].map(String::from),
+        std::path::Path::new("."),
     );
     let mut times = Vec::with_capacity(iters);
     let mut tasks = 0;
@@ -68,6 +69,7 @@ async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>,
             seed: tasks as u64 + 1,
             clock: Clock::Lockstep,
             services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
+            recording: None,
         };
         let keys = TaskKeys::new(&spec.id);
         let marks: Marks = Arc::default();

@@ -39,6 +39,9 @@ enum Command {
         /// lockstep (deterministic) or realtime (25 Hz wall clock).
         #[arg(long, default_value = "lockstep")]
         clock: String,
+        /// Record the task to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -48,8 +51,11 @@ enum Command {
         /// Address of the HTTP API (when `api` is among the services).
         #[arg(long, default_value = "127.0.0.1:8080")]
         http: String,
-        /// Services to run here: sim, vision, fusion, control, supervisor, api.
-        #[arg(long, default_value = "sim,vision,fusion,control,supervisor,api")]
+        /// Services to run here: sim, vision, fusion, control, supervisor, record, api.
+        #[arg(
+            long,
+            default_value = "sim,vision,fusion,control,supervisor,record,api"
+        )]
         services: String,
         /// Where task recordings go.
         #[arg(long, default_value = "recordings")]
@@ -192,8 +198,16 @@ fn run(cli: Cli) -> Result<()> {
             scenario,
             seed,
             clock,
+            record,
             json,
-        } => run_embedded(&controller, &scenario, seed, &clock, json)?,
+        } => run_embedded(
+            &controller,
+            &scenario,
+            seed,
+            &clock,
+            record.as_deref(),
+            json,
+        )?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
         } => bench_detect(iters, json)?,
@@ -439,9 +453,10 @@ fn up(
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async {
         let session = vservo_bus::open(config).await?;
-        let mut running = stack::spawn(&session, &names);
+        let mut running = stack::spawn(&session, &names, recordings);
         if names.iter().any(|n| n == "api") {
-            let api = vservo_api::Api::new(session.clone(), names.clone());
+            let api =
+                vservo_api::Api::new(session.clone(), names.clone(), recordings.to_path_buf());
             let (addr, server) = vservo_api::bind(api, http).await?;
             eprintln!("vservo up: HTTP API on http://{addr}/api/v1");
             running.push(server);
@@ -502,22 +517,42 @@ fn run_embedded(
     scenario: &str,
     seed: u64,
     clock: &str,
+    record: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
-    use vservo_schemas::messages::{Clock, Controller, TaskSpec};
+    use vservo_schemas::messages::{Clock, Controller, Recorded, TaskSpec};
+    let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
+    if record.is_some() {
+        services.push(vservo_recorder::NAME.into());
+    }
     let spec = TaskSpec {
+        recording: record.map(|p| p.display().to_string()),
         id: vservo_schemas::keys::new_task_id(),
         controller: parse_name::<Controller>("controller", controller, "hybrid, ecl, eol")?,
         scenario: Scenario::load(scenario)?,
         seed,
         clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,
-        services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
+        services,
     };
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     let result = runtime.block_on(async {
         let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
-        let _services = stack::spawn(&session, &spec.services);
-        vservo_supervisor::follow(&session, &spec, |_| {}).await
+        let _services = stack::spawn(&session, &spec.services, std::path::Path::new("."));
+        let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
+        let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
+        let result = vservo_supervisor::follow(&session, &spec, |_| {}).await?;
+        // The file is complete once the recorder says so.
+        while spec.recording.is_some() {
+            let msg = recorded
+                .next(vservo_recorder::IDLE)
+                .await
+                .context("the recorder did not finish the file")?;
+            if let Ok(r) = msg.decode::<Recorded>() {
+                tracing::info!(path = %r.path, messages = r.messages, bytes = r.bytes, "recorded");
+                break;
+            }
+        }
+        anyhow::Ok(result)
     })?;
     if json {
         println!("{}", serde_json::to_string(&result)?);

@@ -7,7 +7,15 @@ use tokio::task::JoinHandle;
 use vservo_bus::zenoh::Session;
 
 /// Every name `--services` accepts.
-pub const ALL: [&str; 6] = ["sim", "vision", "fusion", "control", "supervisor", "api"];
+pub const ALL: [&str; 7] = [
+    "sim",
+    "vision",
+    "fusion",
+    "control",
+    "supervisor",
+    "record",
+    "api",
+];
 
 /// Checks a comma-separated `--services` list.
 pub fn parse_services(list: &str) -> Result<Vec<String>> {
@@ -29,9 +37,14 @@ pub fn parse_services(list: &str) -> Result<Vec<String>> {
     Ok(names)
 }
 
-/// Starts the pipeline services among `names` on `session` (the API is
-/// started by its caller, which knows the address).
-pub fn spawn(session: &Session, names: &[String]) -> Vec<JoinHandle<Result<()>>> {
+/// Starts the pipeline services among `names` on `session`, the recorder
+/// writing into `recordings` (the API is started by its caller, which knows
+/// the address).
+pub fn spawn(
+    session: &Session,
+    names: &[String],
+    recordings: &std::path::Path,
+) -> Vec<JoinHandle<Result<()>>> {
     names
         .iter()
         .filter_map(|n| {
@@ -42,6 +55,7 @@ pub fn spawn(session: &Session, names: &[String]) -> Vec<JoinHandle<Result<()>>>
                 "fusion" => tokio::spawn(vservo_fusion::service::serve(s)),
                 "control" => tokio::spawn(vservo_control::service::serve(s)),
                 "supervisor" => tokio::spawn(vservo_supervisor::serve(s)),
+                "record" => tokio::spawn(vservo_recorder::serve(s, recordings.to_path_buf())),
                 _ => return None,
             })
         })

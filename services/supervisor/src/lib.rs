@@ -313,7 +313,7 @@ impl Supervisor {
             true_e_t_mm: status.true_e_t_mm,
             true_e_theta_rad: status.true_e_theta_rad,
             k1: self.k1,
-            recording: None,
+            recording: self.spec.recording.clone(),
             error: status.error.clone(),
         }
     }

@@ -1,0 +1,256 @@
+//! The recorder (contract, "Recording"): one MCAP file per task with every
+//! message of the task, a channel per Zenoh key carrying its schema
+//! (jsonschema for JSON messages), log time = receive time, publish time =
+//! sim time, per-channel sequence numbers, zstd chunks, summary and index,
+//! and a metadata record with the task.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result};
+use mcap::records::MessageHeader;
+use serde::Deserialize;
+use vservo_bus::zenoh::Session;
+use vservo_schemas::codec::{self, IMAGE_SCHEMA};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::{Recorded, TaskSpec};
+
+pub const NAME: &str = "record";
+/// A task that sends nothing for this long has died; its file is finished.
+pub const IDLE: Duration = Duration::from_secs(60);
+/// Chunks this large are compressed and indexed; a crash loses at most one.
+const CHUNK_BYTES: u64 = 4 << 20;
+
+/// One sample as it arrived.
+pub struct Sample {
+    pub key: String,
+    /// The schema name of the Zenoh encoding (`vservo.Estimate`, `vservo.Image`).
+    pub schema: Option<String>,
+    pub payload: Vec<u8>,
+    /// Receive time, ns since the Unix epoch.
+    pub log_time: u64,
+}
+
+/// An open MCAP file of one task.
+pub struct Recording {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    schemas: HashMap<String, u16>,
+    channels: HashMap<String, (u16, u32)>,
+    json_schemas: HashMap<&'static str, serde_json::Value>,
+    messages: u64,
+}
+
+#[derive(Deserialize)]
+struct SimTime {
+    t: Option<f64>,
+}
+
+/// The schema part of a Zenoh encoding, `application/json;vservo.Status`.
+fn schema_of(encoding: &str) -> Option<String> {
+    encoding
+        .split_once(';')
+        .map(|(_, s)| s.to_string())
+        .filter(|s| !s.is_empty())
+}
+
+pub fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+impl Recording {
+    pub fn create(path: &Path, spec: &TaskSpec) -> Result<Recording> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("creating the recordings folder {}", dir.display()))?;
+        }
+        let file = File::create(path)
+            .with_context(|| format!("creating the recording {}", path.display()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile("")
+            .library(concat!("vservo ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .context("starting the MCAP file")?;
+        let metadata = [
+            ("task_id", spec.id.clone()),
+            ("controller", spec.controller.name().to_string()),
+            ("seed", spec.seed.to_string()),
+            (
+                "clock",
+                serde_json::to_string(&spec.clock)?
+                    .trim_matches('"')
+                    .to_string(),
+            ),
+            ("scenario", serde_json::to_string(&spec.scenario)?),
+            ("vservo_version", env!("CARGO_PKG_VERSION").to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "vservo.task".into(),
+            metadata,
+        })?;
+        Ok(Recording {
+            writer,
+            path: path.to_path_buf(),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            json_schemas: codec::message_schemas().into_iter().collect(),
+            messages: 0,
+        })
+    }
+
+    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u16, u32)> {
+        if let Some(c) = self.channels.get_mut(key) {
+            c.1 += 1;
+            return Ok(*c);
+        }
+        let name = schema.unwrap_or("");
+        let json = self.json_schemas.get(name);
+        let schema_id = match self.schemas.get(name) {
+            Some(id) => *id,
+            None => {
+                let id = match json {
+                    Some(s) => {
+                        self.writer
+                            .add_schema(name, "jsonschema", &serde_json::to_vec(s)?)?
+                    }
+                    // Images and anything unknown go in without a schema.
+                    None => 0,
+                };
+                self.schemas.insert(name.to_string(), id);
+                id
+            }
+        };
+        let encoding = if json.is_some() {
+            "json"
+        } else if name == IMAGE_SCHEMA {
+            "vservo.image"
+        } else {
+            "application/octet-stream"
+        };
+        let mut meta = std::collections::BTreeMap::new();
+        if !name.is_empty() {
+            meta.insert("schema".to_string(), name.to_string());
+        }
+        let id = self.writer.add_channel(schema_id, key, encoding, &meta)?;
+        self.channels.insert(key.to_string(), (id, 0));
+        Ok((id, 0))
+    }
+
+    /// Writes one sample; publish time is its sim time where it has one.
+    pub fn write(&mut self, s: &Sample) -> Result<()> {
+        let t = if s.schema.as_deref() == Some(IMAGE_SCHEMA) {
+            codec::decode_image(&s.payload).ok().map(|(h, _)| h.t)
+        } else {
+            serde_json::from_slice::<SimTime>(&s.payload)
+                .ok()
+                .and_then(|x| x.t)
+        };
+        let publish_time = t
+            .filter(|t| t.is_finite() && *t >= 0.0)
+            .map_or(s.log_time, |t| (t * 1e9) as u64);
+        let (channel_id, sequence) = self.channel(&s.key, s.schema.as_deref())?;
+        self.writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence,
+                log_time: s.log_time,
+                publish_time,
+            },
+            &s.payload,
+        )?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes the summary and index, and closes the file.
+    pub fn finish(mut self) -> Result<Recorded> {
+        self.writer.finish().context("finishing the MCAP file")?;
+        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        Ok(Recorded {
+            path: self.path.display().to_string(),
+            messages: self.messages,
+            bytes,
+        })
+    }
+}
+
+/// Where a task's recording goes: the path its spec asks for, else
+/// `<dir>/<task_id>.mcap`.
+pub fn path_of(spec: &TaskSpec, dir: &Path) -> PathBuf {
+    spec.recording
+        .as_ref()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| dir.join(format!("{}.mcap", spec.id)))
+}
+
+pub async fn serve(session: Session, dir: PathBuf) -> Result<()> {
+    vservo_bus::serve(session, NAME, move |s, spec| {
+        let dir = dir.clone();
+        run_task(s, spec, dir)
+    })
+    .await
+}
+
+async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let path = path_of(&spec, &dir);
+    let (tx, rx) = std::sync::mpsc::channel::<Sample>();
+    let _all = session
+        .declare_subscriber(keys.all())
+        .callback(move |sample| {
+            let _ = tx.send(Sample {
+                key: sample.key_expr().as_str().to_string(),
+                schema: schema_of(&sample.encoding().to_string()),
+                payload: sample.payload().to_bytes().into_owned(),
+                log_time: now_ns(),
+            });
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;
+    let result_key = keys.result();
+    let writing = {
+        let (spec, path) = (spec.clone(), path.clone());
+        // Compression and file writes stay off the async runtime.
+        let task_key = keys.task();
+        tokio::task::spawn_blocking(move || -> Result<Recorded> {
+            let mut rec = Recording::create(&path, &spec)?;
+            // The announcement that started the recorder comes first.
+            rec.write(&Sample {
+                key: task_key,
+                schema: Some(<TaskSpec as vservo_schemas::codec::Message>::SCHEMA.into()),
+                payload: codec::encode(&spec),
+                log_time: now_ns(),
+            })?;
+            loop {
+                match rx.recv_timeout(IDLE) {
+                    Ok(s) => {
+                        rec.write(&s)?;
+                        if s.key == result_key {
+                            break;
+                        }
+                    }
+                    Err(_) => {
+                        tracing::warn!(task = %spec.id, "nothing for {IDLE:?}: closing the recording");
+                        break;
+                    }
+                }
+            }
+            rec.finish()
+        })
+    };
+    vservo_bus::ready(&session, &keys, NAME).await?;
+    let recorded = writing.await.context("the recorder's writer panicked")??;
+    tracing::info!(task = %spec.id, path = %recorded.path, messages = recorded.messages, "recorded");
+    vservo_bus::put(&session, &keys.recorded(), &recorded).await
+}
