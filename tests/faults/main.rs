@@ -20,7 +20,7 @@ fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let up = Up::start(&[
         "--services",
-        "sim,vision,control,supervisor,api",
+        "sim,vision,control,supervisor,record,api",
         "--listen",
         &zenoh,
         "--http",
@@ -181,8 +181,9 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         injections, 3,
         "the task ended before the garbage was all sent"
     );
-    let r = wait_task(&up, &id, Duration::from_secs(120));
+    let mut r = wait_task(&up, &id, Duration::from_secs(120));
     assert!(up.alive(), "vservo up died: {}", up.log());
+    r["recording"] = serde_json::Value::Null;
     assert!(
         up.log().contains("dropped a malformed message"),
         "{}",

@@ -240,3 +240,90 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
     assert_eq!(meta["controller"], "hybrid");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn analyze(args: &[&str]) -> (bool, String, String) {
+    let out = std::process::Command::new(common::VSERVO)
+        .arg("analyze")
+        .args(args)
+        .output()
+        .expect("vservo analyze runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn analyze_recomputes_the_live_result_and_reads_what_a_cut_file_kept() {
+    let dir = std::env::temp_dir().join(format!("vservo-analyze-{}", std::process::id()));
+    let path = dir.join("eol.mcap");
+    let live = run_embedded(&[
+        "--controller",
+        "eol",
+        "--seed",
+        "3",
+        "--record",
+        path.to_str().unwrap(),
+    ]);
+    let (csv, plots) = (dir.join("csv"), dir.join("plots"));
+    let (ok, out, err) = analyze(&[
+        path.to_str().unwrap(),
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let doc: Value = serde_json::from_str(&out).unwrap();
+    let task = &doc["tasks"][0];
+    for key in ["e_t_mm", "e_theta_rad", "true_e_t_mm", "true_e_theta_rad"] {
+        assert_eq!(task[key], live[key], "{key}: {task}");
+    }
+    assert_eq!(task["matches_live"], true);
+    assert_eq!(task["convergence_time_s"], live["sim_time_s"]);
+    assert!(
+        task["visibility"]["both_ge3"].as_f64().unwrap() > 0.5,
+        "{task}"
+    );
+    let id = live["id"].as_str().unwrap();
+    let series = std::fs::read_to_string(csv.join(format!("{id}.csv"))).unwrap();
+    assert_eq!(
+        series.lines().count() as u64,
+        task["frames"].as_u64().unwrap() + 1
+    );
+    let svg = std::fs::read_to_string(plots.join(format!("{id}.svg"))).unwrap();
+    assert!(
+        svg.starts_with("<svg") && svg.contains("polyline"),
+        "not a plot"
+    );
+
+    // Cut at an arbitrary byte: the complete chunks still analyse, with a warning.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5 + 17]).unwrap();
+    let (ok, out, err) = analyze(&[cut.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("warning") && err.contains("ends early"),
+        "{err}"
+    );
+    let part: Value = serde_json::from_str(&out).unwrap();
+    let kept = part["tasks"][0]["frames"].as_u64().unwrap();
+    assert!(
+        kept > 10 && kept < task["frames"].as_u64().unwrap(),
+        "{kept} frames"
+    );
+    assert!(
+        part["tasks"][0]["matches_live"].is_null(),
+        "the result was cut off"
+    );
+
+    // Not MCAP at all: one clear line, non-zero exit.
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"this is not a recording").unwrap();
+    let (ok, _, err) = analyze(&[junk.to_str().unwrap()]);
+    assert!(!ok && err.contains("not an MCAP file"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

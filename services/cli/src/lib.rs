@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
+mod analyze;
 mod bench_loop;
 pub mod stack;
 use clap::{Parser, Subcommand};
@@ -62,6 +63,20 @@ enum Command {
         recordings: PathBuf,
         #[command(flatten)]
         zenoh: vservo_bus::ZenohArgs,
+    },
+    /// Offline analysis of a recording: e_T and e_theta recomputed from the
+    /// recorded messages, convergence time, LED visibility; CSV and plots.
+    Analyze {
+        /// A recording (.mcap) written by vservo.
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Write the per-frame time series as <DIR>/<task>.csv.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Plot e_T, e_theta, K1 and the LEDs seen as <DIR>/<task>.svg.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Print the full scenario JSON of a preset, every default filled in.
     Scenario {
@@ -172,6 +187,12 @@ fn run(cli: Cli) -> Result<()> {
             recordings,
             zenoh,
         } => up(&http, &services, &recordings, zenoh)?,
+        Command::Analyze {
+            file,
+            json,
+            csv,
+            plot,
+        } => analyze::run(&file, json, csv.as_deref(), plot.as_deref())?,
         Command::Scenario { preset } => {
             let scenario = Preset::from_name(&preset)?.scenario();
             println!("{}", serde_json::to_string_pretty(&scenario)?);

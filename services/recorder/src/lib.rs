@@ -254,3 +254,56 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
     tracing::info!(task = %spec.id, path = %recorded.path, messages = recorded.messages, "recorded");
     vservo_bus::put(&session, &keys.recorded(), &recorded).await
 }
+
+/// What a recording holds, read back in file order.
+pub struct Read {
+    pub spec: TaskSpec,
+    pub result: Option<vservo_schemas::messages::TaskResult>,
+    pub messages: Vec<vservo_bus::Incoming>,
+    /// Set when the file ends early: what was complete is in `messages`.
+    pub truncated: Option<String>,
+}
+
+/// Reads a recording. A file cut short gives its complete part and says so;
+/// a file that is not MCAP, or holds no task, is an error.
+pub fn read(path: &Path) -> Result<Read> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading the recording {}", path.display()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        anyhow::bail!(
+            "{} is not an MCAP file (it does not start with the MCAP magic bytes)",
+            path.display()
+        );
+    }
+    let stream = mcap::MessageStream::new(&bytes)
+        .map_err(|e| anyhow::anyhow!("{} is not an MCAP file ({e})", path.display()))?;
+    let (mut spec, mut result, mut messages, mut truncated) = (None, None, Vec::new(), None);
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                truncated = Some(format!(
+                    "the recording ends early ({e}); read what was complete"
+                ));
+                break;
+            }
+        };
+        let msg = vservo_bus::Incoming {
+            key: m.channel.topic.clone(),
+            payload: m.data.into_owned(),
+        };
+        if spec.is_none() && msg.key.ends_with("/task") {
+            spec = msg.decode::<TaskSpec>().ok();
+        } else if msg.key.ends_with("/result") {
+            result = msg.decode().ok();
+        }
+        messages.push(msg);
+    }
+    let spec = spec.with_context(|| format!("{} holds no vservo task", path.display()))?;
+    Ok(Read {
+        spec,
+        result,
+        messages,
+        truncated,
+    })
+}

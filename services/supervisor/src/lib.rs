@@ -187,6 +187,21 @@ struct Supervisor {
 }
 
 impl Supervisor {
+    fn new(spec: TaskSpec) -> Supervisor {
+        let rig =
+            StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
+        Supervisor {
+            cams: rig.cameras(),
+            e_g: Gripper::default().e_g(),
+            spec,
+            measured: VecDeque::new(),
+            last_markers: [None; 2],
+            last: None,
+            k1: None,
+            frames: 0,
+        }
+    }
+
     /// This frame's reconstructions. G3 and G5: the LED model fitted, with
     /// free scale, to every LED both cameras saw (three at least), so the
     /// measurement is the cameras' and not the estimator's; with fewer, where
@@ -366,7 +381,6 @@ fn take(
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let rig = StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
     let mut inbox = Inbox::subscribe(
         &session,
         &[
@@ -382,16 +396,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     )
     .await?;
     vservo_bus::ready(&session, &keys, NAME).await?;
-    let mut sup = Supervisor {
-        cams: rig.cameras(),
-        e_g: Gripper::default().e_g(),
-        spec,
-        measured: VecDeque::new(),
-        last_markers: [None; 2],
-        last: None,
-        k1: None,
-        frames: 0,
-    };
+    let mut sup = Supervisor::new(spec);
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
     let mut last_estimate = None;
     let mut last_progress = Instant::now();
@@ -491,6 +496,27 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     put(&session, &keys.status(), &end).await?;
     put(&session, &keys.result(), &sup.result(&end)).await?;
     Ok(())
+}
+
+/// The statuses a task's recorded messages give, frame by frame, computed
+/// by the same code as the live supervisor; so e_T and e_θ come from the
+/// recording alone. Frames that never completed are left out.
+pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>) -> Vec<Status> {
+    let keys = TaskKeys::new(&spec.id);
+    let mut sup = Supervisor::new(spec.clone());
+    let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
+    for msg in messages {
+        take(&mut pending, &msg, &keys);
+    }
+    pending
+        .into_values()
+        .filter(|p| p.missing().is_empty())
+        .map(|p| {
+            let s = sup.status(&p);
+            sup.last = Some(s.clone());
+            s
+        })
+        .collect()
 }
 
 #[cfg(test)]
