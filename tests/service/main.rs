@@ -327,3 +327,53 @@ fn analyze_recomputes_the_live_result_and_reads_what_a_cut_file_kept() {
     assert!(!ok && err.contains("not an MCAP file"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn replay_reproduces_the_recorded_estimates_bit_for_bit_and_can_play_ecl() {
+    let dir = std::env::temp_dir().join(format!("vservo-replay-{}", std::process::id()));
+    let path = dir.join("hybrid.mcap");
+    run_embedded(&["--seed", "4", "--record", path.to_str().unwrap()]);
+    let replay = |args: &[&str]| -> Value {
+        let out = std::process::Command::new(common::VSERVO)
+            .arg("replay")
+            .arg(&path)
+            .args(args)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let same = replay(&[]);
+    assert_eq!(same["identical"], true, "{same}");
+    assert_eq!(same["first_difference_frame"], Value::Null);
+    assert!(same["estimates"].as_u64().unwrap() > 100);
+    assert_eq!(same["estimates"], same["recorded_estimates"]);
+    assert!(same["final"]["k1"].as_f64().is_some());
+
+    let out = dir.join("ecl.mcap");
+    let ecl = replay(&["--controller", "ecl", "--out", out.to_str().unwrap()]);
+    assert_eq!(ecl["controller"], "ecl");
+    assert_eq!(ecl["recorded_controller"], "hybrid");
+    assert_eq!(ecl["identical"], Value::Null);
+    assert_eq!(ecl["final"]["k1"], Value::Null, "ECL has no scale");
+    assert_eq!(ecl["estimates"], same["estimates"]);
+    // ECL, fitting a rigid model to a mis-calibrated rig, ends elsewhere.
+    let p = |v: &Value, k: &str| v["final"]["w_h_e"]["position"][k].as_f64().unwrap();
+    let apart = ["x", "y", "z"]
+        .iter()
+        .map(|k| (p(&ecl, k) - p(&same, k)).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        apart > 0.005,
+        "ECL's final pose only {apart} m from the hybrid's"
+    );
+    let bytes = std::fs::read(&out).unwrap();
+    assert!(bytes.starts_with(b"\x89MCAP0\r\n"), "--out is an MCAP file");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 
 mod analyze;
 mod bench_loop;
+mod replay;
 pub mod stack;
 use clap::{Parser, Subcommand};
 use vservo_schemas::{CameraSide, Preset, Scenario};
@@ -77,6 +78,20 @@ enum Command {
         /// Plot e_T, e_theta, K1 and the LEDs seen as <DIR>/<task>.svg.
         #[arg(long)]
         plot: Option<PathBuf>,
+    },
+    /// Re-run the estimator on a recording's measurements: with its own
+    /// controller bit for bit, or as another controller would have.
+    Replay {
+        /// A recording (.mcap) written by vservo.
+        file: PathBuf,
+        /// hybrid, ecl or eol (default: the recorded one).
+        #[arg(long)]
+        controller: Option<String>,
+        /// Write the replayed estimates to this MCAP file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
     },
     /// Print the full scenario JSON of a preset, every default filled in.
     Scenario {
@@ -193,6 +208,23 @@ fn run(cli: Cli) -> Result<()> {
             csv,
             plot,
         } => analyze::run(&file, json, csv.as_deref(), plot.as_deref())?,
+        Command::Replay {
+            file,
+            controller,
+            out,
+            json,
+        } => {
+            let controller = controller
+                .map(|c| {
+                    parse_name::<vservo_schemas::messages::Controller>(
+                        "controller",
+                        &c,
+                        "hybrid, ecl, eol",
+                    )
+                })
+                .transpose()?;
+            replay::run(&file, controller, out.as_deref(), json)?
+        }
         Command::Scenario { preset } => {
             let scenario = Preset::from_name(&preset)?.scenario();
             println!("{}", serde_json::to_string_pretty(&scenario)?);

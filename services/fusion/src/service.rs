@@ -187,8 +187,6 @@ fn estimate_of(
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let rig = StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
-    let e_g = Gripper::default().e_g();
     let mut inbox = Inbox::subscribe(
         &session,
         &[
@@ -222,50 +220,98 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("declaring the estimate queryable: {e}"))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
 
-    let mut init = None;
-    let mut estimator = None;
-    let mut pending = Pending::default();
-    let mut last_t = None;
+    let mut fusion = Fusion::new(spec);
     loop {
         let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
         };
+        if let Some(estimate) = fusion.take(&msg)? {
+            *latest.lock().expect("estimate lock") = Some(encode(&estimate));
+            put(&session, &keys.estimate(), &estimate).await?;
+        }
+    }
+}
+
+/// One task's fusion, message by message: the service runs it live and
+/// `vservo replay` over a recording, so both give the same estimates.
+pub struct Fusion {
+    spec: TaskSpec,
+    keys: TaskKeys,
+    rig: StereoRig,
+    e_g: [nalgebra::Point3<f64>; LED_COUNT],
+    init: Option<InitResult>,
+    estimator: Option<Estimator>,
+    pending: Pending,
+    last_t: Option<f64>,
+}
+
+impl Fusion {
+    pub fn new(spec: TaskSpec) -> Fusion {
+        Fusion {
+            keys: TaskKeys::new(&spec.id),
+            rig: StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error),
+            e_g: Gripper::default().e_g(),
+            spec,
+            init: None,
+            estimator: None,
+            pending: Pending::default(),
+            last_t: None,
+        }
+    }
+
+    /// Takes one message of the task (others are ignored); returns the
+    /// estimate of the frame it completes. Errors only when the task cannot
+    /// go on (ECL without the gripper in view).
+    pub fn take(&mut self, msg: &Incoming) -> Result<Option<Estimate>> {
+        let keys = &self.keys;
         if msg.key == keys.init() {
             match msg.decode::<InitResult>() {
-                Ok(i) => init = Some(i),
+                Ok(i) => self.init = Some(i),
                 Err(e) => dropped(&msg.key, &e),
             }
-            continue;
+            return Ok(None);
         }
-        pending.take(&msg, &keys);
-        let Some(frame) = pending.complete() else {
-            continue;
+        let inputs = [
+            keys.kinematics(),
+            keys.leds(CameraSide::Left),
+            keys.leds(CameraSide::Right),
+        ];
+        if !inputs.contains(&msg.key) {
+            return Ok(None);
+        }
+        self.pending.take(msg, keys);
+        let Some(frame) = self.pending.complete() else {
+            return Ok(None);
         };
-        let Some(init) = &init else { continue };
+        let Some(init) = &self.init else {
+            return Ok(None);
+        };
+        let pending = std::mem::take(&mut self.pending);
         let kin = pending.kinematics.clone().expect("complete");
         let Some(b_h_e) = kin.b_h_e.isometry() else {
             dropped(&keys.kinematics(), &"a degenerate kinematic pose");
-            continue;
+            return Ok(None);
         };
-        let estimator = match &mut estimator {
+        let estimator = match &mut self.estimator {
             Some(e) => e,
-            None => estimator.insert(start(&spec, init, &b_h_e)?),
+            None => self.estimator.insert(start(&self.spec, init, &b_h_e)?),
         };
         let gaze = pending.leds[0].as_ref().expect("complete").gaze;
         let geometry = StereoGeometry {
-            cameras: view_of(&rig, gaze),
-            e_g,
+            cameras: view_of(&self.rig, gaze),
+            e_g: self.e_g,
         };
         let z = measurements(&pending, b_h_e);
-        let dt = last_t.map_or(0.0, |t| kin.t - t);
-        match estimate_of(&spec, estimator, &geometry, &z, frame, kin.t, dt) {
+        let dt = self.last_t.map_or(0.0, |t| kin.t - t);
+        match estimate_of(&self.spec, estimator, &geometry, &z, frame, kin.t, dt) {
             Ok(estimate) => {
-                last_t = Some(kin.t);
-                *latest.lock().expect("estimate lock") = Some(encode(&estimate));
-                put(&session, &keys.estimate(), &estimate).await?;
+                self.last_t = Some(kin.t);
+                Ok(Some(estimate))
             }
-            Err(e) => tracing::warn!(task = %spec.id, frame, "frame rejected: {e}"),
+            Err(e) => {
+                tracing::warn!(task = %self.spec.id, frame, "frame rejected: {e}");
+                Ok(None)
+            }
         }
-        pending = Pending::default();
     }
 }

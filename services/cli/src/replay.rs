@@ -1,0 +1,98 @@
+//! `vservo replay`: the estimator run again over a recording's measurements.
+//! With the recorded controller it reproduces the recorded estimates bit for
+//! bit; with another it shows what that one would have estimated.
+
+use std::path::Path;
+
+use anyhow::Result;
+use serde_json::json;
+use vservo_fusion::service::Fusion;
+use vservo_schemas::codec::{Message, encode};
+use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::messages::{Controller, Estimate};
+
+pub fn run(
+    file: &Path,
+    controller: Option<Controller>,
+    out: Option<&Path>,
+    json_out: bool,
+) -> Result<()> {
+    let read = vservo_recorder::read(file)?;
+    if let Some(w) = &read.truncated {
+        eprintln!("vservo replay: warning: {}: {w}", file.display());
+    }
+    let mut spec = read.spec.clone();
+    if let Some(c) = controller {
+        spec.controller = c;
+    }
+    let keys = TaskKeys::new(&spec.id);
+    let recorded: Vec<Estimate> = read
+        .messages
+        .iter()
+        .filter(|m| m.key == keys.estimate())
+        .filter_map(|m| m.decode().ok())
+        .collect();
+    let mut fusion = Fusion::new(spec.clone());
+    let mut replayed = Vec::with_capacity(recorded.len());
+    for msg in &read.messages {
+        if let Some(e) = fusion.take(msg)? {
+            replayed.push(e);
+        }
+    }
+    let same = spec.controller == read.spec.controller;
+    let first_difference = replayed
+        .iter()
+        .zip(&recorded)
+        .find(|(a, b)| a != b)
+        .map(|(a, _)| a.frame);
+    let identical = same.then(|| first_difference.is_none() && replayed.len() == recorded.len());
+    if let Some(out) = out {
+        let mut rec = vservo_recorder::Recording::create(out, &spec)?;
+        for e in &replayed {
+            rec.write(&vservo_recorder::Sample {
+                key: keys.estimate(),
+                schema: Some(Estimate::SCHEMA.into()),
+                payload: encode(e),
+                log_time: (e.t * 1e9) as u64,
+            })?;
+        }
+        rec.finish()?;
+    }
+    let last = replayed.last();
+    let doc = json!({
+        "id": spec.id,
+        "controller": spec.controller,
+        "recorded_controller": read.spec.controller,
+        "estimates": replayed.len(),
+        "recorded_estimates": recorded.len(),
+        "identical": identical,
+        "first_difference_frame": if same { first_difference } else { None },
+        "final": last.map(|e| json!({
+            "frame": e.frame, "t": e.t, "w_h_e": e.w_h_e, "b_h_w": e.b_h_w,
+            "k1": e.k1, "gating": e.gating,
+        })),
+        "out": out.map(|p| p.display().to_string()),
+    });
+    if json_out {
+        println!("{doc}");
+    } else {
+        let verdict = match identical {
+            Some(true) => "identical to the recording, bit for bit".to_string(),
+            Some(false) => format!(
+                "DIFFERENT from the recording from frame {:?}",
+                first_difference
+            ),
+            None => format!(
+                "the recording's controller was {}",
+                read.spec.controller.name()
+            ),
+        };
+        eprintln!(
+            "{} replayed as {}: {} estimates; {verdict}",
+            spec.id,
+            spec.controller.name(),
+            replayed.len()
+        );
+    }
+    Ok(())
+}
