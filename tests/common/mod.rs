@@ -23,6 +23,8 @@ pub fn free_port() -> u16 {
 /// One `vservo up` process; killed when dropped. Its stderr is kept.
 pub struct Up {
     pub child: Child,
+    /// Its working folder (recordings land in `recordings/` below it).
+    pub dir: std::path::PathBuf,
     pub http: Option<String>,
     pub log: Arc<Mutex<Vec<String>>>,
 }
@@ -68,7 +70,12 @@ impl Up {
                 break;
             }
         }
-        Up { child, http, log }
+        Up {
+            child,
+            dir,
+            http,
+            log,
+        }
     }
 
     pub fn url(&self, path: &str) -> String {

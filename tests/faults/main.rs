@@ -192,3 +192,66 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
     let clean = run_embedded(&["--seed", "5"]);
     assert_eq!(without_id(r), without_id(clean));
 }
+
+#[test]
+fn sigterm_finishes_the_recording_of_a_running_task() {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let mut up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
+    let id = post_task(&up, &json!({"clock": "realtime"}));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
+        if v["frames"].as_u64().unwrap_or(0) >= 20 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{v}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
+    let path = up.dir.join(v["recording"].as_str().unwrap());
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &up.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let t0 = Instant::now();
+    let exit = loop {
+        if let Some(s) = up.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "vservo up ignored SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(exit.success(), "{exit:?}: {}", up.log());
+    // A finished file: the summary is there, and it analyses without a warning.
+    let out = std::process::Command::new(common::VSERVO)
+        .args(["analyze", path.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("warning"));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(doc["tasks"][0]["frames"].as_u64().unwrap() >= 15, "{doc}");
+    let summary = std::process::Command::new("python3")
+        .args([
+            "-c",
+            "import sys; from mcap.reader import make_reader; \
+             s = make_reader(open(sys.argv[1], 'rb')).get_summary(); \
+             print(s is not None and s.statistics.message_count)",
+            path.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let count = String::from_utf8_lossy(&summary.stdout).trim().to_string();
+    assert!(
+        count.parse::<u64>().is_ok_and(|n| n > 100),
+        "summary: {count}"
+    );
+}

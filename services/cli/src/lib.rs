@@ -520,7 +520,16 @@ fn up(
             names.join(","),
             endpoints.join(" ")
         );
-        until_stopped(running).await
+        let stopped = until_stopped(running).await;
+        let open = tokio::task::spawn_blocking(|| {
+            vservo_recorder::finish_all(std::time::Duration::from_secs(10))
+        })
+        .await
+        .unwrap_or(0);
+        if open > 0 {
+            eprintln!("vservo up: {open} recording(s) could not be finished in time");
+        }
+        stopped
     })
 }
 

@@ -8,6 +8,7 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
@@ -21,6 +22,22 @@ use vservo_schemas::messages::{Recorded, TaskSpec};
 pub const NAME: &str = "record";
 /// A task that sends nothing for this long has died; its file is finished.
 pub const IDLE: Duration = Duration::from_secs(60);
+
+/// Set on SIGINT/SIGTERM: every open recording finishes its file.
+static STOPPING: AtomicBool = AtomicBool::new(false);
+/// Recordings still open.
+static OPEN: AtomicUsize = AtomicUsize::new(0);
+
+/// Finishes every open recording (summary and index written) and waits up
+/// to `timeout` for them; returns how many were still open.
+pub fn finish_all(timeout: Duration) -> usize {
+    STOPPING.store(true, Ordering::SeqCst);
+    let deadline = std::time::Instant::now() + timeout;
+    while OPEN.load(Ordering::SeqCst) > 0 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    OPEN.load(Ordering::SeqCst)
+}
 /// Chunks this large are compressed and indexed; a crash loses at most one.
 const CHUNK_BYTES: u64 = 4 << 20;
 
@@ -225,6 +242,10 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
         let task_key = keys.task();
         tokio::task::spawn_blocking(move || -> Result<Recorded> {
             let mut rec = Recording::create(&path, &spec)?;
+            OPEN.fetch_add(1, Ordering::SeqCst);
+            let _open = Defer(|| {
+                OPEN.fetch_sub(1, Ordering::SeqCst);
+            });
             // The announcement that started the recorder comes first.
             rec.write(&Sample {
                 key: task_key,
@@ -232,17 +253,27 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                 payload: codec::encode(&spec),
                 log_time: now_ns(),
             })?;
+            let mut idle = Duration::ZERO;
+            let tick = Duration::from_millis(100);
             loop {
-                match rx.recv_timeout(IDLE) {
+                match rx.recv_timeout(tick) {
                     Ok(s) => {
+                        idle = Duration::ZERO;
                         rec.write(&s)?;
                         if s.key == result_key {
                             break;
                         }
                     }
-                    Err(_) => {
-                        tracing::warn!(task = %spec.id, "nothing for {IDLE:?}: closing the recording");
+                    Err(_) if STOPPING.load(Ordering::SeqCst) => {
+                        tracing::warn!(task = %spec.id, "stopping: closing the recording");
                         break;
+                    }
+                    Err(_) => {
+                        idle += tick;
+                        if idle >= IDLE {
+                            tracing::warn!(task = %spec.id, "nothing for {IDLE:?}: closing the recording");
+                            break;
+                        }
                     }
                 }
             }
@@ -253,6 +284,15 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
     let recorded = writing.await.context("the recorder's writer panicked")??;
     tracing::info!(task = %spec.id, path = %recorded.path, messages = recorded.messages, "recorded");
     vservo_bus::put(&session, &keys.recorded(), &recorded).await
+}
+
+/// Runs its closure when dropped, however the scope ends.
+struct Defer<F: FnMut()>(F);
+
+impl<F: FnMut()> Drop for Defer<F> {
+    fn drop(&mut self) {
+        (self.0)();
+    }
 }
 
 /// What a recording holds, read back in file order.
