@@ -231,3 +231,21 @@ fn bench_loop_prints_one_json_document_with_the_bare_zenoh_figures() {
     // The loop carries the same images and does real work on them.
     assert!(bare > 0.0 && median > bare, "{doc}");
 }
+
+#[test]
+fn bench_record_reports_the_write_rate() {
+    let (ok, out, err) = crate::vservo(&["bench", "record", "--iters", "20", "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(doc["name"], "record");
+    assert_eq!(doc["iters"], 20);
+    let input = doc["input_bytes"].as_f64().unwrap();
+    // Two 384x288 RGB images a frame, plus headers and five small messages.
+    assert!(input > 20.0 * 2.0 * 331_776.0, "{doc}");
+    let file = doc["file_bytes"].as_f64().unwrap();
+    assert!(
+        file > 0.0 && file < input,
+        "zstd chunks shrink noisy images: {doc}"
+    );
+    assert!(doc["input_mb_per_s"].as_f64().unwrap() > 0.0);
+}
