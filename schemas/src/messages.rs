@@ -399,3 +399,51 @@ pub struct Recorded {
     pub messages: u64,
     pub bytes: u64,
 }
+
+/// Foxglove's time stamp.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Timestamp {
+    pub sec: u32,
+    pub nsec: u32,
+}
+
+impl Timestamp {
+    pub fn from_seconds(t: f64) -> Timestamp {
+        let t = t.max(0.0);
+        Timestamp {
+            sec: t.floor() as u32,
+            nsec: ((t - t.floor()) * 1e9).round().min(999_999_999.0) as u32,
+        }
+    }
+}
+
+/// One frame's pose in its parent, in the shape of Foxglove's FrameTransform.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FrameTransform {
+    pub timestamp: Timestamp,
+    pub parent_frame_id: String,
+    pub child_frame_id: String,
+    pub translation: Vec3,
+    pub rotation: Quat,
+}
+
+impl FrameTransform {
+    /// `parent_h_child` as the transform of `child` in `parent`.
+    pub fn new(t: f64, parent: &str, child: &str, parent_h_child: &Isometry3<f64>) -> Self {
+        let pose = Pose::from(parent_h_child);
+        FrameTransform {
+            timestamp: Timestamp::from_seconds(t),
+            parent_frame_id: parent.into(),
+            child_frame_id: child.into(),
+            translation: pose.position,
+            rotation: pose.orientation,
+        }
+    }
+}
+
+/// `/tf` in recordings: the shape of Foxglove's FrameTransforms, so its 3D
+/// panel draws the scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FrameTransforms {
+    pub transforms: Vec<FrameTransform>,
+}

@@ -156,7 +156,8 @@ with open(sys.argv[1], "rb") as f:
     channels = {}
     for cid, ch in summary.channels.items():
         schema = summary.schemas.get(ch.schema_id)
-        channels[ch.topic.split("/", 2)[2]] = {
+        key = ch.topic.split("/", 2)[2] if ch.topic.startswith("vservo/") else ch.topic
+        channels[key] = {
             "encoding": ch.message_encoding,
             "schema": schema.name if schema else None,
             "schema_encoding": schema.encoding if schema else None,
@@ -233,6 +234,10 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
         assert_eq!(ch[key]["encoding"], "json", "{key}");
     }
     assert_eq!(ch["result"]["count"], 1);
+    // Foxglove's 3D panel: true frames from ground truth, C/L/R from each left
+    // image's gaze, the estimated E and B from each estimate.
+    assert_eq!(ch["/tf"]["schema"], "foxglove.FrameTransforms");
+    assert_eq!(ch["/tf"]["count"].as_u64(), Some(3 * per_frame));
     assert_eq!(ch["sim/image/left"]["encoding"], "vservo.image");
     let meta = &v["metadata"]["vservo.task"];
     assert_eq!(meta["task_id"], r["id"]);

@@ -15,9 +15,12 @@ use anyhow::{Context, Result};
 use mcap::records::MessageHeader;
 use serde::Deserialize;
 use vservo_bus::zenoh::Session;
+use vservo_schemas::codec::Message;
 use vservo_schemas::codec::{self, IMAGE_SCHEMA};
 use vservo_schemas::keys::TaskKeys;
-use vservo_schemas::messages::{Recorded, TaskSpec};
+use vservo_schemas::messages::{
+    Estimate, FrameTransform, FrameTransforms, GroundTruth, Recorded, TaskSpec,
+};
 
 pub const NAME: &str = "record";
 /// A task that sends nothing for this long has died; its file is finished.
@@ -59,7 +62,12 @@ pub struct Recording {
     channels: HashMap<String, (u16, u32)>,
     json_schemas: HashMap<&'static str, serde_json::Value>,
     messages: u64,
+    /// The true cameras in C, for `/tf`.
+    c_h_cams: [nalgebra::Isometry3<f64>; 2],
 }
+
+/// The derived channel of frame transforms for Foxglove's 3D panel.
+pub const TF_TOPIC: &str = "/tf";
 
 #[derive(Deserialize)]
 struct SimTime {
@@ -123,6 +131,9 @@ impl Recording {
             channels: HashMap::new(),
             json_schemas: codec::message_schemas().into_iter().collect(),
             messages: 0,
+            c_h_cams: vservo_sim::StereoRig::from_setup(&spec.scenario.head)
+                .cameras()
+                .map(|c| c.c_h_cam),
         })
     }
 
@@ -187,7 +198,59 @@ impl Recording {
             &s.payload,
         )?;
         self.messages += 1;
+        if let Some(tf) = self.transforms(s) {
+            let (channel_id, sequence) =
+                self.channel(TF_TOPIC, Some(<FrameTransforms as Message>::SCHEMA))?;
+            self.writer.write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time: s.log_time,
+                    publish_time,
+                },
+                &codec::encode(&tf),
+            )?;
+            self.messages += 1;
+        }
         Ok(())
+    }
+
+    /// The frames a sample places: the true W, B, E, G, O from ground truth;
+    /// C, L, R from an image's gaze; the estimated E and B from an estimate.
+    fn transforms(&self, s: &Sample) -> Option<FrameTransforms> {
+        let tf = |t: f64, child: &str, h: &nalgebra::Isometry3<f64>| {
+            FrameTransform::new(t, "W", child, h)
+        };
+        let transforms = if s.key.ends_with("/sim/truth") {
+            let g: GroundTruth = codec::decode(&s.payload).ok()?;
+            vec![
+                tf(g.t, "B", &g.b_h_w.isometry()?.inverse()),
+                tf(g.t, "E", &g.w_h_e.isometry()?),
+                tf(g.t, "G", &g.w_h_g.isometry()?),
+                tf(g.t, "O", &g.w_h_o.isometry()?),
+            ]
+        } else if s.key.ends_with("/sim/image/left") {
+            let (h, _) = codec::decode_image(&s.payload).ok()?;
+            let w_h_c = vservo_sim::Gaze {
+                pan: h.gaze[0],
+                tilt: h.gaze[1],
+            }
+            .w_h_c();
+            vec![
+                tf(h.t, "C", &w_h_c),
+                FrameTransform::new(h.t, "C", "L", &self.c_h_cams[0]),
+                FrameTransform::new(h.t, "C", "R", &self.c_h_cams[1]),
+            ]
+        } else if s.key.ends_with("/fusion/estimate") {
+            let e: Estimate = codec::decode(&s.payload).ok()?;
+            vec![
+                tf(e.t, "E_estimated", &e.w_h_e.isometry()?),
+                tf(e.t, "B_estimated", &e.b_h_w.isometry()?.inverse()),
+            ]
+        } else {
+            return None;
+        };
+        Some(FrameTransforms { transforms })
     }
 
     /// Writes the summary and index, and closes the file.
