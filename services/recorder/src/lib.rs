@@ -175,6 +175,28 @@ impl Recording {
         Ok((id, 0))
     }
 
+    fn put(
+        &mut self,
+        key: &str,
+        schema: Option<&str>,
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let (channel_id, sequence) = self.channel(key, schema)?;
+        self.writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence,
+                log_time,
+                publish_time,
+            },
+            payload,
+        )?;
+        self.messages += 1;
+        Ok(())
+    }
+
     /// Writes one sample; publish time is its sim time where it has one.
     pub fn write(&mut self, s: &Sample) -> Result<()> {
         let t = if s.schema.as_deref() == Some(IMAGE_SCHEMA) {
@@ -187,30 +209,22 @@ impl Recording {
         let publish_time = t
             .filter(|t| t.is_finite() && *t >= 0.0)
             .map_or(s.log_time, |t| (t * 1e9) as u64);
-        let (channel_id, sequence) = self.channel(&s.key, s.schema.as_deref())?;
-        self.writer.write_to_known_channel(
-            &MessageHeader {
-                channel_id,
-                sequence,
-                log_time: s.log_time,
-                publish_time,
-            },
+        self.put(
+            &s.key,
+            s.schema.as_deref(),
             &s.payload,
+            s.log_time,
+            publish_time,
         )?;
-        self.messages += 1;
         if let Some(tf) = self.transforms(s) {
-            let (channel_id, sequence) =
-                self.channel(TF_TOPIC, Some(<FrameTransforms as Message>::SCHEMA))?;
-            self.writer.write_to_known_channel(
-                &MessageHeader {
-                    channel_id,
-                    sequence,
-                    log_time: s.log_time,
-                    publish_time,
-                },
+            let schema = Some(<FrameTransforms as Message>::SCHEMA);
+            self.put(
+                TF_TOPIC,
+                schema,
                 &codec::encode(&tf),
+                s.log_time,
+                publish_time,
             )?;
-            self.messages += 1;
         }
         Ok(())
     }
