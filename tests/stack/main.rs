@@ -191,3 +191,72 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
     let (status, list) = get(&up.url("/api/v1/tasks"));
     assert_eq!((status, list), (200, json!([])));
 }
+
+#[test]
+fn a_realtime_task_at_25_hz_is_recorded_without_a_lost_frame() {
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let id = post_task(&up, &json!({"clock": "realtime", "seed": 6}));
+    let r = wait_task(&up, &id, Duration::from_secs(60));
+    assert_eq!(r["state"], "converged", "{r}");
+    let path = up.dir.join(r["recording"].as_str().unwrap());
+    // The recorder finishes its file just after the result.
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+frames = {}
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages():
+        key = channel.topic.split("/", 2)[-1]
+        if key.startswith("sim/image/"):
+            frame = int.from_bytes(message.data[:4], "little")
+            frame = json.loads(message.data[4:4 + frame])["frame"]
+        elif channel.message_encoding == "json" and key in ("sim/truth", "fusion/estimate", "control/screw"):
+            frame = json.loads(message.data)["frame"]
+        else:
+            continue
+        frames.setdefault(key, []).append(frame)
+print(json.dumps(frames))
+"#;
+    let frames: Value = loop {
+        let out = std::process::Command::new("python3")
+            .args(["-c", script, path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        if out.status.success() {
+            break serde_json::from_slice(&out.stdout).unwrap();
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let truth: Vec<u64> = serde_json::from_value(frames["sim/truth"].clone()).unwrap();
+    let (first, last) = (truth[0], *truth.last().unwrap());
+    assert_eq!(last, r["frames"].as_u64().unwrap());
+    let every: Vec<u64> = (first..=last).collect();
+    assert_eq!(truth, every, "ground truth of every tick, in order");
+    for key in ["sim/image/left", "sim/image/right"] {
+        let got: Vec<u64> = serde_json::from_value(frames[key].clone()).unwrap();
+        assert_eq!(
+            got, every,
+            "{key}: both full-resolution images of every tick"
+        );
+    }
+    // Each frame's estimate and screw reached the recorder too.
+    for key in ["fusion/estimate", "control/screw"] {
+        let got = frames[key].as_array().unwrap().len() as u64;
+        assert!(
+            got + 2 >= every.len() as u64,
+            "{key}: {got} of {}",
+            every.len()
+        );
+    }
+}
