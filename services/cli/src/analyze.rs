@@ -13,13 +13,8 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
     if let Some(w) = &read.truncated {
         eprintln!("vservo analyze: warning: {}: {w}", file.display());
     }
-    let statuses = vservo_supervisor::statuses_of(
-        &read.spec,
-        read.messages.iter().map(|m| vservo_bus::Incoming {
-            key: m.key.clone(),
-            payload: m.payload.clone(),
-        }),
-    );
+    let messages = read.messages.len();
+    let statuses = vservo_supervisor::statuses_of(&read.spec, read.messages);
     let last = statuses.last();
     let n = statuses.len().max(1) as f64;
     let share = |f: &dyn Fn(&Status) -> bool| statuses.iter().filter(|s| f(s)).count() as f64 / n;
@@ -60,7 +55,7 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
         },
         "live": live,
         "matches_live": matches_live,
-        "messages": read.messages.len(),
+        "messages": messages,
         "warning": read.truncated,
     });
     for (k, v) in recomputed.as_object().expect("object") {

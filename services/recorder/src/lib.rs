@@ -26,6 +26,9 @@ pub const NAME: &str = "record";
 /// A task that sends nothing for this long has died; its file is finished.
 pub const IDLE: Duration = Duration::from_secs(60);
 
+/// After the result, samples still arriving within this are kept.
+const DRAIN: Duration = Duration::from_millis(200);
+
 /// Set on SIGINT/SIGTERM: every open recording finishes its file.
 static STOPPING: AtomicBool = AtomicBool::new(false);
 /// Recordings still open.
@@ -338,6 +341,15 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                         idle = Duration::ZERO;
                         rec.write(&s)?;
                         if s.key == result_key {
+                            // A sample published before the result can reach
+                            // this subscriber after it: take the stragglers.
+                            let until = std::time::Instant::now() + 10 * DRAIN;
+                            while let Ok(s) = rx.recv_timeout(DRAIN) {
+                                rec.write(&s)?;
+                                if std::time::Instant::now() > until {
+                                    break;
+                                }
+                            }
                             break;
                         }
                     }
