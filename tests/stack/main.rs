@@ -211,7 +211,10 @@ import json, sys
 from mcap.reader import make_reader
 frames = {}
 with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages():
+    reader = make_reader(f)
+    if reader.get_summary() is None:
+        sys.exit("not finished yet")
+    for schema, channel, message in reader.iter_messages():
         key = channel.topic.split("/", 2)[-1]
         if key.startswith("sim/image/"):
             frame = int.from_bytes(message.data[:4], "little")
@@ -240,7 +243,12 @@ print(json.dumps(frames))
     };
     let truth: Vec<u64> = serde_json::from_value(frames["sim/truth"].clone()).unwrap();
     let (first, last) = (truth[0], *truth.last().unwrap());
-    assert_eq!(last, r["frames"].as_u64().unwrap());
+    // The sim ticks on until the final status reaches it.
+    let frames_done = r["frames"].as_u64().unwrap();
+    assert!(
+        (frames_done..frames_done + 5).contains(&last),
+        "{last} after {frames_done}"
+    );
     let every: Vec<u64> = (first..=last).collect();
     assert_eq!(truth, every, "ground truth of every tick, in order");
     for key in ["sim/image/left", "sim/image/right"] {
