@@ -155,6 +155,19 @@ pub fn wait_task(up: &Up, id: &str, timeout: Duration) -> Value {
     }
 }
 
+/// Runs `vservo ARGS`; returns (success, stdout, stderr).
+pub fn vservo(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(VSERVO)
+        .args(args)
+        .output()
+        .expect("vservo runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 /// `vservo run ... --json`: the embedded stack's result.
 pub fn run_embedded(args: &[&str]) -> Value {
     let out = Command::new(VSERVO)

@@ -227,17 +227,10 @@ fn sigterm_finishes_the_recording_of_a_running_task() {
     };
     assert!(exit.success(), "{exit:?}: {}", up.log());
     // A finished file: the summary is there, and it analyses without a warning.
-    let out = std::process::Command::new(common::VSERVO)
-        .args(["analyze", path.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(!String::from_utf8_lossy(&out.stderr).contains("warning"));
-    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (ok, out, err) = common::vservo(&["analyze", path.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    assert!(!err.contains("warning"), "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(doc["tasks"][0]["frames"].as_u64().unwrap() >= 15, "{doc}");
     let summary = std::process::Command::new("python3")
         .args([

@@ -247,16 +247,7 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
 }
 
 fn analyze(args: &[&str]) -> (bool, String, String) {
-    let out = std::process::Command::new(common::VSERVO)
-        .arg("analyze")
-        .args(args)
-        .output()
-        .expect("vservo analyze runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::vservo(&[&["analyze"], args].concat())
 }
 
 #[test]
@@ -339,19 +330,10 @@ fn replay_reproduces_the_recorded_estimates_bit_for_bit_and_can_play_ecl() {
     let path = dir.join("hybrid.mcap");
     run_embedded(&["--seed", "4", "--record", path.to_str().unwrap()]);
     let replay = |args: &[&str]| -> Value {
-        let out = std::process::Command::new(common::VSERVO)
-            .arg("replay")
-            .arg(&path)
-            .args(args)
-            .arg("--json")
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        let (ok, out, err) =
+            common::vservo(&[&["replay", path.to_str().unwrap()], args, &["--json"]].concat());
+        assert!(ok, "{err}");
+        serde_json::from_str(&out).unwrap()
     };
     let same = replay(&[]);
     assert_eq!(same["identical"], true, "{same}");

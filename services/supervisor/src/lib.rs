@@ -216,7 +216,8 @@ impl Supervisor {
             tilt: l.gaze[1],
         }
         .w_h_c();
-        let (mut model, mut seen) = (Vec::with_capacity(6), Vec::with_capacity(6));
+        // Fixed arrays: nothing allocated per frame.
+        let (mut model, mut seen, mut n) = ([Point3::origin(); 6], [Point3::origin(); 6], 0);
         for (i, (a, b)) in l.leds.iter().zip(&r.leds).enumerate() {
             if let (Some(a), Some(b)) = (a, b)
                 && let Some(x) = triangulate(
@@ -227,11 +228,11 @@ impl Supervisor {
                     &Point2::from(*b),
                 )
             {
-                model.push(self.e_g[i]);
-                seen.push(x);
+                (model[n], seen[n]) = (self.e_g[i], x);
+                n += 1;
             }
         }
-        let (scale, w_h_e) = similarity_fit(&model, &seen).unwrap_or((k1, w_h_e));
+        let (scale, w_h_e) = similarity_fit(&model[..n], &seen[..n]).unwrap_or((k1, w_h_e));
         let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
         let object = p.object.as_ref()?;
         for (slot, seen) in self.last_markers.iter_mut().zip([object.a, object.b]) {
