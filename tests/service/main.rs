@@ -145,11 +145,42 @@ fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
 }
 
 /// The Python `mcap` package's view of a recording: the summary's channels
-/// with schema and count, the metadata, and whether every message decodes as
-/// JSON of its schema's name.
+/// with schema and count, the metadata, whether every message decodes as
+/// JSON of its schema's name, and the top-level fields of each protobuf
+/// channel's first message (decoded by hand: number -> int, or the length of
+/// bytes, or a short string).
 const READ_BACK: &str = r#"
-import json, sys
+import json, struct, sys
 from mcap.reader import make_reader
+
+def varint(b, i):
+    v = s = 0
+    while True:
+        v |= (b[i] & 0x7F) << s
+        s += 7
+        i += 1
+        if b[i - 1] < 0x80:
+            return v, i
+
+def fields(b):
+    out, i = {}, 0
+    while i < len(b):
+        key, i = varint(b, i)
+        num, wire = key >> 3, key & 7
+        if wire == 0:
+            v, i = varint(b, i)
+        elif wire == 5:
+            v, i = struct.unpack_from("<I", b, i)[0], i + 4
+        elif wire == 1:
+            v, i = struct.unpack_from("<d", b, i)[0], i + 8
+        elif wire == 2:
+            n, i = varint(b, i)
+            raw, i = bytes(b[i:i + n]), i + n
+            v = raw.decode() if n < 32 and raw.isascii() else n
+        else:
+            raise ValueError("wire type %d" % wire)
+        out.setdefault(str(num), v)
+    return out
 with open(sys.argv[1], "rb") as f:
     reader = make_reader(f)
     summary = reader.get_summary()
@@ -164,15 +195,17 @@ with open(sys.argv[1], "rb") as f:
             "count": summary.statistics.channel_message_counts.get(cid, 0),
         }
     metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    counted, last_seq, ordered = 0, {}, True
+    counted, last_seq, ordered, first = 0, {}, True, {}
     for schema, channel, message in reader.iter_messages(log_time_order=False):
         counted += 1
+        if channel.message_encoding == "protobuf" and channel.topic not in first:
+            first[channel.topic] = fields(message.data)
         if message.sequence <= last_seq.get(channel.id, -1):
             ordered = False
         last_seq[channel.id] = message.sequence
         if channel.message_encoding == "json":
             json.loads(message.data)
-print(json.dumps({"channels": channels, "metadata": metadata,
+print(json.dumps({"channels": channels, "metadata": metadata, "first": first,
                   "messages": summary.statistics.message_count, "counted": counted,
                   "chunks": summary.statistics.chunk_count, "sequences_ordered": ordered}))
 "#;
@@ -239,11 +272,103 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
     assert_eq!(ch["/tf"]["schema"], "foxglove.FrameTransforms");
     assert_eq!(ch["/tf"]["count"].as_u64(), Some(3 * per_frame));
     assert_eq!(ch["sim/image/left"]["encoding"], "vservo.image");
+    // Foxglove's Image panel: each camera's pixels, its detected LEDs and its
+    // calibration, once per frame, as the well-known protobuf schemas.
+    for side in ["left", "right"] {
+        for (what, schema) in [
+            ("image", "foxglove.RawImage"),
+            ("leds", "foxglove.ImageAnnotations"),
+            ("calibration", "foxglove.CameraCalibration"),
+        ] {
+            let c = &ch[format!("/camera/{side}/{what}")];
+            assert_eq!(c["schema"], schema, "{side} {what}: {v}");
+            assert_eq!(c["schema_encoding"], "protobuf");
+            assert_eq!(c["encoding"], "protobuf");
+            assert_eq!(c["count"].as_u64(), Some(per_frame), "{side} {what}");
+        }
+        // RawImage: 2 width, 3 height (fixed32), 4 encoding, 5 step, 6 data, 7 frame.
+        let image = &v["first"][format!("/camera/{side}/image")];
+        assert_eq!(image["2"], 384);
+        assert_eq!(image["3"], 288);
+        assert_eq!(image["4"], "rgb8");
+        assert_eq!(image["5"], 3 * 384);
+        assert_eq!(image["6"], 3 * 384 * 288);
+        assert_eq!(image["7"], if side == "left" { "L" } else { "R" });
+        // The first frame after the initialisation sees LEDs: circles (field 1).
+        let leds = &v["first"][format!("/camera/{side}/leds")];
+        assert!(leds["1"].as_u64().unwrap() > 0, "{leds}");
+    }
+    assert_eq!(ch["/status"]["count"], ch["status"]["count"]);
+    layout_shows_only_what_a_recording_holds(ch);
     let meta = &v["metadata"]["vservo.task"];
     assert_eq!(meta["task_id"], r["id"]);
     assert_eq!(meta["seed"], "2");
     assert_eq!(meta["controller"], "hybrid");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every topic the Foxglove layout in `dashboards/` opens is a channel of a
+/// recording, of a schema its panel draws, and every plotted field is in
+/// that schema.
+fn layout_shows_only_what_a_recording_holds(channels: &Value) {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let layout: Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{root}/dashboards/vservo.foxglove.json")).unwrap(),
+    )
+    .unwrap();
+    let schema_of = |topic: &str| channels[topic]["schema"].as_str().map(str::to_string);
+    let mut plotted = 0;
+    for (id, panel) in layout["configById"].as_object().unwrap() {
+        let mode = &panel["imageMode"];
+        if let Some(topic) = mode["imageTopic"].as_str() {
+            assert_eq!(
+                schema_of(topic).as_deref(),
+                Some("foxglove.RawImage"),
+                "{id}"
+            );
+            let calibration = mode["calibrationTopic"].as_str().unwrap();
+            assert_eq!(
+                schema_of(calibration).as_deref(),
+                Some("foxglove.CameraCalibration"),
+                "{id}"
+            );
+            for topic in mode["annotations"].as_object().unwrap().keys() {
+                assert_eq!(
+                    schema_of(topic).as_deref(),
+                    Some("foxglove.ImageAnnotations"),
+                    "{id}"
+                );
+            }
+        }
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            let path = path["value"].as_str().unwrap();
+            let (topic, field) = path.split_once('.').unwrap();
+            let field = field.split('[').next().unwrap();
+            let schema = schema_of(topic).unwrap_or_else(|| panic!("{id}: no channel {topic}"));
+            let doc: Value = serde_json::from_str(
+                &std::fs::read_to_string(format!("{root}/schemas/json/{schema}.schema.json"))
+                    .unwrap(),
+            )
+            .unwrap();
+            assert!(
+                doc["properties"].get(field).is_some(),
+                "{id}: {schema} has no {field}"
+            );
+            plotted += 1;
+        }
+        for topic in panel["topics"]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .map(|t| t.0)
+        {
+            assert!(schema_of(topic).is_some(), "{id}: no channel {topic}");
+        }
+    }
+    assert_eq!(
+        plotted, 7,
+        "e_T, e_θ (true and measured), K1, LEDs left and right"
+    );
 }
 
 fn analyze(args: &[&str]) -> (bool, String, String) {

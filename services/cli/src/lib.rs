@@ -532,6 +532,7 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
     // A frame's small messages, at their real sizes: the supervisor's status
     // and a full estimate with its covariance.
     let json_payload = vec![b' '; 6 * 1024];
+    let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
     let dir = std::env::temp_dir().join(format!("vservo-bench-record-{}", std::process::id()));
     let path = dir.join("bench.mcap");
     let mut rec = Recording::create(&path, &spec)?;
@@ -553,9 +554,9 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
             encode_image(&header, image.as_raw(), &mut buf);
             bytes_in += buf.len() as u64;
             rec.write(&Sample {
-                key: format!("vservo/bench/sim/image/{side:?}"),
+                key: keys.image(*side),
                 schema: Some(IMAGE_SCHEMA.into()),
-                payload: buf.clone(),
+                payload: buf.clone().into(),
                 log_time: vservo_recorder::now_ns(),
             })?;
         }
@@ -570,7 +571,7 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
             rec.write(&Sample {
                 key: format!("vservo/bench/{key}"),
                 schema: None,
-                payload: json_payload.clone(),
+                payload: json_payload.clone().into(),
                 log_time: vservo_recorder::now_ns(),
             })?;
         }

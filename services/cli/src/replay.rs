@@ -52,7 +52,7 @@ pub fn run(
             rec.write(&vservo_recorder::Sample {
                 key: keys.estimate(),
                 schema: Some(Estimate::SCHEMA.into()),
-                payload: encode(e),
+                payload: encode(e).into(),
                 log_time: (e.t * 1e9) as u64,
             })?;
         }

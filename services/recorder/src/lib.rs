@@ -2,7 +2,10 @@
 //! message of the task, a channel per Zenoh key carrying its schema
 //! (jsonschema for JSON messages), log time = receive time, publish time =
 //! sim time, per-channel sequence numbers, zstd chunks, summary and index,
-//! and a metadata record with the task.
+//! and a metadata record with the task. Derived channels make the file
+//! Foxglove-ready: `/tf` (FrameTransforms), and per camera `/camera/<side>/image`
+//! (RawImage), `/status` (the task's status, for plots), `/camera/<side>/leds` (ImageAnnotations of the detected LEDs)
+//! and `/camera/<side>/calibration` (CameraCalibration of the true camera).
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -12,6 +15,12 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
+use bytes::Bytes;
+use foxglove::Encode;
+use foxglove::messages::{
+    CameraCalibration, CircleAnnotation, Color, ImageAnnotations, Point2, RawImage, TextAnnotation,
+    Timestamp,
+};
 use mcap::records::MessageHeader;
 use serde::Deserialize;
 use vservo_bus::zenoh::Session;
@@ -19,8 +28,10 @@ use vservo_schemas::codec::Message;
 use vservo_schemas::codec::{self, IMAGE_SCHEMA};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::{
-    Estimate, FrameTransform, FrameTransforms, GroundTruth, Recorded, TaskSpec,
+    Estimate, FrameTransform, FrameTransforms, GroundTruth, ImageHeader, LedMeasurement, Recorded,
+    TaskSpec,
 };
+use vservo_schemas::scenario::CameraSide;
 
 pub const NAME: &str = "record";
 /// A task that sends nothing for this long has died; its file is finished.
@@ -52,7 +63,7 @@ pub struct Sample {
     pub key: String,
     /// The schema name of the Zenoh encoding (`vservo.Estimate`, `vservo.Image`).
     pub schema: Option<String>,
-    pub payload: Vec<u8>,
+    pub payload: Bytes,
     /// Receive time, ns since the Unix epoch.
     pub log_time: u64,
 }
@@ -65,12 +76,16 @@ pub struct Recording {
     channels: HashMap<String, (u16, u32)>,
     json_schemas: HashMap<&'static str, serde_json::Value>,
     messages: u64,
-    /// The true cameras in C, for `/tf`.
-    c_h_cams: [nalgebra::Isometry3<f64>; 2],
+    /// The true cameras, for `/tf` and the calibrations.
+    cameras: [vservo_sim::Camera; 2],
+    /// Reused for every derived Foxglove message.
+    scratch: Vec<u8>,
 }
 
 /// The derived channel of frame transforms for Foxglove's 3D panel.
 pub const TF_TOPIC: &str = "/tf";
+/// The task's status under a name that does not hold its id.
+pub const STATUS_TOPIC: &str = "/status";
 
 #[derive(Deserialize)]
 struct SimTime {
@@ -134,33 +149,43 @@ impl Recording {
             channels: HashMap::new(),
             json_schemas: codec::message_schemas().into_iter().collect(),
             messages: 0,
-            c_h_cams: vservo_sim::StereoRig::from_setup(&spec.scenario.head)
-                .cameras()
-                .map(|c| c.c_h_cam),
+            cameras: vservo_sim::StereoRig::from_setup(&spec.scenario.head).cameras(),
+            scratch: Vec::new(),
+        })
+    }
+
+    /// The id of a schema, added on first use.
+    fn schema_id(&mut self, name: &str, encoding: &str, data: &[u8]) -> Result<u16> {
+        if let Some(id) = self.schemas.get(name) {
+            return Ok(*id);
+        }
+        let id = self.writer.add_schema(name, encoding, data)?;
+        self.schemas.insert(name.to_string(), id);
+        Ok(id)
+    }
+
+    /// A known channel's id and next sequence number.
+    fn next_of(&mut self, key: &str) -> Option<(u16, u32)> {
+        self.channels.get_mut(key).map(|c| {
+            c.1 += 1;
+            *c
         })
     }
 
     fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u16, u32)> {
-        if let Some(c) = self.channels.get_mut(key) {
-            c.1 += 1;
-            return Ok(*c);
+        if let Some(c) = self.next_of(key) {
+            return Ok(c);
         }
         let name = schema.unwrap_or("");
-        let json = self.json_schemas.get(name);
-        let schema_id = match self.schemas.get(name) {
-            Some(id) => *id,
-            None => {
-                let id = match json {
-                    Some(s) => {
-                        self.writer
-                            .add_schema(name, "jsonschema", &serde_json::to_vec(s)?)?
-                    }
-                    // Images and anything unknown go in without a schema.
-                    None => 0,
-                };
-                self.schemas.insert(name.to_string(), id);
-                id
-            }
+        let json = self
+            .json_schemas
+            .get(name)
+            .map(serde_json::to_vec)
+            .transpose()?;
+        let schema_id = match &json {
+            Some(s) => self.schema_id(name, "jsonschema", s)?,
+            // Images and anything unknown go in without a schema.
+            None => 0,
         };
         let encoding = if json.is_some() {
             "json"
@@ -186,7 +211,17 @@ impl Recording {
         log_time: u64,
         publish_time: u64,
     ) -> Result<()> {
-        let (channel_id, sequence) = self.channel(key, schema)?;
+        let channel = self.channel(key, schema)?;
+        self.put_on(channel, payload, log_time, publish_time)
+    }
+
+    fn put_on(
+        &mut self,
+        (channel_id, sequence): (u16, u32),
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
         self.writer.write_to_known_channel(
             &MessageHeader {
                 channel_id,
@@ -200,10 +235,46 @@ impl Recording {
         Ok(())
     }
 
+    /// Writes a Foxglove message on a derived channel.
+    fn put_foxglove<T: Encode>(
+        &mut self,
+        topic: &str,
+        message: &T,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let channel = match self.next_of(topic) {
+            Some(c) => c,
+            None => {
+                let schema = T::get_schema().context("a Foxglove message without a schema")?;
+                let schema_id = self.schema_id(&schema.name, &schema.encoding, &schema.data)?;
+                let id = self.writer.add_channel(
+                    schema_id,
+                    topic,
+                    &T::get_message_encoding(),
+                    &Default::default(),
+                )?;
+                self.channels.insert(topic.to_string(), (id, 0));
+                (id, 0)
+            }
+        };
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.clear();
+        message
+            .encode(&mut scratch)
+            .map_err(|e| anyhow::anyhow!("encoding {topic}: {e}"))?;
+        let written = self.put_on(channel, &scratch, log_time, publish_time);
+        self.scratch = scratch;
+        written
+    }
+
     /// Writes one sample; publish time is its sim time where it has one.
     pub fn write(&mut self, s: &Sample) -> Result<()> {
-        let t = if s.schema.as_deref() == Some(IMAGE_SCHEMA) {
-            codec::decode_image(&s.payload).ok().map(|(h, _)| h.t)
+        let image = (s.schema.as_deref() == Some(IMAGE_SCHEMA))
+            .then(|| codec::decode_image(&s.payload).ok())
+            .flatten();
+        let t = if let Some((h, _)) = &image {
+            Some(h.t)
         } else {
             serde_json::from_slice::<SimTime>(&s.payload)
                 .ok()
@@ -229,7 +300,77 @@ impl Recording {
                 publish_time,
             )?;
         }
+        if s.key.ends_with("/status") {
+            // Under a fixed name too, so a layout's plots work for any task.
+            self.put(
+                STATUS_TOPIC,
+                s.schema.as_deref(),
+                &s.payload,
+                s.log_time,
+                publish_time,
+            )?;
+        }
+        if let Some((h, rgb)) = image {
+            // The pixels are shared with the sample, not copied.
+            let offset = rgb.as_ptr() as usize - s.payload.as_ptr() as usize;
+            let data = s.payload.slice(offset..offset + rgb.len());
+            self.write_camera(&h, data, s.log_time, publish_time)?;
+        } else if s.key.contains("/vision/leds/") {
+            if let Ok(m) = codec::decode::<LedMeasurement>(&s.payload) {
+                let topic = format!("/camera/{}/leds", side_name(m.side));
+                self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
+            }
+        }
         Ok(())
+    }
+
+    /// An image as Foxglove's RawImage, with its true camera's calibration.
+    fn write_camera(
+        &mut self,
+        h: &ImageHeader,
+        data: Bytes,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let side = side_name(h.side);
+        let frame_id = frame_of(h.side).to_string();
+        let timestamp = Some(sim_timestamp(h.t));
+        let image = RawImage {
+            timestamp,
+            frame_id: frame_id.clone(),
+            width: h.width,
+            height: h.height,
+            encoding: "rgb8".into(),
+            step: 3 * h.width,
+            data,
+        };
+        self.put_foxglove(
+            &format!("/camera/{side}/image"),
+            &image,
+            log_time,
+            publish_time,
+        )?;
+        let i = &self.cameras[h.side as usize].intrinsics;
+        let k = vec![i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0];
+        let calibration = CameraCalibration {
+            timestamp,
+            frame_id,
+            width: i.width,
+            height: i.height,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            p: vec![
+                i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            k,
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        };
+        self.put_foxglove(
+            &format!("/camera/{side}/calibration"),
+            &calibration,
+            log_time,
+            publish_time,
+        )
     }
 
     /// The frames a sample places: the true W, B, E, G, O from ground truth;
@@ -255,8 +396,18 @@ impl Recording {
             .w_h_c();
             vec![
                 tf(h.t, "C", &w_h_c),
-                FrameTransform::new(h.t, "C", "L", &self.c_h_cams[0]),
-                FrameTransform::new(h.t, "C", "R", &self.c_h_cams[1]),
+                FrameTransform::new(
+                    h.t,
+                    "C",
+                    frame_of(CameraSide::Left),
+                    &self.cameras[0].c_h_cam,
+                ),
+                FrameTransform::new(
+                    h.t,
+                    "C",
+                    frame_of(CameraSide::Right),
+                    &self.cameras[1].c_h_cam,
+                ),
             ]
         } else if s.key.ends_with("/fusion/estimate") {
             let e: Estimate = codec::decode(&s.payload).ok()?;
@@ -279,6 +430,75 @@ impl Recording {
             messages: self.messages,
             bytes,
         })
+    }
+}
+
+fn side_name(side: CameraSide) -> &'static str {
+    match side {
+        CameraSide::Left => "left",
+        CameraSide::Right => "right",
+    }
+}
+
+/// The camera's frame in `/tf`.
+fn frame_of(side: CameraSide) -> &'static str {
+    match side {
+        CameraSide::Left => "L",
+        CameraSide::Right => "R",
+    }
+}
+
+/// Sim time as a Foxglove timestamp; the same one on an image and its LEDs,
+/// so the Image panel pairs them.
+fn sim_timestamp(t: f64) -> Timestamp {
+    Timestamp::saturating_from_epoch_secs_f64(t)
+}
+
+/// The detected LEDs, circled and numbered as in the gripper model.
+fn led_annotations(m: &LedMeasurement) -> ImageAnnotations {
+    let timestamp = Some(sim_timestamp(m.t));
+    let green = Some(Color {
+        r: 0.1,
+        g: 1.0,
+        b: 0.2,
+        a: 1.0,
+    });
+    // Foxglove's pixel origin is the corner of the first pixel, ours its centre.
+    let at = |p: &[f64; 2], dy: f64| {
+        Some(Point2 {
+            x: p[0] + 0.5,
+            y: p[1] + 0.5 + dy,
+        })
+    };
+    let seen = || {
+        m.leds
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.map(|p| (i, p)))
+    };
+    ImageAnnotations {
+        timestamp,
+        circles: seen()
+            .map(|(_, p)| CircleAnnotation {
+                timestamp,
+                position: at(&p, 0.0),
+                diameter: 9.0,
+                thickness: 1.5,
+                outline_color: green,
+                ..Default::default()
+            })
+            .collect(),
+        texts: seen()
+            .map(|(i, p)| TextAnnotation {
+                timestamp,
+                position: at(&p, -7.0),
+                text: (i + 1).to_string(),
+                font_size: 10.0,
+                text_color: green,
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
     }
 }
 
@@ -309,7 +529,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
             let _ = tx.send(Sample {
                 key: sample.key_expr().as_str().to_string(),
                 schema: schema_of(&sample.encoding().to_string()),
-                payload: sample.payload().to_bytes().into_owned(),
+                payload: Bytes::from(sample.payload().to_bytes().into_owned()),
                 log_time: now_ns(),
             });
         })
@@ -330,7 +550,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
             rec.write(&Sample {
                 key: task_key,
                 schema: Some(<TaskSpec as vservo_schemas::codec::Message>::SCHEMA.into()),
-                payload: codec::encode(&spec),
+                payload: codec::encode(&spec).into(),
                 log_time: now_ns(),
             })?;
             let mut idle = Duration::ZERO;
