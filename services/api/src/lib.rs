@@ -1,72 +1,71 @@
 //! The HTTP API (contract, "HTTP API"): start, list, inspect and cancel servo
-//! tasks. Every task runs on the services reachable over Zenoh; this crate
-//! only launches it and keeps its live result.
+//! tasks, follow them live (Server-Sent Events), download their recordings,
+//! and the dashboard at `/`. Every task runs on the services reachable over
+//! Zenoh; this crate only launches it and keeps its live result.
 //!
 //! Errors are a 4xx with `{"error": {"code", "message"}}`; no bad request is
 //! ever answered with a 500.
 
+mod dashboard;
+mod error;
+mod view;
+
 use std::collections::HashMap;
+use std::convert::Infallible;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, Path, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Request, State};
+use axum::http::request::Parts;
+use axum::http::{HeaderMap, Method, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
-use serde::Deserialize;
-use serde_json::{Value, json};
+use futures_util::Stream;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use tokio::sync::{Semaphore, broadcast};
+use utoipa::{IntoParams, OpenApi, ToSchema};
 use vservo_bus::zenoh::Session;
-use vservo_schemas::keys::{new_task_id, valid_task_id};
+use vservo_schemas::keys::{TaskKeys, new_task_id, valid_task_id};
 use vservo_schemas::messages::{Clock, Controller, Status, TaskResult, TaskSpec, TaskState};
+use vservo_schemas::scenario::CameraSide;
 use vservo_schemas::{Preset, Scenario, ScenarioError};
+
+pub use error::{ApiError, ErrorBody};
+use view::{Overlay, View};
 
 pub const NAME: &str = "api";
 /// Request bodies above this are refused with 413.
 pub const BODY_LIMIT: usize = 256 * 1024;
-
-/// An error answer: status, a stable code and a sentence for people.
-#[derive(Debug)]
-pub struct ApiError {
-    pub status: StatusCode,
-    pub code: &'static str,
-    pub message: String,
-}
-
-impl ApiError {
-    fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
-        Self {
-            status,
-            code,
-            message: message.into(),
-        }
-    }
-    fn bad_request(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "bad_request", message)
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let body = json!({"error": {"code": self.code, "message": self.message}});
-        (self.status, Json(body)).into_response()
-    }
-}
+/// Tasks whose stereo images and status history are kept.
+const VIEWS_KEPT: usize = 32;
+/// At most this many statuses are kept per task (over 13 min at 25 Hz).
+const HISTORY_KEPT: usize = 20_000;
 
 /// What `POST /api/v1/tasks` takes; every field optional.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct TaskRequest {
+pub struct TaskRequest {
+    /// Default `hybrid`.
     #[serde(default = "default_controller")]
     controller: Controller,
-    /// `{"preset": "table1"}` or a full scenario object.
+    /// `{"preset": "table1"}` (or `occlusion`), or a scenario object whose
+    /// missing fields take the table1 values; default table1.
     #[serde(default)]
+    #[schema(value_type = Option<Object>)]
     scenario: Option<Value>,
+    /// Default 1.
     #[serde(default = "default_seed")]
+    #[schema(minimum = 0)]
     seed: u64,
+    /// Default `lockstep`.
     #[serde(default)]
     clock: Clock,
 }
@@ -121,11 +120,36 @@ fn scenario_of(value: Option<Value>) -> Result<Scenario, ApiError> {
     })
 }
 
+/// How many tasks run at once, and how many more may wait.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    pub running: usize,
+    pub queued: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            running: 4,
+            queued: 64,
+        }
+    }
+}
+
+struct Entry {
+    result: TaskResult,
+    /// Every status so far, so that a late subscriber sees the whole task.
+    history: Vec<Arc<Status>>,
+    /// Every new status while the task runs; dropped when it ends.
+    events: Option<broadcast::Sender<Arc<Status>>>,
+    view: Option<View>,
+}
+
 /// Every task this API started, newest last.
 #[derive(Default)]
 struct Tasks {
     order: Vec<String>,
-    by_id: HashMap<String, TaskResult>,
+    by_id: HashMap<String, Entry>,
 }
 
 #[derive(Clone)]
@@ -135,37 +159,46 @@ pub struct Api {
     /// The services of this process, for `health`.
     local_services: Vec<String>,
     /// Every task is recorded to `<recordings>/<id>.mcap`.
-    recordings: std::path::PathBuf,
+    recordings: PathBuf,
+    limits: Limits,
+    running: Arc<Semaphore>,
+    /// Required as `Authorization: Bearer <token>` on POST and DELETE.
+    token: Option<Arc<str>>,
 }
 
 impl Api {
-    pub fn new(
+    pub fn new(session: Session, local_services: Vec<String>, recordings: PathBuf) -> Self {
+        Self::with(session, local_services, recordings, Limits::default(), None)
+    }
+
+    pub fn with(
         session: Session,
         local_services: Vec<String>,
-        recordings: std::path::PathBuf,
+        recordings: PathBuf,
+        limits: Limits,
+        token: Option<String>,
     ) -> Self {
         Self {
             session,
             tasks: Arc::default(),
             local_services,
             recordings,
+            running: Arc::new(Semaphore::new(limits.running.max(1))),
+            limits,
+            token: token.map(Arc::from),
         }
     }
 
     fn update(&self, id: &str, f: impl FnOnce(&mut TaskResult)) {
         let mut tasks = self.tasks.lock().expect("task table");
-        if let Some(r) = tasks.by_id.get_mut(id) {
-            f(r);
+        if let Some(e) = tasks.by_id.get_mut(id) {
+            f(&mut e.result);
         }
     }
 
     fn get(&self, id: &str) -> Option<TaskResult> {
-        self.tasks
-            .lock()
-            .expect("task table")
-            .by_id
-            .get(id)
-            .cloned()
+        let tasks = self.tasks.lock().expect("task table");
+        tasks.by_id.get(id).map(|e| e.result.clone())
     }
 }
 
@@ -206,21 +239,45 @@ fn live(r: &mut TaskResult, s: &Status) {
     r.error = s.error.clone();
 }
 
-async fn health(State(api): State<Api>) -> Json<Value> {
-    let tasks = api.tasks.lock().expect("task table").order.len();
-    Json(json!({
-        "status": "ok",
-        "version": env!("CARGO_PKG_VERSION"),
-        "services": api.local_services,
-        "tasks": tasks,
-    }))
+#[derive(Serialize, ToSchema)]
+pub struct Health {
+    /// `ok`.
+    status: String,
+    version: String,
+    /// The services of this process.
+    services: Vec<String>,
+    /// Tasks this API has started.
+    tasks: usize,
+    /// Tasks queued or running.
+    active: usize,
+    max_running: usize,
+    max_queued: usize,
 }
 
-async fn create(
-    State(api): State<Api>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<Response, ApiError> {
+/// The API is up.
+#[utoipa::path(get, path = "/api/v1/health", responses((status = 200, body = Health)))]
+async fn health(State(api): State<Api>) -> Json<Health> {
+    let (tasks, active) = {
+        let t = api.tasks.lock().expect("task table");
+        let active = t
+            .by_id
+            .values()
+            .filter(|e| !e.result.state.is_final())
+            .count();
+        (t.order.len(), active)
+    };
+    Json(Health {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        services: api.local_services.clone(),
+        tasks,
+        active,
+        max_running: api.limits.running,
+        max_queued: api.limits.queued,
+    })
+}
+
+fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result<Value, ApiError> {
     let body = body.map_err(|e| {
         let status = e.status();
         if status == StatusCode::PAYLOAD_TOO_LARGE {
@@ -256,6 +313,27 @@ async fn create(
             "the body must be a JSON object: {\"controller\", \"scenario\", \"seed\", \"clock\"}",
         ));
     }
+    Ok(value)
+}
+
+/// Starts a task. It waits in the queue while `max_running` tasks run.
+#[utoipa::path(post, path = "/api/v1/tasks", request_body(content = TaskRequest, description = "every field optional; `{}` runs table1 with the hybrid controller"),
+    responses(
+        (status = 201, body = TaskResult, description = "started or queued; `Location` names it"),
+        (status = 400, body = ErrorBody, description = "not JSON, a wrong field or type"),
+        (status = 401, body = ErrorBody, description = "a token is required"),
+        (status = 413, body = ErrorBody, description = "the body is too large"),
+        (status = 415, body = ErrorBody, description = "not sent as JSON"),
+        (status = 422, body = ErrorBody, description = "the scenario is invalid"),
+        (status = 429, body = ErrorBody, description = "the queue is full; retry later"),
+    ),
+    security((), ("bearer" = [])))]
+async fn create(
+    State(api): State<Api>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let value = read_body(body, &headers)?;
     let request: TaskRequest = serde_path_to_error::deserialize(value)
         .map_err(|e| ApiError::bad_request(format!("`{}`: {}", e.path(), e.inner())))?;
     let id = new_task_id();
@@ -276,26 +354,49 @@ async fn create(
         services,
     };
     let result = queued(&spec);
-    {
+    let events = {
         let mut tasks = api.tasks.lock().expect("task table");
+        let active = tasks
+            .by_id
+            .values()
+            .filter(|e| !e.result.state.is_final())
+            .count();
+        if active >= api.limits.running + api.limits.queued {
+            let mut e = ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "queue_full",
+                format!(
+                    "{active} tasks are queued or running, the most this server takes; \
+                     retry when one ends"
+                ),
+            )
+            .into_response();
+            e.headers_mut()
+                .insert(header::RETRY_AFTER, header::HeaderValue::from_static("5"));
+            return Ok(e);
+        }
+        let (events, _) = broadcast::channel(256);
         tasks.order.push(spec.id.clone());
-        tasks.by_id.insert(spec.id.clone(), result.clone());
-    }
-    let runner = api.clone();
-    tokio::spawn(async move {
-        let id = spec.id.clone();
-        let outcome = vservo_supervisor::follow(&runner.session, &spec, |s| {
-            runner.update(&id, |r| live(r, s));
-        })
-        .await;
-        runner.update(&id, |r| match outcome {
-            Ok(result) => *r = result,
-            Err(e) => {
-                r.state = TaskState::Failed;
-                r.error = Some(format!("{e:#}"));
+        // Only the newest tasks keep their images and history.
+        if tasks.order.len() > VIEWS_KEPT {
+            let old = tasks.order[tasks.order.len() - VIEWS_KEPT - 1].clone();
+            if let Some(e) = tasks.by_id.get_mut(&old) {
+                e.view = None;
+                e.history = Vec::new();
             }
-        });
-    });
+        }
+        tasks.by_id.insert(
+            spec.id.clone(),
+            Entry {
+                result: result.clone(),
+                history: Vec::new(),
+                events: Some(events.clone()),
+                view: Some(View::new(&spec)),
+            },
+        );
+        events
+    };
+    tokio::spawn(run(api.clone(), spec, events));
     let location = format!("/api/v1/tasks/{}", result.id);
     Ok((
         StatusCode::CREATED,
@@ -305,6 +406,55 @@ async fn create(
         .into_response())
 }
 
+/// Waits for a place, then follows the task to its end.
+async fn run(api: Api, spec: TaskSpec, events: broadcast::Sender<Arc<Status>>) {
+    let id = spec.id.clone();
+    let _permit = api.running.clone().acquire_owned().await;
+    let ended = |api: &Api| {
+        let mut tasks = api.tasks.lock().expect("task table");
+        if let Some(e) = tasks.by_id.get_mut(&id) {
+            e.events = None;
+        }
+    };
+    if api.get(&id).is_none_or(|r| r.state.is_final()) {
+        // Cancelled while it waited.
+        return ended(&api);
+    }
+    api.update(&id, |r| r.state = TaskState::Running);
+    let view = {
+        let tasks = api.tasks.lock().expect("task table");
+        tasks.by_id.get(&id).and_then(|e| e.view.clone())
+    };
+    let keys = TaskKeys::new(&id);
+    let _followers = match &view {
+        Some(v) => v.follow(&api.session, &keys).await.ok(),
+        None => None,
+    };
+    let outcome = vservo_supervisor::follow(&api.session, &spec, |s| {
+        let s = Arc::new(s.clone());
+        // Under the table's lock, so a subscriber sees each status once.
+        let mut tasks = api.tasks.lock().expect("task table");
+        if let Some(e) = tasks.by_id.get_mut(&id) {
+            live(&mut e.result, &s);
+            if e.history.len() < HISTORY_KEPT {
+                e.history.push(s.clone());
+            }
+            let _ = events.send(s);
+        }
+    })
+    .await;
+    api.update(&id, |r| match outcome {
+        Ok(result) => *r = result,
+        Err(e) => {
+            r.state = TaskState::Failed;
+            r.error = Some(format!("{e:#}"));
+        }
+    });
+    ended(&api);
+}
+
+/// Every task, newest first.
+#[utoipa::path(get, path = "/api/v1/tasks", responses((status = 200, body = Vec<TaskResult>)))]
 async fn list(State(api): State<Api>) -> Json<Vec<TaskResult>> {
     let tasks = api.tasks.lock().expect("task table");
     Json(
@@ -312,9 +462,50 @@ async fn list(State(api): State<Api>) -> Json<Vec<TaskResult>> {
             .order
             .iter()
             .rev()
-            .filter_map(|id| tasks.by_id.get(id).cloned())
+            .filter_map(|id| tasks.by_id.get(id).map(|e| e.result.clone()))
             .collect(),
     )
+}
+
+/// The task of a path. The id is any string here and checked by `known`, so
+/// that a bad one gets the contract's error body.
+#[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Path)]
+struct TaskPath {
+    /// The task's id, as `POST /api/v1/tasks` gave it.
+    #[param(pattern = r"^[A-Za-z0-9_-]{1,64}$")]
+    id: String,
+}
+
+/// Path parameters whose rejection is the contract's error body.
+struct Checked<T>(T);
+
+impl<S: Send + Sync, T: serde::de::DeserializeOwned + Send> FromRequestParts<S> for Checked<T> {
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        Path::<T>::from_request_parts(parts, state)
+            .await
+            .map(|Path(t)| Checked(t))
+            .map_err(|e| ApiError::bad_request(format!("the path: {e}")))
+    }
+}
+
+/// A camera of one task.
+#[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Path)]
+struct ImagePath {
+    #[param(pattern = r"^[A-Za-z0-9_-]{1,64}$")]
+    id: String,
+    /// `left` or `right`.
+    #[param(value_type = Side)]
+    side: String,
+}
+
+#[derive(ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum Side {
+    Left,
+    Right,
 }
 
 fn known(api: &Api, id: &str) -> Result<TaskResult, ApiError> {
@@ -323,33 +514,47 @@ fn known(api: &Api, id: &str) -> Result<TaskResult, ApiError> {
             "a task id is 1 to 64 letters, digits, '_' or '-'",
         ));
     }
-    api.get(id).ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "not_found",
-            format!("no task `{id}`; GET /api/v1/tasks lists them"),
-        )
-    })
+    api.get(id)
+        .ok_or_else(|| ApiError::not_found(format!("no task `{id}`; GET /api/v1/tasks lists them")))
 }
 
+/// One task's result, live while it runs.
+#[utoipa::path(get, path = "/api/v1/tasks/{id}", params(TaskPath),
+    responses((status = 200, body = TaskResult), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 async fn show(
     State(api): State<Api>,
-    Path(id): Path<String>,
+    Checked(TaskPath { id }): Checked<TaskPath>,
 ) -> Result<Json<TaskResult>, ApiError> {
     known(&api, &id).map(Json)
 }
 
+/// Cancels a queued or running task; the arm is stopped.
+#[utoipa::path(delete, path = "/api/v1/tasks/{id}", params(TaskPath),
+    responses(
+        (status = 202, body = TaskResult, description = "the cancel is sent"),
+        (status = 400, body = ErrorBody), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "the task has already ended"),
+        (status = 503, body = ErrorBody, description = "Zenoh could not take the cancel"),
+    ),
+    security((), ("bearer" = [])))]
 async fn cancel(
     State(api): State<Api>,
-    Path(id): Path<String>,
+    Checked(TaskPath { id }): Checked<TaskPath>,
 ) -> Result<(StatusCode, Json<TaskResult>), ApiError> {
     let r = known(&api, &id)?;
     if r.state.is_final() {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
+        return Err(ApiError::conflict(
             "already_ended",
             format!("task `{id}` has already ended ({:?})", r.state),
         ));
+    }
+    if r.state == TaskState::Queued {
+        api.update(&id, |r| {
+            r.state = TaskState::Cancelled;
+            r.error = Some(format!("cancelled by {NAME} before it started"));
+        });
+        let r = known(&api, &id)?;
+        return Ok((StatusCode::ACCEPTED, Json(r)));
     }
     vservo_supervisor::cancel(&api.session, &id, NAME)
         .await
@@ -363,12 +568,259 @@ async fn cancel(
     Ok((StatusCode::ACCEPTED, Json(r)))
 }
 
-async fn not_found() -> ApiError {
-    ApiError::new(
-        StatusCode::NOT_FOUND,
-        "not_found",
-        "no such endpoint; the API is under /api/v1 (see GET /api/v1/health)",
+fn json_event(name: &str, value: &impl Serialize) -> Event {
+    Event::default()
+        .event(name)
+        .json_data(value)
+        .unwrap_or_else(|_| Event::default().event(name))
+}
+
+/// Server-Sent Events: `status` once per control cycle (the supervisor's
+/// `Status`: `t`, `e_t_mm`, `e_theta_rad`, `true_e_t_mm`, `true_e_theta_rad`,
+/// `k1`, `visible` LED counts, `state`), from the task's first cycle, then
+/// one `result` with the task result.
+#[utoipa::path(get, path = "/api/v1/tasks/{id}/events", params(TaskPath),
+    responses(
+        (status = 200, content_type = "text/event-stream", body = String, description = "`status` events, then `result`"),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+    ))]
+async fn events(
+    State(api): State<Api>,
+    Checked(TaskPath { id }): Checked<TaskPath>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    known(&api, &id)?;
+    let (history, rx) = {
+        let tasks = api.tasks.lock().expect("task table");
+        let e = tasks.by_id.get(&id);
+        (
+            e.map(|e| e.history.clone()).unwrap_or_default(),
+            e.and_then(|e| e.events.as_ref().map(|s| s.subscribe())),
+        )
+    };
+    let past =
+        futures_util::stream::iter(history.into_iter().map(|s| Ok(json_event("status", &*s))));
+    let stream =
+        futures_util::stream::unfold((rx, Some((api, id))), |(mut rx, pending)| async move {
+            let (api, id) = pending?;
+            if let Some(r) = rx.as_mut() {
+                loop {
+                    match r.recv().await {
+                        Ok(s) => {
+                            return Some((Ok(json_event("status", &*s)), (rx, Some((api, id)))));
+                        }
+                        Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                        Err(broadcast::error::RecvError::Closed) => break,
+                    }
+                }
+            }
+            let result = api.get(&id)?;
+            Some((Ok(json_event("result", &result)), (None, None)))
+        });
+    Ok(Sse::new(futures_util::StreamExt::chain(past, stream)).keep_alive(KeepAlive::default()))
+}
+
+/// The task's MCAP file, once the recorder has finished it.
+#[utoipa::path(get, path = "/api/v1/tasks/{id}/recording", params(TaskPath),
+    responses(
+        (status = 200, content_type = "application/octet-stream", body = Vec<u8>, description = "the MCAP file"),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "the task runs, or its file is still being finished"),
+    ))]
+async fn recording(
+    State(api): State<Api>,
+    Checked(TaskPath { id }): Checked<TaskPath>,
+) -> Result<Response, ApiError> {
+    let r = known(&api, &id)?;
+    if !r.state.is_final() {
+        return Err(ApiError::conflict(
+            "still_running",
+            format!("task `{id}` is still running; its recording is ready when it ends"),
+        ));
+    }
+    let missing = || {
+        ApiError::not_found(format!(
+            "no recording of `{id}` in this server's recordings folder (the recorder may run \
+             on another machine, with its own folder)"
+        ))
+    };
+    // The id is a checked file name; the canonical path must stay inside the folder.
+    let dir = std::fs::canonicalize(&api.recordings).map_err(|_| missing())?;
+    let path = std::fs::canonicalize(dir.join(format!("{id}.mcap"))).map_err(|_| missing())?;
+    if !path.starts_with(&dir) {
+        return Err(missing());
+    }
+    let mut file = tokio::fs::File::open(&path).await.map_err(|_| missing())?;
+    let len = file.metadata().await.map_err(|_| missing())?.len();
+    if !finished_mcap(&mut file, len).await {
+        return Err(ApiError::conflict(
+            "recording_unfinished",
+            format!("the recording of `{id}` is still being finished; retry in a moment"),
+        ));
+    }
+    let body = Body::from_stream(tokio_util::io::ReaderStream::new(file));
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (header::CONTENT_LENGTH, len.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.mcap\""),
+            ),
+        ],
+        body,
     )
+        .into_response())
+}
+
+/// A finished MCAP file ends with the magic bytes; rewinds the file.
+async fn finished_mcap(file: &mut tokio::fs::File, len: u64) -> bool {
+    use tokio::io::{AsyncReadExt, AsyncSeekExt};
+    let magic = mcap::MAGIC;
+    if len < 2 * magic.len() as u64 {
+        return false;
+    }
+    let mut tail = [0u8; 8];
+    let ok = file
+        .seek(std::io::SeekFrom::End(-(magic.len() as i64)))
+        .await
+        .is_ok()
+        && file.read_exact(&mut tail[..magic.len()]).await.is_ok()
+        && &tail[..magic.len()] == magic;
+    ok && file.seek(std::io::SeekFrom::Start(0)).await.is_ok()
+}
+
+fn view_of(api: &Api, id: &str) -> Result<View, ApiError> {
+    known(api, id)?;
+    let tasks = api.tasks.lock().expect("task table");
+    tasks
+        .by_id
+        .get(id)
+        .and_then(|e| e.view.clone())
+        .ok_or_else(|| ApiError::not_found(format!("the images of `{id}` are no longer kept")))
+}
+
+/// What the dashboard draws over the latest images: detected and estimated LEDs.
+#[utoipa::path(get, path = "/api/v1/tasks/{id}/overlay", params(TaskPath),
+    responses((status = 200, body = Overlay), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+async fn overlay(
+    State(api): State<Api>,
+    Checked(TaskPath { id }): Checked<TaskPath>,
+) -> Result<Json<Overlay>, ApiError> {
+    Ok(Json(view_of(&api, &id)?.overlay()))
+}
+
+/// The latest image of one camera, as PNG.
+#[utoipa::path(get, path = "/api/v1/tasks/{id}/images/{side}",
+    params(ImagePath),
+    responses(
+        (status = 200, content_type = "image/png", body = Vec<u8>),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+    ))]
+async fn image(
+    State(api): State<Api>,
+    Checked(ImagePath { id, side }): Checked<ImagePath>,
+) -> Result<Response, ApiError> {
+    let side = match side.as_str() {
+        "left" => CameraSide::Left,
+        "right" => CameraSide::Right,
+        other => {
+            return Err(ApiError::bad_request(format!(
+                "no camera `{other}`; use left or right"
+            )));
+        }
+    };
+    let view = view_of(&api, &id)?;
+    let (frame, png) = tokio::task::spawn_blocking(move || view.png(side))
+        .await
+        .ok()
+        .flatten()
+        .ok_or_else(|| ApiError::not_found(format!("no image of `{id}` yet")))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_string()),
+            (header::CACHE_CONTROL, "no-store".to_string()),
+            (
+                header::HeaderName::from_static("x-frame"),
+                frame.to_string(),
+            ),
+        ],
+        png,
+    )
+        .into_response())
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(title = "vservo", description = "Hybrid position-based visual servoing: start, follow and cancel servo tasks."),
+    paths(health, create, list, show, cancel, events, recording, overlay, image, openapi),
+    components(schemas(TaskResult, TaskRequest, ErrorBody, Health, Overlay)),
+    modifiers(&Bearer),
+)]
+struct Doc;
+
+struct Bearer;
+
+impl utoipa::Modify for Bearer {
+    fn modify(&self, doc: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        doc.components
+            .get_or_insert_with(Default::default)
+            .add_security_scheme(
+                "bearer",
+                SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
+            );
+    }
+}
+
+/// This API's OpenAPI 3 description, generated from the code.
+#[utoipa::path(get, path = "/api/v1/openapi.json", responses((status = 200, content_type = "application/json", body = Object)))]
+async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+    Json(Doc::openapi())
+}
+
+/// The OpenAPI description as JSON, for tools and tests.
+pub fn openapi_json() -> String {
+    Doc::openapi().to_pretty_json().unwrap_or_default()
+}
+
+/// POST and DELETE need the bearer token when the server has one.
+async fn authorise(State(api): State<Api>, request: Request, next: Next) -> Response {
+    let mutating = matches!(
+        *request.method(),
+        Method::POST | Method::DELETE | Method::PUT | Method::PATCH
+    );
+    if let (true, Some(token)) = (mutating, api.token.as_deref()) {
+        let given = request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .unwrap_or("");
+        if !same(given.as_bytes(), token.as_bytes()) {
+            let mut r = ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                "unauthorized",
+                "this server needs `Authorization: Bearer <token>` (the token of its --token-file) \
+                 on POST and DELETE",
+            )
+            .into_response();
+            r.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                header::HeaderValue::from_static("Bearer"),
+            );
+            return r;
+        }
+    }
+    next.run(request).await
+}
+
+/// Compares in time independent of where the inputs differ.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
+async fn not_found() -> ApiError {
+    ApiError::not_found("no such endpoint; the API is under /api/v1 (see GET /api/v1/openapi.json)")
 }
 
 async fn method_not_allowed() -> ApiError {
@@ -382,10 +834,17 @@ async fn method_not_allowed() -> ApiError {
 pub fn router(api: Api) -> Router {
     Router::new()
         .route("/api/v1/health", get(health))
+        .route("/api/v1/openapi.json", get(openapi))
         .route("/api/v1/tasks", get(list).post(create))
         .route("/api/v1/tasks/{id}", get(show).delete(cancel))
+        .route("/api/v1/tasks/{id}/events", get(events))
+        .route("/api/v1/tasks/{id}/recording", get(recording))
+        .route("/api/v1/tasks/{id}/overlay", get(overlay))
+        .route("/api/v1/tasks/{id}/images/{side}", get(image))
+        .merge(dashboard::routes())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn_with_state(api.clone(), authorise))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .with_state(api)
 }

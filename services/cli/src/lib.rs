@@ -50,9 +50,8 @@ enum Command {
     /// Run a long-lived stack: all services, or a subset so that the stack
     /// can be split over processes and machines that share Zenoh.
     Up {
-        /// Address of the HTTP API (when `api` is among the services).
-        #[arg(long, default_value = "127.0.0.1:8080")]
-        http: String,
+        #[command(flatten)]
+        http: HttpArgs,
         /// Services to run here: sim, vision, fusion, control, supervisor, record, api.
         #[arg(
             long,
@@ -599,8 +598,55 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// The HTTP API's settings (when `api` is among the services).
+#[derive(clap::Args, Debug)]
+struct HttpArgs {
+    /// Address of the HTTP API.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    http: String,
+    /// Tasks that run at once; more wait in the queue.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..))]
+    max_running: u16,
+    /// Tasks that may wait; past that a new task is answered 429.
+    #[arg(long, default_value_t = 64)]
+    queue: u16,
+    /// A file holding the bearer token that POST and DELETE must carry;
+    /// required when --http binds beyond loopback.
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+}
+
+impl HttpArgs {
+    fn token(&self) -> Result<Option<String>> {
+        let Some(path) = &self.token_file else {
+            let loopback = self
+                .http
+                .parse::<std::net::SocketAddr>()
+                .map(|a| a.ip().is_loopback())
+                .unwrap_or(self.http.starts_with("localhost:"));
+            anyhow::ensure!(
+                loopback,
+                "refusing to serve the API on {} without --token-file: anyone who can reach it \
+                 could start and cancel tasks (bind 127.0.0.1, or give a token file)",
+                self.http
+            );
+            return Ok(None);
+        };
+        let token = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the token file {}", path.display()))?
+            .trim()
+            .to_string();
+        anyhow::ensure!(
+            token.len() >= 16 && token.is_ascii() && !token.contains(char::is_whitespace),
+            "the token in {} must be at least 16 printable characters on one line",
+            path.display()
+        );
+        Ok(Some(token))
+    }
+}
+
 fn up(
-    http: &str,
+    http: &HttpArgs,
     services: &str,
     recordings: &std::path::Path,
     mut zenoh: vservo_bus::ZenohArgs,
@@ -611,15 +657,29 @@ fn up(
     }
     std::fs::create_dir_all(recordings)
         .with_context(|| format!("creating the recordings folder {}", recordings.display()))?;
+    let token = match names.iter().any(|n| n == "api") {
+        true => http.token()?,
+        false => None,
+    };
     let config = zenoh.config()?;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async {
         let session = vservo_bus::open(config).await?;
         let mut running = stack::spawn(&session, &names, recordings);
         if names.iter().any(|n| n == "api") {
-            let api =
-                vservo_api::Api::new(session.clone(), names.clone(), recordings.to_path_buf());
-            let (addr, server) = vservo_api::bind(api, http).await?;
+            let limits = vservo_api::Limits {
+                running: http.max_running.into(),
+                queued: http.queue.into(),
+            };
+            let api = vservo_api::Api::with(
+                session.clone(),
+                names.clone(),
+                recordings.to_path_buf(),
+                limits,
+                token,
+            );
+            let (addr, server) = vservo_api::bind(api, &http.http).await?;
+            eprintln!("vservo up: dashboard on http://{addr}/");
             eprintln!("vservo up: HTTP API on http://{addr}/api/v1");
             running.push(server);
         }
