@@ -96,6 +96,10 @@ function drawCamera(svg, cam, href) {
   // Pixel centres are at integers; SVG's origin is the first pixel's corner.
   const at = (p) => [p[0] + 0.5, p[1] + 0.5];
   const est = cam.estimated.filter(Boolean).map(at);
+  // The outline of the LEDs: ordered by angle around their centre.
+  const cx = est.reduce((a, p) => a + p[0], 0) / est.length;
+  const cy = est.reduce((a, p) => a + p[1], 0) / est.length;
+  est.sort((a, b) => Math.atan2(a[1] - cy, a[0] - cx) - Math.atan2(b[1] - cy, b[0] - cx));
   if (est.length > 1) {
     svg.appendChild(el("polygon", { points: est.map((p) => p.join(",")).join(" "), class: "gripper", fill: "none", stroke: "#e22", "stroke-width": 1 }));
   }

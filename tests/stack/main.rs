@@ -1,8 +1,10 @@
 //! Stack tier: `vservo up` processes that share nothing but Zenoh over TCP on
 //! loopback, driven through the HTTP API over real TCP.
 
+mod api;
 #[path = "../common/mod.rs"]
 mod common;
+mod dashboard;
 
 use std::time::Duration;
 

@@ -46,6 +46,8 @@ pub const NAME: &str = "api";
 pub const BODY_LIMIT: usize = 256 * 1024;
 /// Tasks whose stereo images and status history are kept.
 const VIEWS_KEPT: usize = 32;
+/// How long a download waits for the recorder to finish a task's file.
+const FINISHING: std::time::Duration = std::time::Duration::from_secs(5);
 /// At most this many statuses are kept per task (over 13 min at 25 Hz).
 const HISTORY_KEPT: usize = 20_000;
 
@@ -568,11 +570,25 @@ async fn cancel(
     Ok((StatusCode::ACCEPTED, Json(r)))
 }
 
-fn json_event(name: &str, value: &impl Serialize) -> Event {
-    Event::default()
-        .event(name)
-        .json_data(value)
-        .unwrap_or_else(|_| Event::default().event(name))
+/// One Server-Sent Event, as the OpenAPI description gives it.
+#[derive(ToSchema)]
+pub struct StreamEvent {
+    /// `status` or `result`.
+    #[schema(pattern = "^(status|result)$")]
+    event: &'static str,
+    /// JSON: a `Status`, or the `TaskResult` for `result`.
+    data: String,
+}
+
+impl From<StreamEvent> for Event {
+    fn from(e: StreamEvent) -> Event {
+        Event::default().event(e.event).data(e.data)
+    }
+}
+
+fn json_event(event: &'static str, value: &impl Serialize) -> Event {
+    let data = serde_json::to_string(value).unwrap_or_else(|_| "null".into());
+    StreamEvent { event, data }.into()
 }
 
 /// Server-Sent Events: `status` once per control cycle (the supervisor's
@@ -581,7 +597,7 @@ fn json_event(name: &str, value: &impl Serialize) -> Event {
 /// one `result` with the task result.
 #[utoipa::path(get, path = "/api/v1/tasks/{id}/events", params(TaskPath),
     responses(
-        (status = 200, content_type = "text/event-stream", body = String, description = "`status` events, then `result`"),
+        (status = 200, content_type = "text/event-stream", body = StreamEvent, description = "`status` events, then `result`"),
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
     ))]
 async fn events(
@@ -649,14 +665,22 @@ async fn recording(
     if !path.starts_with(&dir) {
         return Err(missing());
     }
-    let mut file = tokio::fs::File::open(&path).await.map_err(|_| missing())?;
-    let len = file.metadata().await.map_err(|_| missing())?.len();
-    if !finished_mcap(&mut file, len).await {
-        return Err(ApiError::conflict(
-            "recording_unfinished",
-            format!("the recording of `{id}` is still being finished; retry in a moment"),
-        ));
-    }
+    // The recorder finishes the file just after the result: wait that long.
+    let deadline = tokio::time::Instant::now() + FINISHING;
+    let (file, len) = loop {
+        let mut file = tokio::fs::File::open(&path).await.map_err(|_| missing())?;
+        let len = file.metadata().await.map_err(|_| missing())?.len();
+        if finished_mcap(&mut file, len).await {
+            break (file, len);
+        }
+        if tokio::time::Instant::now() > deadline {
+            return Err(ApiError::conflict(
+                "recording_unfinished",
+                format!("the recording of `{id}` is still being finished; retry in a moment"),
+            ));
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    };
     let body = Body::from_stream(tokio_util::io::ReaderStream::new(file));
     Ok((
         [
@@ -753,7 +777,7 @@ async fn image(
 #[openapi(
     info(title = "vservo", description = "Hybrid position-based visual servoing: start, follow and cancel servo tasks."),
     paths(health, create, list, show, cancel, events, recording, overlay, image, openapi),
-    components(schemas(TaskResult, TaskRequest, ErrorBody, Health, Overlay)),
+    components(schemas(TaskResult, TaskRequest, ErrorBody, Health, Overlay, Side, StreamEvent)),
     modifiers(&Bearer),
 )]
 struct Doc;

@@ -1,0 +1,362 @@
+//! The HTTP API over real TCP: concurrency, live events, recordings, the
+//! queue, the token, and schemathesis against the generated OpenAPI.
+
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader};
+use std::time::Duration;
+
+use serde_json::{Value, json};
+
+use crate::common::{Up, free_port, get, http, post_task, run_embedded, wait_task, without_id};
+
+/// A client for long answers (event streams, recordings).
+fn patient() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(600)))
+        .build()
+        .into()
+}
+
+/// Reads a task's event stream to its end: (event name, data) in order.
+fn events(up: &Up, id: &str) -> Vec<(String, Value)> {
+    let mut r = patient()
+        .get(&up.url(&format!("/api/v1/tasks/{id}/events")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let kind = r.headers().get("content-type").unwrap().to_str().unwrap();
+    assert!(kind.starts_with("text/event-stream"), "{kind}");
+    let (mut out, mut name) = (Vec::new(), String::new());
+    for line in BufReader::new(r.body_mut().as_reader()).lines() {
+        let line = line.unwrap();
+        if let Some(n) = line.strip_prefix("event: ") {
+            name = n.to_string();
+        } else if let Some(data) = line.strip_prefix("data: ") {
+            out.push((name.clone(), serde_json::from_str(data).unwrap()));
+        }
+    }
+    out
+}
+
+/// The Python `mcap` reader's summary of a file: messages and the task id.
+fn read_mcap(path: &std::path::Path) -> Value {
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+print(json.dumps({"messages": summary.statistics.message_count,
+                  "task_id": meta["vservo.task"]["task_id"]}))
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn ten_concurrent_tasks_each_get_their_own_result_with_live_events_and_a_recording() {
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+        "--max-running",
+        "10",
+    ]);
+    // Five runs, each started twice, all at once: a mix-up between tasks
+    // would show as a pair that differs, or differs from the embedded run.
+    let runs = [
+        ("hybrid", 1),
+        ("eol", 2),
+        ("ecl", 3),
+        ("hybrid", 4),
+        ("eol", 5),
+    ];
+    let ids: Vec<(usize, String)> = (0..10)
+        .map(|i| {
+            let (controller, seed) = runs[i % runs.len()];
+            let body = json!({"controller": controller, "seed": seed});
+            (i % runs.len(), post_task(&up, &body))
+        })
+        .collect();
+    let (_, health) = get(&up.url("/api/v1/health"));
+    assert_eq!(health["active"], 10, "{health}");
+    // The first task's events, read while all ten run.
+    let watched = ids[0].1.clone();
+    let stream = std::thread::scope(|s| {
+        let reader = s.spawn(|| events(&up, &watched));
+        let (_, v) = get(&up.url(&format!("/api/v1/tasks/{watched}")));
+        assert!(
+            matches!(v["state"].as_str(), Some("queued" | "running")),
+            "{v}"
+        );
+        reader.join().unwrap()
+    });
+    let results: Vec<(usize, Value)> = ids
+        .iter()
+        .map(|(run, id)| (*run, wait_task(&up, id, Duration::from_secs(600))))
+        .collect();
+    let mut by_run: HashMap<usize, Vec<Value>> = HashMap::new();
+    for (run, mut r) in results {
+        r["recording"] = Value::Null;
+        by_run.entry(run).or_default().push(without_id(r));
+    }
+    for (run, (controller, seed)) in runs.iter().enumerate() {
+        let mut embedded = without_id(run_embedded(&[
+            "--controller",
+            controller,
+            "--seed",
+            &seed.to_string(),
+        ]));
+        embedded["recording"] = Value::Null;
+        for r in &by_run[&run] {
+            assert_eq!(r, &embedded, "{controller} seed {seed}");
+        }
+        if *controller == "hybrid" {
+            assert_eq!(embedded["state"], "converged", "{embedded}");
+        }
+    }
+
+    // One `status` per control cycle in sim-time order, then the result.
+    let (last, statuses) = stream.split_last().unwrap();
+    assert_eq!(last.0, "result");
+    assert_eq!(last.1["id"], watched.as_str());
+    assert_eq!(last.1["state"], "converged");
+    assert!(statuses.iter().all(|(name, _)| name == "status"));
+    let frames: Vec<u64> = statuses
+        .iter()
+        .map(|(_, s)| s["frame"].as_u64().unwrap())
+        .collect();
+    assert!(frames.windows(2).all(|w| w[1] == w[0] + 1), "{frames:?}");
+    assert_eq!(*frames.last().unwrap(), last.1["frames"].as_u64().unwrap());
+    assert!(frames.len() > 100, "{} events", frames.len());
+    for key in ["t", "e_t_mm", "e_theta_rad", "k1", "visible"] {
+        assert!(!statuses[50].1[key].is_null(), "{key}: {}", statuses[50].1);
+    }
+    // A late subscriber gets the whole task again.
+    assert_eq!(events(&up, &watched), stream);
+
+    // The recording, downloaded, opens in the Python reader.
+    let mut r = patient()
+        .get(&up.url(&format!("/api/v1/tasks/{watched}/recording")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(
+        r.headers().get("content-type").unwrap(),
+        "application/octet-stream"
+    );
+    let bytes = r
+        .body_mut()
+        .with_config()
+        .limit(1 << 30)
+        .read_to_vec()
+        .unwrap();
+    let file = up.dir.join("downloaded.mcap");
+    std::fs::write(&file, &bytes).unwrap();
+    let summary = read_mcap(&file);
+    assert_eq!(summary["task_id"], watched.as_str());
+    assert!(summary["messages"].as_u64().unwrap() > 1000, "{summary}");
+}
+
+#[test]
+fn the_queue_answers_429_when_full_and_mutations_need_the_token() {
+    let token = "s3cret-token-of-this-test";
+    let dir = std::env::temp_dir().join(format!("vservo-token-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let token_file = dir.join("token");
+    std::fs::write(&token_file, format!("{token}\n")).unwrap();
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+        "--max-running",
+        "1",
+        "--queue",
+        "1",
+        "--token-file",
+        token_file.to_str().unwrap(),
+    ]);
+    let agent = http();
+    let post = |body: Value, bearer: Option<&str>| {
+        let mut req = agent.post(&up.url("/api/v1/tasks"));
+        if let Some(b) = bearer {
+            req = req.header("authorization", &format!("Bearer {b}"));
+        }
+        let mut r = req.send_json(body).unwrap();
+        let retry = r
+            .headers()
+            .get("retry-after")
+            .map(|v| v.to_str().unwrap().to_string());
+        (
+            r.status().as_u16(),
+            r.body_mut().read_json::<Value>().unwrap(),
+            retry,
+        )
+    };
+    for bearer in [None, Some("wrong-token-wrong-token")] {
+        let (status, v, _) = post(json!({}), bearer);
+        assert_eq!(status, 401, "{v}");
+        assert_eq!(v["error"]["code"], "unauthorized");
+        assert!(v["error"]["message"].as_str().unwrap().contains("Bearer"));
+    }
+    // Reading needs no token.
+    assert_eq!(get(&up.url("/api/v1/tasks")).0, 200);
+    let (s1, running, _) = post(json!({"clock": "realtime"}), Some(token));
+    let (s2, waiting, _) = post(json!({"seed": 2}), Some(token));
+    let (s3, full, retry) = post(json!({"seed": 3}), Some(token));
+    assert_eq!((s1, s2, s3), (201, 201, 429), "{full}");
+    assert_eq!(full["error"]["code"], "queue_full");
+    assert_eq!(retry.as_deref(), Some("5"));
+    let (running, waiting) = (
+        running["id"].as_str().unwrap(),
+        waiting["id"].as_str().unwrap(),
+    );
+    let (_, w) = get(&up.url(&format!("/api/v1/tasks/{waiting}")));
+    assert_eq!(w["state"], "queued", "one runs at a time: {w}");
+    // A running task's recording is not ready yet.
+    let (status, v) = get(&up.url(&format!("/api/v1/tasks/{running}/recording")));
+    assert_eq!(status, 409, "{v}");
+    // The queued one is cancelled before it starts; then the running one.
+    let delete = |id: &str, bearer: Option<&str>| {
+        let mut req = agent.delete(&up.url(&format!("/api/v1/tasks/{id}")));
+        if let Some(b) = bearer {
+            req = req.header("authorization", &format!("Bearer {b}"));
+        }
+        req.call().unwrap().status().as_u16()
+    };
+    assert_eq!(delete(waiting, None), 401);
+    assert_eq!(delete(waiting, Some(token)), 202);
+    assert_eq!(
+        get(&up.url(&format!("/api/v1/tasks/{waiting}"))).1["state"],
+        "cancelled"
+    );
+    assert_eq!(delete(running, Some(token)), 202);
+    assert_eq!(
+        wait_task(&up, running, Duration::from_secs(30))["state"],
+        "cancelled"
+    );
+    // Room again.
+    let (status, _, _) = post(json!({"seed": 4}), Some(token));
+    assert_eq!(status, 201);
+
+    // No path reaches outside the recordings folder.
+    for path in [
+        "/api/v1/tasks/..%2F..%2Fetc%2Fpasswd/recording",
+        "/api/v1/tasks/%2e%2e/recording",
+        "/api/v1/tasks/a.mcap/recording",
+    ] {
+        let (status, v) = get(&up.url(path));
+        assert_eq!(status, 400, "{path}: {v}");
+    }
+    assert_eq!(get(&up.url("/api/v1/tasks/..%2f/images/left")).0, 400);
+    assert_eq!(
+        get(&up.url(&format!("/api/v1/tasks/{running}/images/middle"))).0,
+        400
+    );
+}
+
+#[test]
+fn the_api_refuses_to_serve_beyond_loopback_without_a_token() {
+    let (ok, _, err) = crate::common::vservo(&["up", "--services", "api", "--http", "0.0.0.0:0"]);
+    assert!(!ok);
+    assert!(err.contains("--token-file"), "{err}");
+}
+
+#[test]
+fn schemathesis_finds_no_server_error_and_no_answer_off_the_openapi_schema() {
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+        "--max-running",
+        "2",
+        "--queue",
+        "2",
+    ]);
+    let (status, doc) = get(&up.url("/api/v1/openapi.json"));
+    assert_eq!(status, 200);
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    for path in [
+        "/api/v1/health",
+        "/api/v1/tasks",
+        "/api/v1/tasks/{id}",
+        "/api/v1/tasks/{id}/events",
+        "/api/v1/tasks/{id}/recording",
+        "/api/v1/openapi.json",
+    ] {
+        assert!(doc["paths"][path].is_object(), "{path} is not described");
+    }
+    let out = std::process::Command::new("schemathesis")
+        .current_dir(&up.dir)
+        .args([
+            "run",
+            &up.url("/api/v1/openapi.json"),
+            "--checks",
+            "not_a_server_error,response_schema_conformance,status_code_conformance,content_type_conformance",
+            "--max-examples",
+            "12",
+            "--generation-deterministic",
+            "--request-timeout",
+            "120",
+        ])
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("schemathesis runs (pip install schemathesis)");
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "schemathesis failed:\n{report}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(report.contains("passed"), "{report}");
+}
+
+#[test]
+fn the_readme_python_client_runs_against_a_live_server() {
+    let readme = include_str!("../../README.md");
+    let section = readme.split("### A client in plain Python").nth(1).unwrap();
+    let code = section
+        .split("```python\n")
+        .nth(1)
+        .unwrap()
+        .split("```")
+        .next()
+        .unwrap();
+    let up = Up::start(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{}", free_port()),
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let code = code.replace("http://127.0.0.1:8080", &up.url(""));
+    let out = std::process::Command::new("python3")
+        .current_dir(&up.dir)
+        .args(["-c", &code])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert!(lines.len() > 100, "one line per status: {stdout}");
+    assert!(lines.last().unwrap().starts_with("converged "), "{stdout}");
+    let (_, tasks) = get(&up.url("/api/v1/tasks"));
+    let id = tasks[0]["id"].as_str().unwrap();
+    assert_eq!(read_mcap(&up.dir.join(format!("{id}.mcap")))["task_id"], id);
+}
