@@ -78,6 +78,13 @@ impl Up {
         }
     }
 
+    /// `vservo up` on loopback ports of its own (Zenoh and HTTP), plus `args`.
+    pub fn local(args: &[&str]) -> Up {
+        let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+        let base = ["--listen", zenoh.as_str(), "--http", "127.0.0.1:0"];
+        Up::start(&[&base[..], args].concat())
+    }
+
     pub fn url(&self, path: &str) -> String {
         format!(
             "{}{path}",

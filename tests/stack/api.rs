@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::common::{Up, free_port, get, http, post_task, run_embedded, wait_task, without_id};
+use crate::common::{Up, get, http, post_task, run_embedded, wait_task, without_id};
 
 /// A client for long answers (event streams, recordings).
 fn patient() -> ureq::Agent {
@@ -65,14 +65,7 @@ print(json.dumps({"messages": summary.statistics.message_count,
 
 #[test]
 fn ten_concurrent_tasks_each_get_their_own_result_with_live_events_and_a_recording() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-        "--max-running",
-        "10",
-    ]);
+    let up = Up::local(&["--max-running", "10"]);
     // Five runs, each started twice, all at once: a mix-up between tasks
     // would show as a pair that differs, or differs from the embedded run.
     let runs = [
@@ -176,11 +169,7 @@ fn the_queue_answers_429_when_full_and_mutations_need_the_token() {
     std::fs::create_dir_all(&dir).unwrap();
     let token_file = dir.join("token");
     std::fs::write(&token_file, format!("{token}\n")).unwrap();
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
+    let up = Up::local(&[
         "--max-running",
         "1",
         "--queue",
@@ -276,16 +265,7 @@ fn the_api_refuses_to_serve_beyond_loopback_without_a_token() {
 
 #[test]
 fn schemathesis_finds_no_server_error_and_no_answer_off_the_openapi_schema() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-        "--max-running",
-        "2",
-        "--queue",
-        "2",
-    ]);
+    let up = Up::local(&["--max-running", "2", "--queue", "2"]);
     let (status, doc) = get(&up.url("/api/v1/openapi.json"));
     assert_eq!(status, 200);
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
@@ -335,12 +315,7 @@ fn the_readme_python_client_runs_against_a_live_server() {
         .split("```")
         .next()
         .unwrap();
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-    ]);
+    let up = Up::local(&[]);
     let code = code.replace("http://127.0.0.1:8080", &up.url(""));
     let out = std::process::Command::new("python3")
         .current_dir(&up.dir)

@@ -111,12 +111,7 @@ fn chromium() -> String {
 
 #[test]
 fn the_dashboard_starts_a_task_from_its_form_and_plots_it_live() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-    ]);
+    let up = Up::local(&[]);
     let browser = Browser::start();
     browser.call("POST", "/url", json!({"url": up.url("/")}));
     let seed = browser.element("#seed");

@@ -47,12 +47,7 @@ fn a_stack_split_over_two_processes_gives_the_embedded_result() {
 
 #[test]
 fn task_life_cycle_through_the_api() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-    ]);
+    let up = Up::local(&[]);
     let first = post_task(&up, &json!({}));
     // A full scenario object; its missing fields take the table1 values.
     let second = post_task(
@@ -107,14 +102,7 @@ fn task_life_cycle_through_the_api() {
 
 #[test]
 fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-        "--services",
-        "api",
-    ]);
+    let up = Up::local(&["--services", "api"]);
     let agent = http();
     let post = |body: &str, content_type: &str| {
         let mut r = agent
@@ -196,12 +184,7 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
 
 #[test]
 fn a_realtime_task_at_25_hz_is_recorded_without_a_lost_frame() {
-    let up = Up::start(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{}", free_port()),
-        "--http",
-        "127.0.0.1:0",
-    ]);
+    let up = Up::local(&[]);
     let id = post_task(&up, &json!({"clock": "realtime", "seed": 6}));
     let r = wait_task(&up, &id, Duration::from_secs(60));
     assert_eq!(r["state"], "converged", "{r}");

@@ -5,23 +5,25 @@
 
 use std::sync::{Arc, Mutex};
 
-use axum::body::Bytes;
 use nalgebra::Point3;
 use serde::Serialize;
 use utoipa::ToSchema;
 use vservo_bus::zenoh::Session;
+use vservo_bus::zenoh::bytes::ZBytes;
+use vservo_bus::zenoh::pubsub::Subscriber;
 use vservo_schemas::codec;
 use vservo_schemas::keys::TaskKeys;
-use vservo_schemas::messages::{Estimate, ImageHeader, LedMeasurement, TaskSpec};
+use vservo_schemas::messages::{Estimate, LedMeasurement, TaskSpec};
 use vservo_schemas::scenario::CameraSide;
 use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
 
-/// The latest of each, per camera (left, right).
+/// The latest payload of each, per camera (left, right): kept as Zenoh
+/// delivered it (shared, not copied) and decoded only when asked for.
 #[derive(Default)]
 struct Latest {
-    images: [Option<(ImageHeader, Bytes)>; 2],
-    leds: [Option<LedMeasurement>; 2],
-    estimate: Option<Estimate>,
+    images: [Option<ZBytes>; 2],
+    leds: [Option<ZBytes>; 2],
+    estimate: Option<ZBytes>,
 }
 
 /// One task's view, filled by Zenoh callbacks while the task runs.
@@ -73,45 +75,48 @@ impl View {
         &self,
         session: &Session,
         keys: &TaskKeys,
-    ) -> anyhow::Result<Vec<vservo_bus::zenoh::pubsub::Subscriber<()>>> {
+    ) -> anyhow::Result<Vec<Subscriber<()>>> {
         let mut subscribers = Vec::new();
         for side in [CameraSide::Left, CameraSide::Right] {
             let k = index(side);
-            let latest = self.latest.clone();
             subscribers.push(
-                declare(session, keys.image(side), move |bytes| {
-                    if let Ok((h, _)) = codec::decode_image(&bytes) {
-                        latest.lock().expect("view").images[k] = Some((h, bytes));
-                    }
-                })
-                .await?,
+                self.keep(session, keys.image(side), move |l| &mut l.images[k])
+                    .await?,
             );
-            let latest = self.latest.clone();
             subscribers.push(
-                declare(session, keys.leds(side), move |bytes| {
-                    if let Ok(m) = codec::decode::<LedMeasurement>(&bytes) {
-                        latest.lock().expect("view").leds[k] = Some(m);
-                    }
-                })
-                .await?,
+                self.keep(session, keys.leds(side), move |l| &mut l.leds[k])
+                    .await?,
             );
         }
-        let latest = self.latest.clone();
         subscribers.push(
-            declare(session, keys.estimate(), move |bytes| {
-                if let Ok(e) = codec::decode::<Estimate>(&bytes) {
-                    latest.lock().expect("view").estimate = Some(e);
-                }
-            })
-            .await?,
+            self.keep(session, keys.estimate(), |l| &mut l.estimate)
+                .await?,
         );
         Ok(subscribers)
     }
 
+    /// Keeps the latest payload of `key` in `slot`.
+    async fn keep(
+        &self,
+        session: &Session,
+        key: String,
+        slot: impl Fn(&mut Latest) -> &mut Option<ZBytes> + Send + Sync + 'static,
+    ) -> anyhow::Result<Subscriber<()>> {
+        let latest = self.latest.clone();
+        session
+            .declare_subscriber(&key)
+            .callback(move |sample| {
+                *slot(&mut latest.lock().expect("view")) = Some(sample.payload().clone());
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
+    }
+
     /// The latest image of one camera as PNG, and its frame number.
     pub fn png(&self, side: CameraSide) -> Option<(u64, Vec<u8>)> {
-        let (h, bytes) = self.latest.lock().expect("view").images[index(side)].clone()?;
-        let (_, rgb) = codec::decode_image(&bytes).ok()?;
+        let payload = self.latest.lock().expect("view").images[index(side)].clone()?;
+        let bytes = payload.to_bytes();
+        let (h, rgb) = codec::decode_image(&bytes).ok()?;
         let mut png = Vec::new();
         let encoder = image::codecs::png::PngEncoder::new_with_quality(
             &mut png,
@@ -131,11 +136,17 @@ impl View {
 
     pub fn overlay(&self) -> Overlay {
         let latest = self.latest.lock().expect("view");
+        let estimate = latest
+            .estimate
+            .as_ref()
+            .and_then(|b| codec::decode::<Estimate>(&b.to_bytes()).ok())
+            .and_then(|e| Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0))));
         let cameras = [CameraSide::Left, CameraSide::Right]
             .into_iter()
             .filter_map(|side| {
                 let k = index(side);
-                let (h, _) = latest.images[k].as_ref()?;
+                let image = latest.images[k].as_ref()?.to_bytes();
+                let (h, _) = codec::decode_image(&image).ok()?;
                 let c_h_w = Gaze {
                     pan: h.gaze[0],
                     tilt: h.gaze[1],
@@ -143,11 +154,7 @@ impl View {
                 .w_h_c()
                 .inverse();
                 let camera = self.rig.camera(side);
-                let estimated = match latest
-                    .estimate
-                    .as_ref()
-                    .and_then(|e| Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0))))
-                {
+                let estimated = match estimate {
                     Some((w_h_e, k1)) => self
                         .e_g
                         .iter()
@@ -160,6 +167,7 @@ impl View {
                 };
                 let detected = latest.leds[k]
                     .as_ref()
+                    .and_then(|b| codec::decode::<LedMeasurement>(&b.to_bytes()).ok())
                     .map_or(vec![None; LED_COUNT], |m| m.leds.to_vec());
                 Some(CameraOverlay {
                     side: format!("{side:?}").to_lowercase(),
@@ -174,16 +182,4 @@ impl View {
             .collect();
         Overlay { cameras }
     }
-}
-
-async fn declare(
-    session: &Session,
-    key: String,
-    on: impl Fn(Bytes) + Send + Sync + 'static,
-) -> anyhow::Result<vservo_bus::zenoh::pubsub::Subscriber<()>> {
-    session
-        .declare_subscriber(&key)
-        .callback(move |sample| on(Bytes::from(sample.payload().to_bytes().into_owned())))
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
 }
