@@ -29,13 +29,6 @@ pub const ROOT: &str = "vservo";
 /// Every task's announcement: `vservo/*/task`.
 pub const ALL_TASKS: &str = "vservo/*/task";
 
-fn side(s: CameraSide) -> &'static str {
-    match s {
-        CameraSide::Left => "left",
-        CameraSide::Right => "right",
-    }
-}
-
 /// The keys of one task.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TaskKeys {
@@ -73,7 +66,7 @@ impl TaskKeys {
         self.key("capture")
     }
     pub fn image(&self, s: CameraSide) -> String {
-        self.key(&format!("sim/image/{}", side(s)))
+        self.key(&format!("sim/image/{}", s.name()))
     }
     pub fn kinematics(&self) -> String {
         self.key("sim/kinematics")
@@ -85,7 +78,7 @@ impl TaskKeys {
         self.key("vision/init")
     }
     pub fn leds(&self, s: CameraSide) -> String {
-        self.key(&format!("vision/leds/{}", side(s)))
+        self.key(&format!("vision/leds/{}", s.name()))
     }
     pub fn object(&self) -> String {
         self.key("vision/object")

@@ -101,6 +101,16 @@ pub enum CameraSide {
     Right,
 }
 
+impl CameraSide {
+    /// `left` or `right`, as in keys, topics and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraSide::Left => "left",
+            CameraSide::Right => "right",
+        }
+    }
+}
+
 /// A virtual obstacle drawn over one camera's image (the paper's experiment B).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

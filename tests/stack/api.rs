@@ -231,6 +231,11 @@ fn the_queue_answers_429_when_full_and_mutations_need_the_token() {
         get(&up.url(&format!("/api/v1/tasks/{waiting}"))).1["state"],
         "cancelled"
     );
+    // Its event stream ends at once, with the result alone.
+    let stream = events(&up, waiting);
+    assert_eq!(stream.len(), 1, "{stream:?}");
+    assert_eq!(stream[0].0, "result");
+    assert_eq!(stream[0].1["state"], "cancelled");
     assert_eq!(delete(running, Some(token)), 202);
     assert_eq!(
         wait_task(&up, running, Duration::from_secs(30))["state"],
@@ -254,6 +259,7 @@ fn the_queue_answers_429_when_full_and_mutations_need_the_token() {
         get(&up.url(&format!("/api/v1/tasks/{running}/images/middle"))).0,
         400
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -154,6 +154,16 @@ struct Tasks {
     by_id: HashMap<String, Entry>,
 }
 
+impl Tasks {
+    /// Tasks queued or running.
+    fn active(&self) -> usize {
+        self.by_id
+            .values()
+            .filter(|e| !e.result.state.is_final())
+            .count()
+    }
+}
+
 #[derive(Clone)]
 pub struct Api {
     session: Session,
@@ -169,11 +179,7 @@ pub struct Api {
 }
 
 impl Api {
-    pub fn new(session: Session, local_services: Vec<String>, recordings: PathBuf) -> Self {
-        Self::with(session, local_services, recordings, Limits::default(), None)
-    }
-
-    pub fn with(
+    pub fn new(
         session: Session,
         local_services: Vec<String>,
         recordings: PathBuf,
@@ -195,6 +201,16 @@ impl Api {
         let mut tasks = self.tasks.lock().expect("task table");
         if let Some(e) = tasks.by_id.get_mut(id) {
             f(&mut e.result);
+        }
+    }
+
+    /// Sets the final result and closes the event stream, in one step, so a
+    /// subscriber that sees the stream close reads the final result.
+    fn end(&self, id: &str, f: impl FnOnce(&mut TaskResult)) {
+        let mut tasks = self.tasks.lock().expect("task table");
+        if let Some(e) = tasks.by_id.get_mut(id) {
+            f(&mut e.result);
+            e.events = None;
         }
     }
 
@@ -261,12 +277,7 @@ pub struct Health {
 async fn health(State(api): State<Api>) -> Json<Health> {
     let (tasks, active) = {
         let t = api.tasks.lock().expect("task table");
-        let active = t
-            .by_id
-            .values()
-            .filter(|e| !e.result.state.is_final())
-            .count();
-        (t.order.len(), active)
+        (t.order.len(), t.active())
     };
     Json(Health {
         status: "ok".into(),
@@ -356,13 +367,9 @@ async fn create(
         services,
     };
     let result = queued(&spec);
-    let events = {
+    {
         let mut tasks = api.tasks.lock().expect("task table");
-        let active = tasks
-            .by_id
-            .values()
-            .filter(|e| !e.result.state.is_final())
-            .count();
+        let active = tasks.active();
         if active >= api.limits.running + api.limits.queued {
             let mut e = ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
@@ -377,7 +384,6 @@ async fn create(
                 .insert(header::RETRY_AFTER, header::HeaderValue::from_static("5"));
             return Ok(e);
         }
-        let (events, _) = broadcast::channel(256);
         tasks.order.push(spec.id.clone());
         // Only the newest tasks keep their images and history.
         if tasks.order.len() > VIEWS_KEPT {
@@ -392,13 +398,12 @@ async fn create(
             Entry {
                 result: result.clone(),
                 history: Vec::new(),
-                events: Some(events.clone()),
+                events: Some(broadcast::channel(256).0),
                 view: Some(View::new(&spec)),
             },
         );
-        events
-    };
-    tokio::spawn(run(api.clone(), spec, events));
+    }
+    tokio::spawn(run(api.clone(), spec));
     let location = format!("/api/v1/tasks/{}", result.id);
     Ok((
         StatusCode::CREATED,
@@ -409,18 +414,12 @@ async fn create(
 }
 
 /// Waits for a place, then follows the task to its end.
-async fn run(api: Api, spec: TaskSpec, events: broadcast::Sender<Arc<Status>>) {
+async fn run(api: Api, spec: TaskSpec) {
     let id = spec.id.clone();
     let _permit = api.running.clone().acquire_owned().await;
-    let ended = |api: &Api| {
-        let mut tasks = api.tasks.lock().expect("task table");
-        if let Some(e) = tasks.by_id.get_mut(&id) {
-            e.events = None;
-        }
-    };
     if api.get(&id).is_none_or(|r| r.state.is_final()) {
         // Cancelled while it waited.
-        return ended(&api);
+        return;
     }
     api.update(&id, |r| r.state = TaskState::Running);
     let view = {
@@ -441,18 +440,19 @@ async fn run(api: Api, spec: TaskSpec, events: broadcast::Sender<Arc<Status>>) {
             if e.history.len() < HISTORY_KEPT {
                 e.history.push(s.clone());
             }
-            let _ = events.send(s);
+            if let Some(events) = &e.events {
+                let _ = events.send(s);
+            }
         }
     })
     .await;
-    api.update(&id, |r| match outcome {
+    api.end(&id, |r| match outcome {
         Ok(result) => *r = result,
         Err(e) => {
             r.state = TaskState::Failed;
             r.error = Some(format!("{e:#}"));
         }
     });
-    ended(&api);
 }
 
 /// Every task, newest first.
@@ -551,7 +551,7 @@ async fn cancel(
         ));
     }
     if r.state == TaskState::Queued {
-        api.update(&id, |r| {
+        api.end(&id, |r| {
             r.state = TaskState::Cancelled;
             r.error = Some(format!("cancelled by {NAME} before it started"));
         });

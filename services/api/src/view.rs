@@ -53,13 +53,6 @@ pub struct Overlay {
     pub cameras: Vec<CameraOverlay>,
 }
 
-fn index(side: CameraSide) -> usize {
-    match side {
-        CameraSide::Left => 0,
-        CameraSide::Right => 1,
-    }
-}
-
 impl View {
     pub fn new(spec: &TaskSpec) -> Self {
         Self {
@@ -78,7 +71,7 @@ impl View {
     ) -> anyhow::Result<Vec<Subscriber<()>>> {
         let mut subscribers = Vec::new();
         for side in [CameraSide::Left, CameraSide::Right] {
-            let k = index(side);
+            let k = side as usize;
             subscribers.push(
                 self.keep(session, keys.image(side), move |l| &mut l.images[k])
                     .await?,
@@ -114,7 +107,7 @@ impl View {
 
     /// The latest image of one camera as PNG, and its frame number.
     pub fn png(&self, side: CameraSide) -> Option<(u64, Vec<u8>)> {
-        let payload = self.latest.lock().expect("view").images[index(side)].clone()?;
+        let payload = self.latest.lock().expect("view").images[side as usize].clone()?;
         let bytes = payload.to_bytes();
         let (h, rgb) = codec::decode_image(&bytes).ok()?;
         let mut png = Vec::new();
@@ -144,7 +137,7 @@ impl View {
         let cameras = [CameraSide::Left, CameraSide::Right]
             .into_iter()
             .filter_map(|side| {
-                let k = index(side);
+                let k = side as usize;
                 let image = latest.images[k].as_ref()?.to_bytes();
                 let (h, _) = codec::decode_image(&image).ok()?;
                 let c_h_w = Gaze {
@@ -170,7 +163,7 @@ impl View {
                     .and_then(|b| codec::decode::<LedMeasurement>(&b.to_bytes()).ok())
                     .map_or(vec![None; LED_COUNT], |m| m.leds.to_vec());
                 Some(CameraOverlay {
-                    side: format!("{side:?}").to_lowercase(),
+                    side: side.name().into(),
                     frame: h.frame,
                     t: h.t,
                     width: h.width,

@@ -671,7 +671,7 @@ fn up(
                 running: http.max_running.into(),
                 queued: http.queue.into(),
             };
-            let api = vservo_api::Api::with(
+            let api = vservo_api::Api::new(
                 session.clone(),
                 names.clone(),
                 recordings.to_path_buf(),

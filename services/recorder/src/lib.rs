@@ -317,7 +317,7 @@ impl Recording {
             self.write_camera(&h, data, s.log_time, publish_time)?;
         } else if s.key.contains("/vision/leds/") {
             if let Ok(m) = codec::decode::<LedMeasurement>(&s.payload) {
-                let topic = format!("/camera/{}/leds", side_name(m.side));
+                let topic = format!("/camera/{}/leds", m.side.name());
                 self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
             }
         }
@@ -332,7 +332,7 @@ impl Recording {
         log_time: u64,
         publish_time: u64,
     ) -> Result<()> {
-        let side = side_name(h.side);
+        let side = h.side.name();
         let frame_id = frame_of(h.side).to_string();
         let timestamp = Some(sim_timestamp(h.t));
         let image = RawImage {
@@ -430,13 +430,6 @@ impl Recording {
             messages: self.messages,
             bytes,
         })
-    }
-}
-
-fn side_name(side: CameraSide) -> &'static str {
-    match side {
-        CameraSide::Left => "left",
-        CameraSide::Right => "right",
     }
 }
 
