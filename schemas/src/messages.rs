@@ -116,14 +116,20 @@ pub struct Twist {
 #[serde(rename_all = "kebab-case")]
 pub enum Controller {
     Hybrid,
+    /// The hybrid controller that also estimates the verge correction δν.
+    HybridVerge,
     Ecl,
     Eol,
 }
 
 impl Controller {
+    /// Every controller's name, for help and error messages.
+    pub const NAMES: &'static str = "hybrid, hybrid-verge, ecl, eol";
+
     pub fn name(self) -> &'static str {
         match self {
             Controller::Hybrid => "hybrid",
+            Controller::HybridVerge => "hybrid-verge",
             Controller::Ecl => "ecl",
             Controller::Eol => "eol",
         }
@@ -313,9 +319,13 @@ pub struct Estimate {
     pub b_h_w: Pose,
     /// K1; null where the controller has none.
     pub k1: Option<f64>,
-    /// The 19x19 error-state covariance, row-major, in the order of
+    /// δν (rad), the estimated correction of the calibrated verge angle;
+    /// null where the controller has none (all but `hybrid-verge`).
+    #[serde(default)]
+    pub verge_correction_rad: Option<f64>,
+    /// The 20x20 error-state covariance, row-major, in the order of
     /// `vservo_fusion::state` (position, rotation, hand-eye position and
-    /// rotation, K1, velocity, angular velocity); empty for EOL.
+    /// rotation, K1, δν, velocity, angular velocity); empty for EOL.
     pub covariance: Vec<f64>,
     /// `stereo`, `monocular`, `kinematic` or `none` (`kinematic` for EOL).
     pub gating: String,

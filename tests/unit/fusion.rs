@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use vservo_fusion::model::{kinematic_residual, pose_from_kinematics};
-use vservo_fusion::state::{DIM, SCALE};
+use vservo_fusion::state::{DIM, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
     Variant, chi_square_band, synthetic,
@@ -83,21 +83,41 @@ fn led_jacobian_matches_finite_differences() {
             let (uv, jac) = project_led_jacobian(&view, &w_r_e, &w_p_e, k1, &e_g[i]).unwrap();
             let direct = project_led(&cam, &c_h_w, &w_h_e, k1, &e_g[i]).unwrap();
             assert!((uv - direct).norm() < 1e-9);
-            for j in 0..7 {
-                let mut d = [0.0; 7];
+            for j in 0..8 {
+                let mut d = [0.0; 8];
                 d[j] = eps;
                 let moved = Isometry3::from_parts(
                     (w_p_e + Vector3::new(d[0], d[1], d[2])).into(),
                     vservo_geometry::so3::exp(&Vector3::new(d[3], d[4], d[5])) * w_h_e.rotation,
                 );
+                // The turned camera, as the rig would build it.
+                let turned = vservo_sim::Camera {
+                    c_h_cam: cam.c_h_cam * Isometry3::rotation(Vector3::y() * d[7]),
+                    ..cam
+                };
                 let fd =
-                    (project_led(&cam, &c_h_w, &moved, k1 + d[6], &e_g[i]).unwrap() - uv) / eps;
+                    (project_led(&turned, &c_h_w, &moved, k1 + d[6], &e_g[i]).unwrap() - uv) / eps;
                 let err = (fd - jac.column(j)).norm() / (1.0 + jac.column(j).norm());
                 worst = worst.max(err);
             }
         }
     }
     assert!(worst < 1e-4, "worst relative Jacobian error {worst:e}");
+}
+
+#[test]
+fn a_turned_view_is_the_view_of_the_rig_with_more_verge() {
+    let world = World::new(&crate::calibrated_table1(), 3).unwrap();
+    let w_h_c = world.gaze.w_h_c();
+    let mut rig = world.calibrated_rig;
+    let views = rig.cameras().map(|c| CameraView::new(&c, &w_h_c));
+    rig.verge += 0.08;
+    for (k, cam) in rig.cameras().iter().enumerate() {
+        let want = CameraView::new(cam, &w_h_c);
+        let got = views[k].turned([0.08, -0.08][k]);
+        assert!((want.cam_r_w - got.cam_r_w).norm() < 1e-12, "camera {k}");
+        assert!((want.cam_t_w - got.cam_t_w).norm() < 1e-12, "camera {k}");
+    }
 }
 
 #[test]
@@ -245,6 +265,7 @@ fn hand_eye_converges_while_both_cameras_see_the_gripper() {
         velocity: Screw::ZERO,
         b_h_w: prior,
         k1: 1.0,
+        verge: 0.0,
     };
     let config = FilterConfig {
         initial_sigma: [0.05, 0.05, 0.05, 0.1, 0.05, 0.05, 0.05],
@@ -284,10 +305,11 @@ fn phase(
     blind: [bool; 2],
     frames: usize,
 ) -> (State, f64, f64) {
+    // The plain hybrid filter never moves δν.
     let (expected, frozen): (Gating, &[usize]) = match blind {
-        [false, false] => (Gating::Stereo, &[]),
-        [true, true] => (Gating::Kinematic, &[6, 7, 8, 9, 10, 11, 12]),
-        _ => (Gating::Monocular, &[SCALE]),
+        [false, false] => (Gating::Stereo, &[VERGE]),
+        [true, true] => (Gating::Kinematic, &[6, 7, 8, 9, 10, 11, 12, VERGE]),
+        _ => (Gating::Monocular, &[SCALE, VERGE]),
     };
     let before = *filter.state();
     let mut worst_mm = 0.0f64;
@@ -307,10 +329,11 @@ fn phase(
             }
         }
         let (x, p) = (filter.state(), predicted.state());
-        if !frozen.is_empty() {
+        assert_eq!(x.verge, 0.0);
+        if frozen.contains(&SCALE) {
             assert_eq!(x.k1, p.k1, "K1 is frozen");
         }
-        if frozen.len() > 1 {
+        if frozen.contains(&HAND_EYE_POS) {
             assert_eq!(x.b_h_w, p.b_h_w, "the hand-eye transform is frozen");
         }
         worst_mm = worst_mm.max(position_error(&x.w_h_e, &stream.world.w_h_e()) * 1e3);
@@ -363,14 +386,15 @@ fn sample(l: &SMatrix<f64, DIM, DIM>, rng: &mut ChaCha8Rng) -> Tangent {
 #[test]
 fn nis_and_nees_are_consistent_over_long_runs() {
     // Truth drawn from the filter's own motion model, measurements with known
-    // noise: the filter should be neither over- nor under-confident.
+    // noise: the filter should be neither over- nor under-confident. The
+    // verge-estimating variant has every state, δν included.
     let config = FilterConfig {
         acceleration_sigma: 0.01,
         angular_acceleration_sigma: 0.03,
         ..FilterConfig::default()
     };
     let q = config
-        .process_noise(FRAME_DT_S, Variant::Hybrid)
+        .process_noise(FRAME_DT_S, Variant::HybridVerge)
         .cholesky()
         .unwrap()
         .l();
@@ -381,21 +405,20 @@ fn nis_and_nees_are_consistent_over_long_runs() {
     for run in 0..runs {
         let stream = Stream::new(&crate::calibrated_table1(), run, 0.0);
         let geometry = stream.geometry();
-        let (cams, e_g) = (
-            stream.world.calibrated_rig.cameras(),
-            stream.world.gripper.e_g(),
-        );
+        let (rig, e_g) = (stream.world.calibrated_rig, stream.world.gripper.e_g());
         let c_h_w = stream.world.gaze.w_h_c().inverse();
         let mut truth = State {
             w_h_e: stream.world.w_h_e(),
             velocity: Screw::ZERO,
             b_h_w: stream.world.b_h_w,
             k1: 1.05,
+            verge: 0.0,
         };
         let start = truth.plus(&sample(&p0, &mut rng));
-        let mut filter = Filter::new(Variant::Hybrid, config, start).unwrap();
+        let mut filter = Filter::new(Variant::HybridVerge, config, start).unwrap();
         for _ in 0..frames {
             truth = truth.predicted(FRAME_DT_S).plus(&sample(&q, &mut rng));
+            let cams = rig.verged_by(truth.verge).cameras();
             let mut z = Measurements::default();
             for c in 0..2 {
                 for i in 0..LED_COUNT {

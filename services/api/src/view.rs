@@ -133,7 +133,10 @@ impl View {
             .estimate
             .as_ref()
             .and_then(|b| codec::decode::<Estimate>(&b.to_bytes()).ok())
-            .and_then(|e| Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0))));
+            .and_then(|e| {
+                let verge = e.verge_correction_rad.unwrap_or(0.0);
+                Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0), verge))
+            });
         let cameras = [CameraSide::Left, CameraSide::Right]
             .into_iter()
             .filter_map(|side| {
@@ -146,12 +149,12 @@ impl View {
                 }
                 .w_h_c()
                 .inverse();
-                let camera = self.rig.camera(side);
                 let estimated = match estimate {
-                    Some((w_h_e, k1)) => self
+                    Some((w_h_e, k1, verge)) => self
                         .e_g
                         .iter()
                         .map(|g| {
+                            let camera = self.rig.verged_by(verge).camera(side);
                             vservo_vision::model::project_led(&camera, &c_h_w, &w_h_e, k1, g)
                                 .map(|p| [p.x, p.y])
                         })

@@ -30,7 +30,7 @@ enum Command {
     /// Run one servo task on the embedded stack (every service in this
     /// process, talking over Zenoh) and print its result.
     Run {
-        /// hybrid, ecl or eol.
+        /// hybrid, hybrid-verge, ecl or eol.
         #[arg(long, default_value = "hybrid")]
         controller: String,
         /// A preset (table1, occlusion) or a scenario .json file.
@@ -83,7 +83,7 @@ enum Command {
     Replay {
         /// A recording (.mcap) written by vservo.
         file: PathBuf,
-        /// hybrid, ecl or eol (default: the recorded one).
+        /// hybrid, hybrid-verge, ecl or eol (default: the recorded one).
         #[arg(long)]
         controller: Option<String>,
         /// Write the replayed estimates to this MCAP file.
@@ -226,7 +226,7 @@ fn run(cli: Cli) -> Result<()> {
                     parse_name::<vservo_schemas::messages::Controller>(
                         "controller",
                         &c,
-                        "hybrid, ecl, eol",
+                        vservo_schemas::messages::Controller::NAMES,
                     )
                 })
                 .transpose()?;
@@ -759,7 +759,7 @@ fn run_embedded(
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),
         id: vservo_schemas::keys::new_task_id(),
-        controller: parse_name::<Controller>("controller", controller, "hybrid, ecl, eol")?,
+        controller: parse_name::<Controller>("controller", controller, Controller::NAMES)?,
         scenario: Scenario::load(scenario)?,
         seed,
         clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,

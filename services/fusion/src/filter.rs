@@ -1,6 +1,6 @@
 //! The iterated EKF of section IV-C, in information form: each Gauss-Newton
 //! iteration solves (P⁻¹ + HᵀR⁻¹H) δ = HᵀR⁻¹(r + H δ_j), which only needs
-//! the 13 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
+//! the 14 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
 //! states take part; the others keep their value and covariance.
 
 use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
@@ -11,7 +11,7 @@ use vservo_vision::{CameraView, project_led_jacobian};
 use crate::model::kinematic_residual;
 use crate::state::{
     Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State, Tangent,
-    VEL, transition,
+    VEL, VERGE, transition,
 };
 
 /// Rows of the full measurement vector: LED i of camera c at 4i + 2c (u, v),
@@ -21,13 +21,23 @@ const KINEMATIC_ROW: usize = 4 * LED_COUNT;
 /// The paper's threshold: fewer associated LEDs in a camera are not trusted.
 pub const MIN_LEDS: usize = 3;
 
-/// Which estimator: the paper's hybrid filter, or the ECL baseline (vision
-/// only, no scale, no hand-eye, no kinematics).
+/// Which estimator: the paper's hybrid filter; the hybrid filter that also
+/// estimates the verge correction δν; or the ECL baseline (vision only, no
+/// scale, no hand-eye, no kinematics).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "kebab-case")]
 pub enum Variant {
     Hybrid,
+    HybridVerge,
     Ecl,
+}
+
+impl Variant {
+    /// Whether the filter estimates K1 and the hand-eye transform and fuses
+    /// the kinematics.
+    pub fn calibrates(self) -> bool {
+        matches!(self, Variant::Hybrid | Variant::HybridVerge)
+    }
 }
 
 /// Noise and iteration settings. Defaults suit the simulated robot.
@@ -50,6 +60,12 @@ pub struct FilterConfig {
     pub scale_walk: f64,
     /// Initial σ of pose (m, rad), velocity (m/s, rad/s), hand-eye (m, rad) and K1.
     pub initial_sigma: [f64; 7],
+    /// `hybrid-verge`: initial σ of δν (rad), its random walk (rad/√s), and
+    /// the σ (rad) that one frame's LEDs must pin δν to, given every other
+    /// state, for δν to take part; weaker frames leave it as it is.
+    pub verge_sigma_rad: f64,
+    pub verge_walk_rad: f64,
+    pub verge_observable_rad: f64,
     /// Gauss-Newton iterations stop when the step's Mahalanobis length² falls
     /// below `step_tolerance`, or after `max_iterations`.
     pub max_iterations: u32,
@@ -68,6 +84,9 @@ impl Default for FilterConfig {
             hand_eye_walk_rad: 1e-3,
             scale_walk: 1e-3,
             initial_sigma: [0.005, 0.02, 0.05, 0.1, 0.02, 0.03, 0.05],
+            verge_sigma_rad: 0.1,
+            verge_walk_rad: 1e-3,
+            verge_observable_rad: 0.05,
             max_iterations: 5,
             step_tolerance: 1e-4,
         }
@@ -82,6 +101,8 @@ impl FilterConfig {
             ("kinematic_sigma_m", self.kinematic_sigma_m),
             ("kinematic_sigma_rad", self.kinematic_sigma_rad),
             ("step_tolerance", self.step_tolerance),
+            ("verge_sigma_rad", self.verge_sigma_rad),
+            ("verge_observable_rad", self.verge_observable_rad),
         ];
         let non_negative = [
             ("acceleration_sigma", self.acceleration_sigma),
@@ -92,6 +113,7 @@ impl FilterConfig {
             ("hand_eye_walk_m", self.hand_eye_walk_m),
             ("hand_eye_walk_rad", self.hand_eye_walk_rad),
             ("scale_walk", self.scale_walk),
+            ("verge_walk_rad", self.verge_walk_rad),
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -138,6 +160,7 @@ impl FilterConfig {
             }
         }
         p[(SCALE, SCALE)] = s[6] * s[6];
+        p[(VERGE, VERGE)] = self.verge_sigma_rad.powi(2);
         p
     }
 
@@ -156,7 +179,10 @@ impl FilterConfig {
                 q[(vel + k, vel + k)] = s2 * dt;
             }
         }
-        if variant == Variant::Hybrid {
+        if variant == Variant::HybridVerge {
+            q[(VERGE, VERGE)] = self.verge_walk_rad.powi(2) * dt;
+        }
+        if variant.calibrates() {
             for k in 0..3 {
                 q[(HAND_EYE_POS + k, HAND_EYE_POS + k)] = self.hand_eye_walk_m.powi(2) * dt;
                 q[(HAND_EYE_ROT + k, HAND_EYE_ROT + k)] = self.hand_eye_walk_rad.powi(2) * dt;
@@ -326,6 +352,9 @@ impl Filter {
         if variant == Variant::Ecl {
             state.k1 = 1.0;
         }
+        if variant != Variant::HybridVerge {
+            state.verge = 0.0;
+        }
         if !state.is_finite() {
             return Err(FusionError::NonFinite {
                 what: "initial state",
@@ -372,26 +401,51 @@ impl Filter {
     fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM]) {
         let n = z.visible();
         let cams = [n[0] >= MIN_LEDS, n[1] >= MIN_LEDS];
-        let kinematic = self.variant == Variant::Hybrid && z.b_h_e.is_some();
+        let kinematic = self.variant.calibrates() && z.b_h_e.is_some();
         let gating = match (cams, kinematic) {
             ([true, true], _) => Gating::Stereo,
             ([true, false] | [false, true], _) => Gating::Monocular,
             (_, true) => Gating::Kinematic,
             _ => Gating::None,
         };
-        let hybrid = self.variant == Variant::Hybrid;
+        let hybrid = self.variant.calibrates();
         let mut active = [gating != Gating::None; DIM];
         for a in &mut active[HAND_EYE_POS..SCALE] {
             *a = hybrid && kinematic && matches!(gating, Gating::Stereo | Gating::Monocular);
         }
         active[SCALE] = hybrid && gating == Gating::Stereo;
+        active[VERGE] = self.variant == Variant::HybridVerge && gating == Gating::Stereo;
         (gating, cams, kinematic, active)
+    }
+
+    /// σ (rad) to which this frame's measurements alone pin δν at `x`, every
+    /// other active state free: √((Λ⁻¹)_νν) of their information Λ. None
+    /// when they cannot pin it at all.
+    fn verge_sigma(
+        &self,
+        x: &State,
+        geometry: &StereoGeometry,
+        z: &Measurements,
+        cams: [bool; 2],
+        kinematic: bool,
+        active: &[bool; DIM],
+    ) -> Option<f64> {
+        let mut lambda = self
+            .linearise(x, geometry, z, cams, kinematic, active, None)
+            .lambda;
+        for i in (0..MEASURED).filter(|&i| !active[i]) {
+            lambda.row_mut(i).fill(0.0);
+            lambda.column_mut(i).fill(0.0);
+            lambda[(i, i)] = 1.0;
+        }
+        let inverse = lambda.cholesky()?.inverse();
+        Some(inverse[(VERGE, VERGE)].sqrt())
     }
 
     /// Measurement update with one frame. On error nothing changes.
     ///
     /// The measurements see only the first `MEASURED` states, so the
-    /// Gauss-Newton iterations run on those (13x13) and the velocity follows
+    /// Gauss-Newton iterations run on those (14x14) and the velocity follows
     /// through its correlation: δv = P_vm P_mm⁻¹ δm.
     pub fn update(
         &mut self,
@@ -400,7 +454,11 @@ impl Filter {
     ) -> Result<UpdateReport, FusionError> {
         z.validate()?;
         geometry.validate()?;
-        let (gating, cams, kinematic, active) = self.gate(z);
+        let (gating, cams, kinematic, mut active) = self.gate(z);
+        if active[VERGE] {
+            let sigma = self.verge_sigma(&self.state, geometry, z, cams, kinematic, &active);
+            active[VERGE] = sigma.is_some_and(|s| s < self.config.verge_observable_rad);
+        }
         let mut report = UpdateReport {
             gating,
             leds_used: [0; 2],
@@ -512,23 +570,31 @@ impl Filter {
         let w_p_e = x.w_h_e.translation.vector;
         let w_px = 1.0 / self.config.pixel_sigma_px.powi(2);
 
-        // LEDs depend on (δp, δθ, δK1): accumulate a 7x7 block.
-        let mut led_info = SMatrix::<f64, 7, 7>::zeros();
-        let mut led_g = SVector::<f64, 7>::zeros();
+        // LEDs depend on (δp, δθ, δK1, δν): accumulate an 8x8 block.
+        let mut led_info = SMatrix::<f64, 8, 8>::zeros();
+        let mut led_g = SVector::<f64, 8>::zeros();
         for c in (0..2).filter(|&c| cams[c]) {
+            // δν turns the left camera in by +δν and the right by −δν, as
+            // `StereoRig::camera` turns them by ν.
+            let toe_in = [1.0, -1.0][c];
+            let view = match x.verge {
+                0.0 => geometry.cameras[c],
+                v => geometry.cameras[c].turned(toe_in * v),
+            };
             for (i, uv) in z.leds[c].iter().enumerate() {
                 let Some(uv) = uv else { continue };
-                let Some((pred, mut jac)) = project_led_jacobian(
-                    &geometry.cameras[c],
-                    &w_r_e,
-                    &w_p_e,
-                    x.k1,
-                    &geometry.e_g[i],
-                ) else {
+                let Some((pred, mut jac)) =
+                    project_led_jacobian(&view, &w_r_e, &w_p_e, x.k1, &geometry.e_g[i])
+                else {
                     continue;
                 };
                 if !active[SCALE] {
                     jac.column_mut(6).fill(0.0);
+                }
+                if active[VERGE] {
+                    jac.column_mut(7).scale_mut(toe_in);
+                } else {
+                    jac.column_mut(7).fill(0.0);
                 }
                 let r = uv - pred;
                 led_info += jac.transpose() * jac * w_px;
@@ -544,7 +610,7 @@ impl Filter {
                 }
             }
         }
-        let led_idx = [POS, POS + 1, POS + 2, ROT, ROT + 1, ROT + 2, SCALE];
+        let led_idx = [POS, POS + 1, POS + 2, ROT, ROT + 1, ROT + 2, SCALE, VERGE];
         for (a, &ia) in led_idx.iter().enumerate() {
             g[ia] += led_g[a];
             for (b, &ib) in led_idx.iter().enumerate() {

@@ -87,6 +87,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
                 velocity: Default::default(),
                 b_h_w: b_h_e * w_h_e.inverse(),
                 k1: init.k1.unwrap_or(1.0),
+                verge: 0.0,
             },
             FilterConfig::default(),
         ),
@@ -103,6 +104,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
                 velocity: Default::default(),
                 b_h_w: prior,
                 k1: 1.0,
+                verge: 0.0,
             };
             (state, config)
         }
@@ -111,6 +113,9 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
         Controller::Eol => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
         Controller::Hybrid => {
             Estimator::Filter(Box::new(Filter::new(Variant::Hybrid, config, state)?))
+        }
+        Controller::HybridVerge => {
+            Estimator::Filter(Box::new(Filter::new(Variant::HybridVerge, config, state)?))
         }
         Controller::Ecl => Estimator::Filter(Box::new(Filter::new(Variant::Ecl, config, state)?)),
     })
@@ -150,6 +155,7 @@ fn estimate_of(
             velocity: Twist::default(),
             b_h_w: Pose::from(&eol.b_h_w),
             k1: None,
+            verge_correction_rad: None,
             covariance: Vec::new(),
             gating: "kinematic".into(),
             leds_used: [0; 2],
@@ -173,7 +179,8 @@ fn estimate_of(
                     v: x.velocity.v,
                 },
                 b_h_w: Pose::from(&x.b_h_w),
-                k1: (filter.variant() == Variant::Hybrid).then_some(x.k1),
+                k1: filter.variant().calibrates().then_some(x.k1),
+                verge_correction_rad: (filter.variant() == Variant::HybridVerge).then_some(x.verge),
                 covariance: filter.covariance().transpose().iter().copied().collect(),
                 gating: report.gating.name().into(),
                 leds_used: report.leds_used,

@@ -1,4 +1,4 @@
-//! The filter state x = (ᵂp_E, ᵂṙ_E, ᴮp_W, K1) and its error-state calculus.
+//! The filter state x = (ᵂp_E, ᵂṙ_E, ᴮp_W, K1, δν) and its error-state calculus.
 //! Orientations are kept as rotations; their errors are rotation vectors
 //! applied on the left (R = exp(δθ) R̂), so the filter has no singularity.
 
@@ -6,19 +6,20 @@ use nalgebra::{Isometry3, Point3, SMatrix, SVector, Translation3, Vector3};
 use vservo_geometry::{Screw, so3};
 
 /// Dimension of the error state.
-pub const DIM: usize = 19;
+pub const DIM: usize = 20;
 /// Where each block starts in the error state. The states the measurements
-/// touch come first (pose, hand-eye, K1); the velocity, which no measurement
-/// sees directly, last.
+/// touch come first (pose, hand-eye, K1, verge correction); the velocity,
+/// which no measurement sees directly, last.
 pub const POS: usize = 0;
 pub const ROT: usize = 3;
 pub const HAND_EYE_POS: usize = 6;
 pub const HAND_EYE_ROT: usize = 9;
 pub const SCALE: usize = 12;
+pub const VERGE: usize = 13;
 /// The number of measured states.
-pub const MEASURED: usize = 13;
-pub const VEL: usize = 13;
-pub const OMEGA: usize = 16;
+pub const MEASURED: usize = 14;
+pub const VEL: usize = 14;
+pub const OMEGA: usize = 17;
 
 pub type Tangent = SVector<f64, DIM>;
 pub type Covariance = SMatrix<f64, DIM, DIM>;
@@ -33,6 +34,9 @@ pub struct State {
     pub b_h_w: Isometry3<f64>,
     /// K1, the scale that absorbs the camera calibration errors (eq. 8).
     pub k1: f64,
+    /// δν, added to the calibrated verge of each camera (`hybrid-verge`;
+    /// zero and frozen otherwise).
+    pub verge: f64,
 }
 
 fn moved(h: &Isometry3<f64>, dp: Vector3<f64>, dtheta: Vector3<f64>) -> Isometry3<f64> {
@@ -54,6 +58,7 @@ impl State {
             ),
             b_h_w: moved(&self.b_h_w, v3(HAND_EYE_POS), v3(HAND_EYE_ROT)),
             k1: self.k1 + d[SCALE],
+            verge: self.verge + d[VERGE],
         }
     }
 
@@ -80,6 +85,7 @@ impl State {
             so3::log(&(self.b_h_w.rotation * y.b_h_w.rotation.inverse())),
         );
         d[SCALE] = self.k1 - y.k1;
+        d[VERGE] = self.verge - y.verge;
         d
     }
 
@@ -112,6 +118,7 @@ impl State {
                 .chain(&self.velocity.v)
                 .all(|v| v.is_finite())
             && self.k1.is_finite()
+            && self.verge.is_finite()
     }
 }
 
@@ -138,6 +145,7 @@ mod tests {
             velocity: Screw::new(Vector3::new(0.5, -0.3, 0.8), Vector3::new(0.05, 0.0, -0.02)),
             b_h_w: Isometry3::new(Vector3::new(0.2, -0.9, 0.1), Vector3::new(1.2, 0.1, -0.4)),
             k1: 1.1,
+            verge: -0.02,
         }
     }
 

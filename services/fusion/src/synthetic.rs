@@ -77,5 +77,6 @@ pub fn initial_state(world: &World, z: &Measurements) -> Option<State> {
         velocity: Screw::ZERO,
         b_h_w: z.b_h_e? * fit.w_h_e.inverse(),
         k1: fit.k1,
+        verge: 0.0,
     })
 }

@@ -177,6 +177,10 @@ impl Pending {
 
 struct Supervisor {
     spec: TaskSpec,
+    /// The calibrated rig, and its cameras at the verge the estimator
+    /// believes (the calibrated one but for `hybrid-verge`), through which
+    /// vision reconstructs the target too.
+    rig: StereoRig,
     cams: [Camera; 2],
     e_g: [Point3<f64>; 6],
     measured: VecDeque<Points>,
@@ -191,6 +195,7 @@ impl Supervisor {
         let rig =
             StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
         Supervisor {
+            rig,
             cams: rig.cameras(),
             e_g: Gripper::default().e_g(),
             spec,
@@ -210,6 +215,9 @@ impl Supervisor {
         let estimate = p.estimate.as_ref()?;
         let w_h_e = estimate.w_h_e.isometry()?;
         let k1 = estimate.k1.unwrap_or(1.0);
+        if let Some(delta) = estimate.verge_correction_rad.filter(|d| d.is_finite()) {
+            self.cams = self.rig.verged_by(delta).cameras();
+        }
         let [l, r] = [&p.leds[0], &p.leds[1]].map(|m| m.as_ref().expect("complete"));
         let w_h_c = Gaze {
             pan: l.gaze[0],

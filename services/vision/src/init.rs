@@ -112,11 +112,22 @@ pub fn initialise(
             }
         }
         if seen[0] > 0 || seen[1] > 0 {
-            // Centre the head on what it found.
-            let k = if seen[0] >= seen[1] { 0 } else { 1 };
-            let w_h_cam = g.w_h_c() * cams[k].c_h_cam;
-            let dir = w_h_cam.rotation * cams[k].intrinsics.ray(mean[k].x, mean[k].y);
-            gaze = Some(Gaze::looking_at(&Point3::from(dir * 0.6)));
+            // Centre the head on what it found: on its stereo reconstruction
+            // when both cameras saw it, whose direction from the head a verge
+            // error (symmetric in the two cameras) hardly turns; else along
+            // the one camera's ray, which it turns by the full error.
+            let w_h_c = g.w_h_c();
+            let stereo = (seen[0] > 0 && seen[1] > 0)
+                .then(|| triangulate(&cams[0], &cams[1], &w_h_c, &mean[0], &mean[1]))
+                .flatten()
+                .filter(|p| (w_h_c.inverse() * p).z > 0.0);
+            let look = stereo.unwrap_or_else(|| {
+                let k = if seen[0] >= seen[1] { 0 } else { 1 };
+                let w_h_cam = w_h_c * cams[k].c_h_cam;
+                let dir = w_h_cam.rotation * cams[k].intrinsics.ray(mean[k].x, mean[k].y);
+                Point3::from(dir * 0.6)
+            });
+            gaze = Some(Gaze::looking_at(&look));
             break;
         }
     }

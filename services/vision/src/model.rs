@@ -38,11 +38,23 @@ impl CameraView {
             intrinsics: camera.intrinsics,
         }
     }
+
+    /// The same camera turned in by `delta` more about its own y axis (its
+    /// centre stays): ᶜᵃᵐ'H_W = Ry(−δ) · ᶜᵃᵐH_W, as `StereoRig::camera` turns it.
+    pub fn turned(&self, delta: f64) -> Self {
+        let r = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), -delta).into_inner();
+        Self {
+            cam_r_w: r * self.cam_r_w,
+            cam_t_w: r * self.cam_t_w,
+            intrinsics: self.intrinsics,
+        }
+    }
 }
 
 /// Eq. 15 and its Jacobian: the image of LED i for the pose (ᵂR_E, ᵂp_E) and
-/// scale `k1`, with the 2x7 derivative with respect to (δp, δθ, δK1), where
-/// the pose error acts on the left in W: ᵂH_E = (exp(δθ) ᵂR̂_E, ᵂp̂_E + δp).
+/// scale `k1`, with the 2x8 derivative with respect to (δp, δθ, δK1, δturn),
+/// where the pose error acts on the left in W: ᵂH_E = (exp(δθ) ᵂR̂_E, ᵂp̂_E + δp),
+/// and δturn turns the camera in about its own y axis (`CameraView::turned`).
 /// None when the LED would be behind the camera.
 pub fn project_led_jacobian(
     view: &CameraView,
@@ -50,7 +62,7 @@ pub fn project_led_jacobian(
     w_p_e: &Vector3<f64>,
     k1: f64,
     e_g: &Point3<f64>,
-) -> Option<(Point2<f64>, SMatrix<f64, 2, 7>)> {
+) -> Option<(Point2<f64>, SMatrix<f64, 2, 8>)> {
     let w_g = w_r_e * e_g.coords;
     let c = view.cam_r_w * (w_g * k1 + w_p_e) + view.cam_t_w;
     let uv = view.intrinsics.project(&Point3::from(c))?;
@@ -64,11 +76,14 @@ pub fn project_led_jacobian(
         -k.fy * c.y * iz * iz,
     );
     let d_p = d_proj * view.cam_r_w;
-    let mut jac = SMatrix::<f64, 2, 7>::zeros();
+    let mut jac = SMatrix::<f64, 2, 8>::zeros();
     jac.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_p);
     jac.fixed_view_mut::<2, 3>(0, 3)
         .copy_from(&(-d_p * skew(&(w_g * k1))));
     jac.fixed_view_mut::<2, 1>(0, 6).copy_from(&(d_p * w_g));
+    // d/dδ of Ry(−δ) c is c × y.
+    jac.fixed_view_mut::<2, 1>(0, 7)
+        .copy_from(&(d_proj * c.cross(&Vector3::y())));
     Some((uv, jac))
 }
 

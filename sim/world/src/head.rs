@@ -100,6 +100,14 @@ impl StereoRig {
         }
     }
 
+    /// This rig with its verge angle corrected by `delta` (an estimated δν).
+    pub fn verged_by(&self, delta: f64) -> Self {
+        Self {
+            verge: self.verge + delta,
+            ..*self
+        }
+    }
+
     pub fn camera(&self, side: CameraSide) -> Camera {
         // The left camera at x = −b turns right (towards +x) by ν, the right one left.
         let (x, turn) = match side {
