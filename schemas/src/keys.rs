@@ -21,6 +21,7 @@
 //! | `vservo/<id>/cancel` | `Ready` with the canceller's name |
 //! | `vservo/<id>/fault` | `Fault` |
 //! | `vservo/<id>/recorded` | `Recorded` (the recorder finished the file) |
+//! | `vservo/workers/<worker>` (liveliness token) | a worker stack is up |
 
 use crate::scenario::CameraSide;
 
@@ -28,6 +29,20 @@ pub const ROOT: &str = "vservo";
 
 /// Every task's announcement: `vservo/*/task`.
 pub const ALL_TASKS: &str = "vservo/*/task";
+
+/// The liveliness tokens of every worker stack: `vservo/workers/*`.
+pub const ALL_WORKERS: &str = "vservo/workers/*";
+
+/// The liveliness token of worker `id`.
+pub fn worker(id: &str) -> String {
+    format!("{ROOT}/workers/{id}")
+}
+
+/// The worker id of a `vservo/workers/<id>` key.
+pub fn worker_of(key: &str) -> Option<&str> {
+    key.strip_prefix("vservo/workers/")
+        .filter(|s| !s.is_empty() && !s.contains('/'))
+}
 
 /// The keys of one task.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -128,6 +143,7 @@ pub fn new_task_id() -> String {
     format!("t{nanos:x}{:04x}{n:x}", std::process::id() & 0xffff)
 }
 
+/// Also the rule for worker ids.
 pub fn valid_task_id(id: &str) -> bool {
     (1..=64).contains(&id.len())
         && id

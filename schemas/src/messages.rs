@@ -183,6 +183,10 @@ pub struct TaskSpec {
     /// recorder's machine); null: `<recordings>/<id>.mcap`.
     #[serde(default)]
     pub recording: Option<String>,
+    /// The worker stack whose services run the task (`vservo up` announces
+    /// itself as one); null: whichever stack takes unassigned tasks.
+    #[serde(default)]
+    pub worker: Option<String>,
 }
 
 /// `vservo/<task>/start`: every service is ready; the initialisation may begin.

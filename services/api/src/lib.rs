@@ -365,6 +365,7 @@ async fn create(
         seed: request.seed,
         clock: request.clock,
         services,
+        worker: None,
     };
     let result = queued(&spec);
     {

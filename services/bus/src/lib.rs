@@ -262,9 +262,57 @@ pub fn dropped(key: &str, error: &dyn std::fmt::Display) {
     tracing::warn!(%key, "dropped a malformed message: {error}");
 }
 
+/// Which announced tasks a stack's services take. A task may name the
+/// worker stack that is to run it (`TaskSpec::worker`); experiments spread
+/// their trials over workers that way.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum Placement {
+    /// Tasks assigned to no worker: the embedded stack, a stack split over
+    /// processes.
+    #[default]
+    Shared,
+    /// Those, and the tasks assigned to this worker.
+    Worker(std::sync::Arc<str>),
+    /// Tasks whose id starts with this prefix, wherever they run: an
+    /// experiment's own recorder.
+    Owned(std::sync::Arc<str>),
+}
+
+impl Placement {
+    pub fn takes(&self, spec: &vservo_schemas::messages::TaskSpec) -> bool {
+        match (self, spec.worker.as_deref()) {
+            (Placement::Owned(prefix), _) => spec.id.starts_with(&**prefix),
+            (_, None) => true,
+            (Placement::Worker(me), Some(assigned)) => **me == *assigned,
+            (Placement::Shared, Some(_)) => false,
+        }
+    }
+}
+
+/// Declares this process a worker stack: a liveliness token on
+/// `vservo/workers/<id>` that lives as long as the returned token (and the
+/// session), so that a scheduler sees the worker come and go.
+pub async fn declare_worker(
+    session: &Session,
+    id: &str,
+) -> Result<zenoh::liveliness::LivelinessToken> {
+    let key = vservo_schemas::keys::worker(id);
+    session
+        .liveliness()
+        .declare_token(key.as_str())
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the worker token {key}: {e}"))
+}
+
 /// Runs `run` for every task announced on `vservo/*/task` that lists
-/// `service`, once per task id. A task that fails reports a `Fault`.
-pub async fn serve<F, Fut>(session: Session, service: &'static str, run: F) -> Result<()>
+/// `service` and that `placement` takes, once per task id. A task that fails
+/// reports a `Fault`.
+pub async fn serve<F, Fut>(
+    session: Session,
+    service: &'static str,
+    placement: Placement,
+    run: F,
+) -> Result<()>
 where
     F: Fn(Session, vservo_schemas::messages::TaskSpec) -> Fut + Send + Sync + 'static,
     Fut: std::future::Future<Output = Result<()>> + Send + 'static,
@@ -281,7 +329,10 @@ where
                 continue;
             }
         };
-        if !spec.services.iter().any(|s| s == service) || !seen.insert(spec.id.clone()) {
+        if !spec.services.iter().any(|s| s == service)
+            || !placement.takes(&spec)
+            || !seen.insert(spec.id.clone())
+        {
             continue;
         }
         let (session, id) = (session.clone(), spec.id.clone());

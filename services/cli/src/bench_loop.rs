@@ -50,11 +50,13 @@ async fn sessions() -> Result<(Session, Session)> {
 
 /// Per-frame loop times (µs) of lockstep tasks until `iters` frames are in.
 async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>, usize)> {
-    let _sim = tokio::spawn(vservo_sim_service::serve(a.clone()));
+    let _sim = tokio::spawn(vservo_sim_service::serve(a.clone(), Default::default()));
     let _rest = crate::stack::spawn(
         b,
         &["vision", "fusion", "control", "supervisor"].map(String::from),
         std::path::Path::new("."),
+        &Default::default(),
+        &Default::default(),
     );
     let mut times = Vec::with_capacity(iters);
     let mut tasks = 0;
@@ -70,6 +72,7 @@ async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>,
             clock: Clock::Lockstep,
             services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
             recording: None,
+            worker: None,
         };
         let keys = TaskKeys::new(&spec.id);
         let marks: Marks = Arc::default();

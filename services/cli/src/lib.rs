@@ -61,6 +61,10 @@ enum Command {
         /// Where task recordings go.
         #[arg(long, default_value = "recordings")]
         recordings: PathBuf,
+        /// The name this stack announces as a worker (when --services holds
+        /// the whole pipeline); default: <host>-<pid>.
+        #[arg(long)]
+        worker: Option<String>,
         #[command(flatten)]
         zenoh: vservo_bus::ZenohArgs,
     },
@@ -207,8 +211,9 @@ fn run(cli: Cli) -> Result<()> {
             http,
             services,
             recordings,
+            worker,
             zenoh,
-        } => up(&http, &services, &recordings, zenoh)?,
+        } => up(&http, &services, &recordings, worker, zenoh)?,
         Command::Analyze {
             file,
             json,
@@ -527,6 +532,7 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
         clock: Default::default(),
         services: Vec::new(),
         recording: None,
+        worker: None,
     };
     // A frame's small messages, at their real sizes: the supervisor's status
     // and a full estimate with its covariance.
@@ -645,13 +651,42 @@ impl HttpArgs {
     }
 }
 
+/// A worker id unique on the network in practice: the host and the process.
+fn default_worker_id() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_default();
+    let host: String = host
+        .trim()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+        .collect();
+    match host.is_empty() {
+        true => format!("worker-{}", std::process::id()),
+        false => format!("{host}-{}", std::process::id()),
+    }
+}
+
 fn up(
     http: &HttpArgs,
     services: &str,
     recordings: &std::path::Path,
+    worker: Option<String>,
     mut zenoh: vservo_bus::ZenohArgs,
 ) -> Result<()> {
     let names = stack::parse_services(services)?;
+    if let Some(id) = &worker {
+        anyhow::ensure!(
+            vservo_schemas::keys::valid_task_id(id),
+            "--worker `{id}` must be 1 to 64 of A-Z, a-z, 0-9, _ and -"
+        );
+        anyhow::ensure!(
+            stack::is_worker(&names),
+            "--worker needs the whole pipeline in --services ({})",
+            vservo_supervisor::TASK_SERVICES.join(",")
+        );
+    }
     if zenoh.listen.is_empty() && zenoh.connect.is_empty() && zenoh.zenoh_config.is_none() {
         zenoh.listen.push("tcp/127.0.0.1:7447".into());
     }
@@ -665,7 +700,25 @@ fn up(
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     runtime.block_on(async {
         let session = vservo_bus::open(config).await?;
-        let mut running = stack::spawn(&session, &names, recordings);
+        // A stack with the whole pipeline is a worker: experiments find it
+        // by its token and hand it trials. Its recorder keeps to unassigned
+        // tasks, as an experiment records its trials itself.
+        let worker = stack::is_worker(&names).then(|| worker.unwrap_or_else(default_worker_id));
+        let placement = match &worker {
+            Some(id) => vservo_bus::Placement::Worker(id.as_str().into()),
+            None => vservo_bus::Placement::Shared,
+        };
+        let _token = match &worker {
+            Some(id) => Some(vservo_bus::declare_worker(&session, id).await?),
+            None => None,
+        };
+        let mut running = stack::spawn(
+            &session,
+            &names,
+            recordings,
+            &placement,
+            &vservo_bus::Placement::Shared,
+        );
         if names.iter().any(|n| n == "api") {
             let limits = vservo_api::Limits {
                 running: http.max_running.into(),
@@ -684,8 +737,12 @@ fn up(
             running.push(server);
         }
         let endpoints: Vec<String> = zenoh.listen.iter().chain(&zenoh.connect).cloned().collect();
+        let role = worker
+            .as_ref()
+            .map(|id| format!(" as worker {id}"))
+            .unwrap_or_default();
         eprintln!(
-            "vservo up: running {} (Zenoh {}); Ctrl-C stops",
+            "vservo up: running {}{role} (Zenoh {}); Ctrl-C stops",
             names.join(","),
             endpoints.join(" ")
         );
@@ -758,6 +815,7 @@ fn run_embedded(
     }
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),
+        worker: None,
         id: vservo_schemas::keys::new_task_id(),
         controller: parse_name::<Controller>("controller", controller, Controller::NAMES)?,
         scenario: Scenario::load(scenario)?,
@@ -768,7 +826,14 @@ fn run_embedded(
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     let result = runtime.block_on(async {
         let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
-        let _services = stack::spawn(&session, &spec.services, std::path::Path::new("."));
+        let shared = vservo_bus::Placement::Shared;
+        let _services = stack::spawn(
+            &session,
+            &spec.services,
+            std::path::Path::new("."),
+            &shared,
+            &shared,
+        );
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
         let result = vservo_supervisor::follow(&session, &spec, |_| {}).await?;

@@ -4,6 +4,7 @@
 
 use anyhow::{Result, bail};
 use tokio::task::JoinHandle;
+use vservo_bus::Placement;
 use vservo_bus::zenoh::Session;
 
 /// Every name `--services` accepts.
@@ -37,25 +38,40 @@ pub fn parse_services(list: &str) -> Result<Vec<String>> {
     Ok(names)
 }
 
-/// Starts the pipeline services among `names` on `session`, the recorder
-/// writing into `recordings` (the API is started by its caller, which knows
+/// Whether `names` hold the whole pipeline, so that this stack can run a
+/// task alone: such a stack is a worker.
+pub fn is_worker(names: &[String]) -> bool {
+    vservo_supervisor::TASK_SERVICES
+        .iter()
+        .all(|t| names.iter().any(|n| n == t))
+}
+
+/// Starts the pipeline services among `names` on `session`, taking the
+/// tasks `placement` takes, the recorder writing into `recordings` and taking
+/// the tasks `recorder` takes (the API is started by its caller, which knows
 /// the address).
 pub fn spawn(
     session: &Session,
     names: &[String],
     recordings: &std::path::Path,
+    placement: &Placement,
+    recorder: &Placement,
 ) -> Vec<JoinHandle<Result<()>>> {
     names
         .iter()
         .filter_map(|n| {
-            let s = session.clone();
+            let (s, p) = (session.clone(), placement.clone());
             Some(match n.as_str() {
-                "sim" => tokio::spawn(vservo_sim_service::serve(s)),
-                "vision" => tokio::spawn(vservo_vision::service::serve(s)),
-                "fusion" => tokio::spawn(vservo_fusion::service::serve(s)),
-                "control" => tokio::spawn(vservo_control::service::serve(s)),
-                "supervisor" => tokio::spawn(vservo_supervisor::serve(s)),
-                "record" => tokio::spawn(vservo_recorder::serve(s, recordings.to_path_buf())),
+                "sim" => tokio::spawn(vservo_sim_service::serve(s, p)),
+                "vision" => tokio::spawn(vservo_vision::service::serve(s, p)),
+                "fusion" => tokio::spawn(vservo_fusion::service::serve(s, p)),
+                "control" => tokio::spawn(vservo_control::service::serve(s, p)),
+                "supervisor" => tokio::spawn(vservo_supervisor::serve(s, p)),
+                "record" => tokio::spawn(vservo_recorder::serve(
+                    s,
+                    recordings.to_path_buf(),
+                    recorder.clone(),
+                )),
                 _ => return None,
             })
         })

@@ -17,8 +17,8 @@ pub const NAME: &str = "control";
 /// without any measurement behind it, is stale.
 const STALE_FRAMES: u64 = 3;
 
-pub async fn serve(session: Session) -> Result<()> {
-    vservo_bus::serve(session, NAME, run_task).await
+pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {

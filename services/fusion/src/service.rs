@@ -22,8 +22,8 @@ use crate::{Eol, Filter, FilterConfig, Measurements, State, StereoGeometry, Vari
 
 pub const NAME: &str = "fusion";
 
-pub async fn serve(session: Session) -> Result<()> {
-    vservo_bus::serve(session, NAME, run_task).await
+pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
 enum Estimator {

@@ -504,8 +504,8 @@ pub fn path_of(spec: &TaskSpec, dir: &Path) -> PathBuf {
         .unwrap_or_else(|| dir.join(format!("{}.mcap", spec.id)))
 }
 
-pub async fn serve(session: Session, dir: PathBuf) -> Result<()> {
-    vservo_bus::serve(session, NAME, move |s, spec| {
+pub async fn serve(session: Session, dir: PathBuf, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, move |s, spec| {
         let dir = dir.clone();
         run_task(s, spec, dir)
     })

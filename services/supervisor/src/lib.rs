@@ -104,8 +104,8 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
     .await
 }
 
-pub async fn serve(session: Session) -> Result<()> {
-    vservo_bus::serve(session, NAME, run_task).await
+pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
 /// Runs a task from outside the pipeline: launches it, hands every status to

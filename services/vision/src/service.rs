@@ -24,8 +24,8 @@ pub const NAME: &str = "vision";
 /// Margin of the LED region of interest around the predictions (px).
 const ROI_MARGIN_PX: f64 = 30.0;
 
-pub async fn serve(session: Session) -> Result<()> {
-    vservo_bus::serve(session, NAME, run_task).await
+pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
 /// The initialisation's images, one capture query per frame.

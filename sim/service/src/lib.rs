@@ -24,8 +24,8 @@ pub const WATCHDOG: Duration = Duration::from_millis(100);
 const PAN_LIMIT: f64 = 1.2;
 const TILT_LIMIT: f64 = 1.0;
 
-pub async fn serve(session: Session) -> Result<()> {
-    vservo_bus::serve(session, NAME, run_task).await
+pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
+    vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
 struct Sim {
