@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 
 mod analyze;
 mod bench_loop;
+mod experiment;
 mod replay;
 pub mod stack;
 use clap::{Parser, Subcommand};
@@ -95,6 +96,29 @@ enum Command {
         out: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+    },
+    /// Reproduce one experiment of the paper through the real stack: every
+    /// trial a recorded lockstep task on a worker; a table (Markdown, JSON)
+    /// and plots in --out.
+    Experiment {
+        #[arg(value_enum)]
+        experiment: experiment::Experiment,
+        /// Trials (seeds 1..N) per controller and swept value (default: 5
+        /// for table1, else 1).
+        #[arg(long)]
+        trials: Option<usize>,
+        /// Run only these controllers (repeatable; default: the experiment's).
+        #[arg(long = "controller")]
+        controllers: Vec<String>,
+        /// Output folder (default: experiment-<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker stacks in this process (default: one per core); 0 runs
+        /// every trial on the worker stacks found through --connect/--listen.
+        #[arg(long)]
+        local: Option<usize>,
+        #[command(flatten)]
+        zenoh: vservo_bus::ZenohArgs,
     },
     /// Print the full scenario JSON of a preset, every default filled in.
     Scenario {
@@ -236,6 +260,34 @@ fn run(cli: Cli) -> Result<()> {
                 })
                 .transpose()?;
             replay::run(&file, controller, out.as_deref(), json)?
+        }
+        Command::Experiment {
+            experiment,
+            trials,
+            controllers,
+            out,
+            local,
+            zenoh,
+        } => {
+            let controllers = controllers
+                .iter()
+                .map(|c| {
+                    parse_name::<vservo_schemas::messages::Controller>(
+                        "controller",
+                        c,
+                        vservo_schemas::messages::Controller::NAMES,
+                    )
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            experiment::run(experiment::Options {
+                experiment,
+                trials: trials.unwrap_or(experiment.default_trials()),
+                controllers,
+                out: out.unwrap_or_else(|| format!("experiment-{}", experiment.name()).into()),
+                local: local.unwrap_or(cores),
+                zenoh,
+            })?
         }
         Command::Scenario { preset } => {
             let scenario = Preset::from_name(&preset)?.scenario();
