@@ -67,7 +67,14 @@ impl StereoSource for Captures {
 
 /// Runs the initialisation where the head looks now; no scan, so a gripper
 /// out of view is left to the kinematics and the prior hand-eye transform.
-fn initialisation(session: Session, keys: &TaskKeys, rig: StereoRig) -> Result<InitResult> {
+/// The target is first seen in the start view, before the head turns to the
+/// gripper (which may then hide a marker).
+fn initialisation(
+    session: Session,
+    keys: &TaskKeys,
+    rig: StereoRig,
+    tracker: &mut ObjectTracker,
+) -> Result<InitResult> {
     let mut source = Captures {
         session,
         key: keys.capture(),
@@ -80,6 +87,11 @@ fn initialisation(session: Session, keys: &TaskKeys, rig: StereoRig) -> Result<I
         pan: source.gaze[0],
         tilt: source.gaze[1],
     };
+    tracker.observe(
+        [&source.images[0], &source.images[1]],
+        &rig.cameras(),
+        &start.w_h_c(),
+    );
     let e_g = Gripper::default().e_g();
     let outcome = initialise(&mut source, &rig, &e_g, start, false);
     if let Some(e) = source.failure.take() {
@@ -290,9 +302,13 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         }
     }
 
-    let init = {
+    let (init, tracker) = {
         let (session, keys) = (session.clone(), keys.clone());
-        tokio::task::spawn_blocking(move || initialisation(session, &keys, rig)).await??
+        tokio::task::spawn_blocking(move || {
+            let mut tracker = ObjectTracker::default();
+            initialisation(session, &keys, rig, &mut tracker).map(|init| (init, tracker))
+        })
+        .await??
     };
     tracing::info!(task = %spec.id, found = init.found, "{}", init.message);
     put(&session, &keys.init(), &init).await?;
@@ -302,7 +318,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         e_g: Gripper::default().e_g(),
         detector: Detector::default(),
         matcher: Matcher::default(),
-        tracker: ObjectTracker::default(),
+        tracker,
         found: Vec::with_capacity(64),
         frames: [0, 1].map(|_| Frame {
             header: None,

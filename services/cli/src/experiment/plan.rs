@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use vservo_schemas::messages::Controller;
-use vservo_schemas::{Preset, Scenario};
+use vservo_schemas::{CameraSide, Preset, Scenario};
 use vservo_sim::World;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -85,9 +85,29 @@ pub struct Trial {
 const START_TRANSLATION_M: f64 = 0.1;
 const START_ROTATION_RAD: f64 = 0.25;
 
+/// Whether both cameras see both target markers at the start (the gripper
+/// can hide one), as the vision service would find them.
+fn target_in_view(world: &World, seed: u64) -> bool {
+    let mut renderer = vservo_sim::Renderer::new(seed);
+    let mut images = [image::RgbImage::new(1, 1), image::RgbImage::new(1, 1)];
+    for (k, side) in [CameraSide::Left, CameraSide::Right]
+        .into_iter()
+        .enumerate()
+    {
+        world.render(&mut renderer, side, &mut images[k]);
+    }
+    let view = vservo_vision::ObjectTracker::default().observe(
+        [&images[0], &images[1]],
+        &world.calibrated_rig.cameras(),
+        &world.gaze.w_h_c(),
+    );
+    view.a.is_some() && view.b.is_some()
+}
+
 /// A table1 scenario whose initial error has the paper's magnitude and a
-/// direction drawn from `seed`; redrawn until the arm can reach the start and
-/// both cameras see the gripper there.
+/// direction drawn from `seed`; redrawn until the arm can reach the start
+/// and both cameras see the gripper and the target there ("the camera and
+/// target both initially visible").
 fn table1_start(seed: u64) -> Result<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7ab1_e1_5ea7);
     let mut direction = |length: f64| -> [f64; 3] {
@@ -98,7 +118,7 @@ fn table1_start(seed: u64) -> Result<Scenario> {
         let mut scenario = Preset::Table1.scenario();
         scenario.initial_error.translation_m = direction(START_TRANSLATION_M);
         scenario.initial_error.rotation_rad = direction(START_ROTATION_RAD);
-        if World::new(&scenario, seed).is_ok() {
+        if World::new(&scenario, seed).is_ok_and(|w| target_in_view(&w, seed)) {
             return Ok(scenario);
         }
     }
