@@ -248,3 +248,117 @@ fn sigterm_finishes_the_recording_of_a_running_task() {
         "summary: {count}"
     );
 }
+
+/// The trials of an experiment's results.json, by name, without what
+/// depends on where and when they ran.
+fn trial_results(dir: &std::path::Path) -> std::collections::BTreeMap<String, serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("results.json")).expect("results.json");
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    doc["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            let mut r = without_id(t["result"].clone());
+            r.as_object_mut().unwrap().remove("recording");
+            (t["name"].as_str().unwrap().to_string(), r)
+        })
+        .collect()
+}
+
+#[test]
+fn a_sweep_over_two_workers_survives_killing_one_and_matches_the_local_run() {
+    use std::io::{BufRead, BufReader};
+    let tmp = std::env::temp_dir().join(format!("vservo-sweep-{}", std::process::id()));
+    let (z1, z2) = (
+        format!("tcp/127.0.0.1:{}", free_port()),
+        format!("tcp/127.0.0.1:{}", free_port()),
+    );
+    let pipeline = "sim,vision,fusion,control,supervisor";
+    let mut w1 = Up::start(&["--services", pipeline, "--listen", &z1, "--worker", "w1"]);
+    let w2 = Up::start(&["--services", pipeline, "--listen", &z2, "--worker", "w2"]);
+    let at = ["0.7", "0.9", "1.1", "1.3", "1.5"]
+        .map(|x| ["--at", x])
+        .concat();
+    let sweep = |out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec!["experiment", "baseline", "--controller", "hybrid"];
+        args.extend(at.iter().copied());
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        std::process::Command::new(common::VSERVO)
+            .args(&args)
+            .env("VSERVO_LOG", "warn,zenoh=error")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("vservo experiment starts")
+    };
+
+    // Spread over the two workers; w1 is killed once it has finished a
+    // trial and is one second into its next.
+    let spread = tmp.join("spread");
+    let mut coordinator = sweep(
+        &spread,
+        &["--local", "0", "--connect", &z1, "--connect", &z2],
+    );
+    let lines = BufReader::new(coordinator.stderr.take().unwrap()).lines();
+    let (mut log, mut w1_finished, mut killed) = (Vec::new(), false, None);
+    for line in lines.map_while(Result::ok) {
+        if line.starts_with("finished") && line.contains(" on worker w1:") {
+            w1_finished = true;
+        }
+        if w1_finished
+            && killed.is_none()
+            && line.starts_with("started")
+            && line.ends_with("worker w1")
+        {
+            std::thread::sleep(Duration::from_secs(1));
+            w1.child.kill().unwrap();
+            w1.child.wait().unwrap();
+            killed = Some(line.clone());
+        }
+        log.push(line);
+    }
+    let status = coordinator.wait().unwrap();
+    let log = log.join("\n");
+    assert!(status.success(), "the sweep failed:\n{log}");
+    let killed = killed.unwrap_or_else(|| panic!("w1 never took a second trial:\n{log}"));
+    assert!(log.contains("worker w1 left during"), "{log}");
+    let trial = killed.split_whitespace().nth(1).unwrap();
+
+    let text = std::fs::read_to_string(spread.join("results.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let trials = doc["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 5);
+    for t in trials {
+        let worker = t["worker"].as_str().unwrap();
+        assert!(worker == "w1" || worker == "w2", "{t}");
+        let recording = spread.join(t["recording"].as_str().unwrap());
+        assert!(recording.is_file(), "{}", recording.display());
+        if t["name"] == trial {
+            assert_eq!(t["worker"], "w2", "the killed worker's trial moved to w2");
+            assert_eq!(t["attempts"], 2);
+        }
+    }
+    assert!(trials.iter().any(|t| t["worker"] == "w1"), "w1 ran a trial");
+    // The killed attempt's partial recording is gone.
+    let files: Vec<_> = std::fs::read_dir(spread.join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(files.len(), 5, "{files:?}");
+
+    // The same sweep in this machine's own workers: every trial equal.
+    let local = tmp.join("local");
+    let out = sweep(&local, &["--local", "2"]).wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (a, b) = (trial_results(&spread), trial_results(&local));
+    assert_eq!(a.len(), 5);
+    assert_eq!(a, b, "spread and local results differ");
+    drop(w2);
+    let _ = std::fs::remove_dir_all(&tmp);
+}

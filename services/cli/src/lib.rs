@@ -110,6 +110,9 @@ enum Command {
         /// Run only these controllers (repeatable; default: the experiment's).
         #[arg(long = "controller")]
         controllers: Vec<String>,
+        /// Run the sweep (baseline, verge) at these values only (repeatable).
+        #[arg(long = "at", allow_negative_numbers = true)]
+        values: Vec<f64>,
         /// Output folder (default: experiment-<name>).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -265,6 +268,7 @@ fn run(cli: Cli) -> Result<()> {
             experiment,
             trials,
             controllers,
+            values,
             out,
             local,
             zenoh,
@@ -284,6 +288,7 @@ fn run(cli: Cli) -> Result<()> {
                 experiment,
                 trials: trials.unwrap_or(experiment.default_trials()),
                 controllers,
+                values,
                 out: out.unwrap_or_else(|| format!("experiment-{}", experiment.name()).into()),
                 local: local.unwrap_or(cores),
                 zenoh,

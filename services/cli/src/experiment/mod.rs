@@ -34,6 +34,8 @@ pub struct Options {
     pub experiment: Experiment,
     pub trials: usize,
     pub controllers: Vec<Controller>,
+    /// Swept values to run instead of the experiment's own.
+    pub values: Vec<f64>,
     pub out: PathBuf,
     /// Worker stacks to run in this process.
     pub local: usize,
@@ -62,7 +64,12 @@ enum WorkerEvent {
 }
 
 pub fn run(options: Options) -> Result<()> {
-    let trials = plan(options.experiment, options.trials, &options.controllers)?;
+    let trials = plan(
+        options.experiment,
+        options.trials,
+        &options.controllers,
+        &options.values,
+    )?;
     let recordings = options.out.join("recordings");
     std::fs::create_dir_all(&recordings)
         .with_context(|| format!("creating the output folder {}", recordings.display()))?;
@@ -218,9 +225,12 @@ async fn sweep(
                         // Its worker may have left just as it finished.
                         pending.retain(|&p| p != k);
                         let name = format!("{}.mcap", trials[k].name);
-                        std::fs::rename(&file, recordings.join(&name))
+                        let kept = recordings.join(&name);
+                        std::fs::rename(&file, &kept)
                             .with_context(|| format!("renaming {}", file.display()))?;
-                        bar.finished(&trials[k].name, &result);
+                        let mut result = result;
+                        result.recording = Some(kept.display().to_string());
+                        bar.finished(&trials[k].name, &worker, &result);
                         outcomes[k] = Some(Outcome {
                             trial: trials[k].clone(),
                             result,

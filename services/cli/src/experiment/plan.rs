@@ -128,11 +128,13 @@ fn table1_start(seed: u64) -> Result<Scenario> {
 }
 
 /// The trials of `experiment`: `trials` seeds (1, 2, ...) per controller
-/// and swept value, for `controllers` (default: the experiment's own).
+/// and swept value, for `controllers` and at `values` (default: the
+/// experiment's own).
 pub fn plan(
     experiment: Experiment,
     trials: usize,
     controllers: &[Controller],
+    values: &[f64],
 ) -> Result<Vec<Trial>> {
     anyhow::ensure!(trials > 0, "--trials must be at least 1");
     let controllers = match controllers.is_empty() {
@@ -140,9 +142,26 @@ pub fn plan(
         false => controllers,
     };
     let mut out = Vec::new();
-    let values: Vec<Option<f64>> = match experiment.sweep() {
-        Some((_, v)) => v.into_iter().map(Some).collect(),
-        None => vec![None],
+    let values: Vec<Option<f64>> = match (experiment.sweep(), values) {
+        (None, []) => vec![None],
+        (None, _) => bail!(
+            "--at sets a swept value; {} sweeps none (baseline and verge do)",
+            experiment.name()
+        ),
+        (Some((_, v)), []) => v.into_iter().map(Some).collect(),
+        (Some((name, _)), v) => {
+            let (lo, hi) = match experiment {
+                Experiment::Baseline => (0.2, 5.0),
+                _ => (-0.3, 0.3),
+            };
+            if let Some(bad) = v
+                .iter()
+                .find(|x| !(x.is_finite() && (lo..=hi).contains(*x)))
+            {
+                bail!("--at {bad}: the {name} must lie in {lo} to {hi}");
+            }
+            v.iter().copied().map(Some).collect()
+        }
     };
     for x in values {
         for &controller in controllers {

@@ -43,11 +43,11 @@ impl Progress {
         }
     }
 
-    pub fn finished(&self, trial: &str, r: &TaskResult) {
+    pub fn finished(&self, trial: &str, worker: &str, r: &TaskResult) {
         self.0.inc(1);
         let f = |v: Option<f64>, d: usize| v.map_or("-".into(), |v| format!("{v:.d$}"));
         self.note(&format!(
-            "finished {trial}: {} after {:.2} s, true e_T {} mm, e_theta {} rad, K1 {}",
+            "finished {trial} on worker {worker}: {} after {:.2} s, true e_T {} mm, e_theta {} rad, K1 {}",
             state_name(r.state),
             r.sim_time_s,
             f(r.true_e_t_mm, 2),
