@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 
 mod analyze;
 mod bench_loop;
-mod experiment;
+pub mod experiment;
 mod replay;
 pub mod stack;
 use clap::{Parser, Subcommand};

@@ -70,9 +70,6 @@ pub fn run(options: Options) -> Result<()> {
         &options.controllers,
         &options.values,
     )?;
-    let recordings = options.out.join("recordings");
-    std::fs::create_dir_all(&recordings)
-        .with_context(|| format!("creating the output folder {}", recordings.display()))?;
     let remote = !(options.zenoh.listen.is_empty()
         && options.zenoh.connect.is_empty()
         && options.zenoh.zenoh_config.is_none());
@@ -81,6 +78,9 @@ pub fn run(options: Options) -> Result<()> {
         "no workers: give --local N, or --connect to worker stacks (vservo up --services {})",
         vservo_supervisor::TASK_SERVICES.join(",")
     );
+    let recordings = options.out.join("recordings");
+    std::fs::create_dir_all(&recordings)
+        .with_context(|| format!("creating the output folder {}", recordings.display()))?;
     let config = match remote {
         true => options.zenoh.config()?,
         false => vservo_bus::isolated_config()?,

@@ -326,6 +326,7 @@ fn panel(
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
@@ -342,14 +343,19 @@ fn plot(
 ) -> Result<Vec<String>> {
     let name = format!("{}.svg", experiment.name());
     let path = out.join(&name);
-    let root = SVGBackend::new(&path, (900, 760)).into_drawing_area();
+    let rows = if experiment.sweep().is_some() { 2 } else { 3 };
+    let root = SVGBackend::new(&path, (900, 380 * rows)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err)?;
-    let panels = root.split_evenly((2, 1));
+    let panels = root.split_evenly((rows as usize, 1));
     match experiment.sweep() {
         // Figs. 9 and 10: the final true e_T and K1 against the swept error.
         Some((x_desc, _)) => {
-            let mut controllers: Vec<Controller> = summary.iter().map(|r| r.controller).collect();
-            controllers.dedup();
+            let mut controllers: Vec<Controller> = Vec::new();
+            for r in summary {
+                if !controllers.contains(&r.controller) {
+                    controllers.push(r.controller);
+                }
+            }
             let lines = |f: &dyn Fn(&Row) -> Option<f64>| -> Vec<Line> {
                 controllers
                     .iter()
@@ -372,7 +378,8 @@ fn plot(
             )?;
             panel(&panels[1], "final K1", x_desc, &lines(&|r| r.k1.mean), true)?;
         }
-        // Table I and Fig. 8: true e_T and K1 over time, a line per trial.
+        // Table I and Fig. 8: true e_T, K1 and the left camera's LEDs over
+        // time, a line per trial.
         None => {
             let lines = |f: &dyn Fn(&vservo_schemas::messages::Status) -> Option<f64>| {
                 outcomes
@@ -391,6 +398,13 @@ fn plot(
                 false,
             )?;
             panel(&panels[1], "K1", "sim time (s)", &lines(&|s| s.k1), false)?;
+            panel(
+                &panels[2],
+                "LEDs the left camera sees",
+                "sim time (s)",
+                &lines(&|s| Some(s.visible[0] as f64)),
+                false,
+            )?;
         }
     }
     root.present().map_err(plot_err)?;
