@@ -278,13 +278,31 @@ fn colour(c: Controller) -> RGBColor {
 
 type Line = (String, RGBColor, Vec<(f64, f64)>);
 
-/// One panel of lines (with markers when `points`).
+/// How a panel looks: markers on the points, the y axis from zero, the legend left or right.
+struct Look {
+    points: bool,
+    from_zero: bool,
+    legend_left: bool,
+}
+
+const SWEEP: Look = Look {
+    points: true,
+    from_zero: true,
+    legend_left: true,
+};
+const TIME: Look = Look {
+    points: false,
+    from_zero: true,
+    legend_left: false,
+};
+
+/// One panel of lines; a line with an empty name stays out of the legend.
 fn panel(
     area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
     title: &str,
     x_desc: &str,
     lines: &[Line],
-    points: bool,
+    look: &Look,
 ) -> Result<()> {
     let all = lines.iter().flat_map(|(_, _, p)| p.iter());
     let (mut x0, mut x1, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
@@ -295,16 +313,21 @@ fn panel(
         (x0, x1) = (0.0, 1.0);
     }
     let pad = ((x1 - x0) * 0.04).max(1e-3);
-    let y_lo = lines
+    let low = lines
         .iter()
         .flat_map(|(_, _, p)| p.iter().map(|(_, y)| *y))
-        .fold(0.0f64, f64::min);
+        .fold(f64::INFINITY, f64::min);
+    let y_lo = match look.from_zero || !low.is_finite() {
+        true => low.min(0.0),
+        false => low - (y1 - low).max(1e-3) * 0.08,
+    };
+    let y_hi = (y1 + (y1 - y_lo) * 0.08).max(y_lo + 1e-6);
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 16))
         .margin(8)
         .x_label_area_size(30)
         .y_label_area_size(56)
-        .build_cartesian_2d(x0 - pad..x1 + pad, y_lo..(y1 * 1.08).max(y_lo + 1e-6))
+        .build_cartesian_2d(x0 - pad..x1 + pad, y_lo..y_hi)
         .map_err(plot_err)?;
     chart
         .configure_mesh()
@@ -313,12 +336,15 @@ fn panel(
         .map_err(plot_err)?;
     for (name, c, p) in lines {
         let c = *c;
-        chart
+        let drawn = chart
             .draw_series(LineSeries::new(p.iter().copied(), c.stroke_width(2)))
-            .map_err(plot_err)?
-            .label(name.as_str())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c));
-        if points {
+            .map_err(plot_err)?;
+        if !name.is_empty() {
+            drawn
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c));
+        }
+        if look.points {
             chart
                 .draw_series(p.iter().map(|&xy| Circle::new(xy, 3, c.filled())))
                 .map_err(plot_err)?;
@@ -326,7 +352,10 @@ fn panel(
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(match look.legend_left {
+            true => SeriesLabelPosition::UpperLeft,
+            false => SeriesLabelPosition::UpperRight,
+        })
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
@@ -374,19 +403,35 @@ fn plot(
                 "final true e_T (mm)",
                 x_desc,
                 &lines(&|r| r.true_e_t_mm.mean),
-                true,
+                &SWEEP,
             )?;
-            panel(&panels[1], "final K1", x_desc, &lines(&|r| r.k1.mean), true)?;
+            panel(
+                &panels[1],
+                "final K1",
+                x_desc,
+                &lines(&|r| r.k1.mean),
+                &SWEEP,
+            )?;
         }
         // Table I and Fig. 8: true e_T, K1 and the left camera's LEDs over
         // time, a line per trial.
         None => {
+            // The legend names each controller once.
             let lines = |f: &dyn Fn(&vservo_schemas::messages::Status) -> Option<f64>| {
+                let mut named = Vec::new();
                 outcomes
                     .iter()
                     .map(|o| {
                         let p = o.series.iter().filter_map(|s| Some((s.t, f(s)?))).collect();
-                        (o.trial.name.clone(), colour(o.trial.controller), p)
+                        let c = o.trial.controller;
+                        let name = match named.contains(&c) {
+                            true => String::new(),
+                            false => {
+                                named.push(c);
+                                c.name().to_string()
+                            }
+                        };
+                        (name, colour(c), p)
                     })
                     .collect::<Vec<Line>>()
             };
@@ -395,15 +440,19 @@ fn plot(
                 "true e_T (mm)",
                 "sim time (s)",
                 &lines(&|s| s.true_e_t_mm),
-                false,
+                &TIME,
             )?;
-            panel(&panels[1], "K1", "sim time (s)", &lines(&|s| s.k1), false)?;
+            let k1 = Look {
+                from_zero: false,
+                ..TIME
+            };
+            panel(&panels[1], "K1", "sim time (s)", &lines(&|s| s.k1), &k1)?;
             panel(
                 &panels[2],
                 "LEDs the left camera sees",
                 "sim time (s)",
                 &lines(&|s| Some(s.visible[0] as f64)),
-                false,
+                &TIME,
             )?;
         }
     }
