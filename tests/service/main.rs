@@ -35,7 +35,10 @@ fn table1_hybrid_beats_the_paper_and_both_baselines() {
     }
     // ECL may settle, or creep on to the time limit: its rigid model fits the
     // mis-calibrated images with half the LEDs (see README, Table I).
-    assert!(matches!(ecl["state"].as_str(), Some("converged" | "timed_out")), "{ecl}");
+    assert!(
+        matches!(ecl["state"].as_str(), Some("converged" | "timed_out")),
+        "{ecl}"
+    );
     // Table I: the paper's hybrid reached 5.4 mm and 0.11 rad.
     assert!(f(&hybrid, "true_e_t_mm") < 5.4, "{hybrid}");
     assert!(f(&hybrid, "true_e_theta_rad") < 0.11, "{hybrid}");

@@ -336,6 +336,27 @@ pub struct Filter {
 /// Information of the measured states.
 type Info = SMatrix<f64, MEASURED, MEASURED>;
 
+/// One update's inputs to the linearisation: the geometry, the measurements
+/// and what the gating let in.
+struct Frame<'a> {
+    geometry: &'a StereoGeometry,
+    z: &'a Measurements,
+    cams: [bool; 2],
+    kinematic: bool,
+    active: [bool; DIM],
+}
+
+/// `m` with the frozen states decoupled (identity rows and columns), so that
+/// their step is exactly zero.
+fn decoupled(mut m: Info, active: &[bool; DIM]) -> Info {
+    for i in (0..MEASURED).filter(|&i| !active[i]) {
+        m.row_mut(i).fill(0.0);
+        m.column_mut(i).fill(0.0);
+        m[(i, i)] = 1.0;
+    }
+    m
+}
+
 /// HᵀR⁻¹H and HᵀR⁻¹r of one linearisation over the measured states, with rᵀR⁻¹r.
 struct Normal {
     lambda: Info,
@@ -421,23 +442,8 @@ impl Filter {
     /// σ (rad) to which this frame's measurements alone pin δν at `x`, every
     /// other active state free: √((Λ⁻¹)_νν) of their information Λ. None
     /// when they cannot pin it at all.
-    fn verge_sigma(
-        &self,
-        x: &State,
-        geometry: &StereoGeometry,
-        z: &Measurements,
-        cams: [bool; 2],
-        kinematic: bool,
-        active: &[bool; DIM],
-    ) -> Option<f64> {
-        let mut lambda = self
-            .linearise(x, geometry, z, cams, kinematic, active, None)
-            .lambda;
-        for i in (0..MEASURED).filter(|&i| !active[i]) {
-            lambda.row_mut(i).fill(0.0);
-            lambda.column_mut(i).fill(0.0);
-            lambda[(i, i)] = 1.0;
-        }
+    fn verge_sigma(&self, x: &State, frame: &Frame) -> Option<f64> {
+        let lambda = decoupled(self.linearise(x, frame, None).lambda, &frame.active);
         let inverse = lambda.cholesky()?.inverse();
         Some(inverse[(VERGE, VERGE)].sqrt())
     }
@@ -454,11 +460,19 @@ impl Filter {
     ) -> Result<UpdateReport, FusionError> {
         z.validate()?;
         geometry.validate()?;
-        let (gating, cams, kinematic, mut active) = self.gate(z);
-        if active[VERGE] {
-            let sigma = self.verge_sigma(&self.state, geometry, z, cams, kinematic, &active);
-            active[VERGE] = sigma.is_some_and(|s| s < self.config.verge_observable_rad);
+        let (gating, cams, kinematic, active) = self.gate(z);
+        let mut frame = Frame {
+            geometry,
+            z,
+            cams,
+            kinematic,
+            active,
+        };
+        if frame.active[VERGE] {
+            let sigma = self.verge_sigma(&self.state, &frame);
+            frame.active[VERGE] = sigma.is_some_and(|s| s < self.config.verge_observable_rad);
         }
+        let active = frame.active;
         let mut report = UpdateReport {
             gating,
             leds_used: [0; 2],
@@ -477,12 +491,10 @@ impl Filter {
         // Prior information of the active measured states; frozen ones are
         // decoupled (identity rows), so their step is exactly zero.
         let p = &self.covariance;
-        let mut masked: Info = p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned();
-        for i in (0..MEASURED).filter(|&i| !active[i]) {
-            masked.row_mut(i).fill(0.0);
-            masked.column_mut(i).fill(0.0);
-            masked[(i, i)] = 1.0;
-        }
+        let masked = decoupled(
+            p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
+            &active,
+        );
         let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
 
         let prior = self.state;
@@ -491,15 +503,7 @@ impl Filter {
         let mut info_chol = None;
         for j in 0..self.config.max_iterations {
             let first = j == 0;
-            let normal = self.linearise(
-                &x,
-                geometry,
-                z,
-                cams,
-                kinematic,
-                &active,
-                first.then_some(&mut report),
-            );
+            let normal = self.linearise(&x, &frame, first.then_some(&mut report));
             let a = prior_info + normal.lambda;
             let chol = a.cholesky().ok_or(FusionError::Covariance)?;
             let next = chol.solve(&(normal.g + normal.lambda * delta));
@@ -552,17 +556,15 @@ impl Filter {
     /// HᵀR⁻¹H and HᵀR⁻¹r at `x` over the measured states, from the used
     /// measurements; frozen states' Jacobian columns are zero. The first
     /// linearisation also fills the report's innovation.
-    #[allow(clippy::too_many_arguments)]
-    fn linearise(
-        &self,
-        x: &State,
-        geometry: &StereoGeometry,
-        z: &Measurements,
-        cams: [bool; 2],
-        kinematic: bool,
-        active: &[bool; DIM],
-        mut report: Option<&mut UpdateReport>,
-    ) -> Normal {
+    fn linearise(&self, x: &State, frame: &Frame, mut report: Option<&mut UpdateReport>) -> Normal {
+        let Frame {
+            geometry,
+            z,
+            cams,
+            kinematic,
+            active,
+        } = frame;
+        let (cams, kinematic) = (*cams, *kinematic);
         let mut lambda = Info::zeros();
         let mut g = SVector::<f64, MEASURED>::zeros();
         let mut rr = 0.0;
