@@ -117,7 +117,7 @@ async fn sweep(
         &["record".to_string()],
         recordings,
         &Placement::Shared,
-        &Placement::Owned(prefix.as_str().into()),
+        &Placement::Owned(format!("{prefix}-").into()),
     );
     let (tx, mut events) = mpsc::unbounded_channel();
     for k in 0..options.local {
@@ -264,7 +264,6 @@ async fn sweep(
             );
         }
     }
-    drop(services);
     Ok(outcomes
         .into_iter()
         .map(|o| o.expect("every trial"))
