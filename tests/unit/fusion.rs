@@ -576,3 +576,40 @@ fn ecl_ignores_kinematics_and_eol_ignores_vision() {
     eprintln!("EOL error {e0:.3} mm at the start, {e1:.2} mm after moving {moved:.0} mm");
     assert!(e0 < 0.5 && e1 > 1.0 && e1 > 5.0 * e0);
 }
+
+#[test]
+fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.verge_offset_rad = 0.1;
+    let mut k1 = Vec::new();
+    for variant in [Variant::Hybrid, Variant::HybridVerge] {
+        let mut stream = Stream::new(&scenario, 5, 0.3);
+        let initial = stream.initial_state();
+        let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
+        let gating = run(&mut filter, &mut stream, 250, true);
+        assert!(gating.iter().all(|g| *g == Gating::Stereo));
+        let x = *filter.state();
+        eprintln!("{variant:?}: δν {:.4} rad, K1 {:.4}", x.verge, x.k1);
+        k1.push(x.k1);
+        if variant == Variant::Hybrid {
+            assert_eq!(x.verge, 0.0);
+            continue;
+        }
+        // The calibrated verge is 0.1 rad too large: δν undoes it.
+        assert!((x.verge + 0.1).abs() < 0.01, "δν {}", x.verge);
+        // One camera cannot pin δν: it holds, as K1 does.
+        for _ in 0..25 {
+            stream.move_arm();
+            filter.predict(FRAME_DT_S).unwrap();
+            let z = stream.measure([true, false]);
+            let before = filter.state().verge;
+            let report = filter.update(&stream.geometry(), &z).unwrap();
+            assert!(!report.active[VERGE]);
+            assert_eq!(filter.state().verge, before);
+        }
+    }
+    // With the verge corrected K1 has nothing left to absorb; without, it
+    // takes the verge error as a scale (eq. 9).
+    assert!((k1[1] - 1.0).abs() < 0.03, "hybrid-verge K1 {}", k1[1]);
+    assert!((k1[0] - 1.0).abs() > 0.15, "hybrid K1 {}", k1[0]);
+}
