@@ -149,66 +149,59 @@ async fn sweep(
         .map_err(|e| anyhow::anyhow!("watching for workers on {ALL_WORKERS}: {e}"))?;
 
     let bar = report::progress(options.experiment, trials.len());
-    let mut pending: VecDeque<usize> = (0..trials.len()).collect();
-    let mut attempts = vec![0u32; trials.len()];
+    let mut plan = Schedule::new(trials.len());
     let mut outcomes: Vec<Option<Outcome>> = vec![None; trials.len()];
-    let mut alive = HashSet::new();
-    let mut idle: VecDeque<String> = VecDeque::new();
-    let mut busy: HashMap<String, (usize, String, tokio::task::AbortHandle)> = HashMap::new();
+    let mut handles: HashMap<String, (String, tokio::task::AbortHandle)> = HashMap::new();
     let mut running = JoinSet::new();
     let mut abandoned: Vec<PathBuf> = Vec::new();
     let mut lonely_since = Instant::now();
-    while outcomes.iter().any(Option::is_none) {
-        while let (Some(_), Some(worker)) = (pending.front(), idle.pop_front()) {
-            let k = pending.pop_front().expect("checked");
-            attempts[k] += 1;
-            let id = format!("{prefix}-{k}-{}", attempts[k]);
-            let file = recordings.join(format!("{}.attempt{}.mcap", trials[k].name, attempts[k]));
+    while !plan.is_done() {
+        while let Some((k, attempt, worker)) = plan.assign() {
+            let id = format!("{prefix}-{k}-{attempt}");
+            let file = recordings.join(format!("{}.attempt{attempt}.mcap", trials[k].name));
             let spec = spec_of(&trials[k], &id, &worker, &file);
             bar.started(&trials[k].name, &worker);
             let (session, worker2) = (session.clone(), worker.clone());
             let handle = running.spawn(async move {
                 let t0 = Instant::now();
                 let outcome = run_trial(&session, &spec).await;
-                (
-                    k,
-                    worker2,
-                    spec.id,
-                    file,
-                    outcome,
-                    t0.elapsed().as_secs_f64(),
-                )
+                let wall_s = t0.elapsed().as_secs_f64();
+                (k, worker2, spec.id, file, outcome, wall_s)
             });
-            busy.insert(worker, (k, id, handle));
+            handles.insert(worker, (id, handle));
         }
-        if alive.is_empty() && lonely_since.elapsed() > NO_WORKER_PATIENCE {
+        if plan.alive.is_empty() && lonely_since.elapsed() > NO_WORKER_PATIENCE {
             bail!(
                 "no worker for {NO_WORKER_PATIENCE:?} with {} trial(s) left: start worker stacks (vservo up --services {}) that this process reaches",
-                outcomes.iter().filter(|o| o.is_none()).count(),
+                plan.left(),
                 vservo_supervisor::TASK_SERVICES.join(",")
             );
         }
         tokio::select! {
             Some(event) = events.recv() => match event {
                 WorkerEvent::Up(id) => {
-                    if alive.insert(id.clone()) {
+                    if plan.joined(&id) {
                         bar.note(&format!("worker {id} joined"));
-                        idle.push_back(id);
                     }
                 }
                 WorkerEvent::Down(id) => {
-                    alive.remove(&id);
-                    idle.retain(|w| *w != id);
-                    if alive.is_empty() {
+                    let was = plan.busy.get(&id).map(|&k| trials[k].name.clone());
+                    let lost = plan
+                        .gone(&id)
+                        .with_context(|| format!("trial {}", was.unwrap_or_default()))?;
+                    if plan.alive.is_empty() {
                         lonely_since = Instant::now();
                     }
-                    if let Some((k, task, handle)) = busy.remove(&id) {
+                    if let Some((task, handle)) = handles.remove(&id) {
                         handle.abort();
                         let _ = vservo_supervisor::cancel(session, &task, "experiment").await;
-                        bar.note(&format!("worker {id} left during {}; the trial goes back in the queue", trials[k].name));
-                        give_back(k, &mut attempts, &mut pending, &trials)?;
-                    } else {
-                        bar.note(&format!("worker {id} left"));
+                    }
+                    match lost {
+                        Some(k) => bar.note(&format!(
+                            "worker {id} left during {}; the trial goes back in the queue",
+                            trials[k].name
+                        )),
+                        None => bar.note(&format!("worker {id} left")),
                     }
                 }
             },
@@ -216,26 +209,21 @@ async fn sweep(
                 let Ok((k, worker, task, file, outcome, wall_s)) = done else {
                     continue; // aborted: its worker left, the trial is queued again
                 };
-                busy.remove(&worker);
-                if alive.contains(&worker) {
-                    idle.push_back(worker.clone());
-                }
+                handles.remove(&worker);
                 match outcome {
-                    Ok((result, series)) => {
-                        // Its worker may have left just as it finished.
-                        pending.retain(|&p| p != k);
+                    Ok((mut result, series)) => {
+                        plan.finished(&worker, k);
                         let name = format!("{}.mcap", trials[k].name);
                         let kept = recordings.join(&name);
                         std::fs::rename(&file, &kept)
                             .with_context(|| format!("renaming {}", file.display()))?;
-                        let mut result = result;
                         result.recording = Some(kept.display().to_string());
                         bar.finished(&trials[k].name, &worker, &result);
                         outcomes[k] = Some(Outcome {
                             trial: trials[k].clone(),
                             result,
                             worker,
-                            attempts: attempts[k],
+                            attempts: plan.attempts[k],
                             recording: format!("recordings/{name}"),
                             wall_s,
                             series,
@@ -245,7 +233,8 @@ async fn sweep(
                         let _ = vservo_supervisor::cancel(session, &task, "experiment").await;
                         abandoned.push(file);
                         bar.note(&format!("{} failed on worker {worker}: {e:#}", trials[k].name));
-                        give_back(k, &mut attempts, &mut pending, &trials)?;
+                        plan.failed(&worker, k)
+                            .with_context(|| format!("trial {}", trials[k].name))?;
                     }
                 }
             }
@@ -257,11 +246,10 @@ async fn sweep(
     for file in abandoned {
         let _ = std::fs::remove_file(file);
     }
-    for k in 0..trials.len() {
-        for a in 1..attempts[k] {
-            let _ = std::fs::remove_file(
-                recordings.join(format!("{}.attempt{a}.mcap", trials[k].name)),
-            );
+    for (k, trial) in trials.iter().enumerate() {
+        for a in 1..plan.attempts[k] {
+            let _ =
+                std::fs::remove_file(recordings.join(format!("{}.attempt{a}.mcap", trial.name)));
         }
     }
     Ok(outcomes
@@ -270,20 +258,99 @@ async fn sweep(
         .collect())
 }
 
-fn give_back(
-    k: usize,
-    attempts: &mut [u32],
-    pending: &mut VecDeque<usize>,
-    trials: &[Trial],
-) -> Result<()> {
-    if attempts[k] >= MAX_ATTEMPTS {
-        bail!(
-            "trial {} did not finish in {MAX_ATTEMPTS} attempts",
-            trials[k].name
-        );
+/// Which trial runs where: the queue, and the workers idle or busy. A
+/// worker runs one trial at a time; a trial whose worker left, or whose
+/// attempt failed, goes back to the front of the queue.
+struct Schedule {
+    pending: VecDeque<usize>,
+    attempts: Vec<u32>,
+    done: Vec<bool>,
+    alive: HashSet<String>,
+    idle: VecDeque<String>,
+    /// The trial each busy worker runs.
+    busy: HashMap<String, usize>,
+}
+
+impl Schedule {
+    fn new(trials: usize) -> Schedule {
+        Schedule {
+            pending: (0..trials).collect(),
+            attempts: vec![0; trials],
+            done: vec![false; trials],
+            alive: HashSet::new(),
+            idle: VecDeque::new(),
+            busy: HashMap::new(),
+        }
     }
-    pending.push_front(k);
-    Ok(())
+
+    fn is_done(&self) -> bool {
+        self.done.iter().all(|d| *d)
+    }
+
+    fn left(&self) -> usize {
+        self.done.iter().filter(|d| !**d).count()
+    }
+
+    /// A worker appeared; false if it was known.
+    fn joined(&mut self, worker: &str) -> bool {
+        let new = self.alive.insert(worker.to_string());
+        if new {
+            self.idle.push_back(worker.to_string());
+        }
+        new
+    }
+
+    /// The next (trial, attempt, worker), while a trial waits and a worker is idle.
+    fn assign(&mut self) -> Option<(usize, u32, String)> {
+        if self.pending.is_empty() {
+            return None;
+        }
+        let worker = self.idle.pop_front()?;
+        let k = self.pending.pop_front().expect("checked");
+        self.attempts[k] += 1;
+        self.busy.insert(worker.clone(), k);
+        Some((k, self.attempts[k], worker))
+    }
+
+    /// A worker left; returns the trial it was running, queued again.
+    fn gone(&mut self, worker: &str) -> Result<Option<usize>> {
+        self.alive.remove(worker);
+        self.idle.retain(|w| w != worker);
+        match self.busy.remove(worker) {
+            Some(k) => self.again(k).map(|()| Some(k)),
+            None => Ok(None),
+        }
+    }
+
+    fn freed(&mut self, worker: &str) {
+        self.busy.remove(worker);
+        if self.alive.contains(worker) && !self.idle.iter().any(|w| w == worker) {
+            self.idle.push_back(worker.to_string());
+        }
+    }
+
+    /// Trial `k` has its result (its worker may have left just as it ended).
+    fn finished(&mut self, worker: &str, k: usize) {
+        self.done[k] = true;
+        self.pending.retain(|&p| p != k);
+        self.freed(worker);
+    }
+
+    /// Trial `k`'s attempt failed on a worker that is still there.
+    fn failed(&mut self, worker: &str, k: usize) -> Result<()> {
+        self.freed(worker);
+        self.again(k)
+    }
+
+    fn again(&mut self, k: usize) -> Result<()> {
+        if self.attempts[k] >= MAX_ATTEMPTS {
+            bail!("it did not finish in {MAX_ATTEMPTS} attempts");
+        }
+        if !self.done[k] && !self.pending.contains(&k) {
+            self.pending.push_front(k);
+        }
+        Ok(())
+    }
 }
 
 fn spec_of(trial: &Trial, id: &str, worker: &str, file: &Path) -> TaskSpec {
@@ -317,4 +384,50 @@ async fn run_trial(session: &Session, spec: &TaskSpec) -> Result<(TaskResult, Ve
         }
     }
     Ok((result, series))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Schedule;
+
+    #[test]
+    fn a_trial_given_back_goes_to_a_worker_that_was_idle_with_nothing_to_do() {
+        let mut s = Schedule::new(2);
+        assert!(s.joined("a") && s.joined("b") && !s.joined("a"));
+        assert_eq!(s.assign(), Some((0, 1, "a".into())));
+        assert_eq!(s.assign(), Some((1, 1, "b".into())));
+        assert_eq!(s.assign(), None);
+        s.finished("b", 1);
+        // b is idle and the queue empty; asking for work must not lose b.
+        assert_eq!(s.assign(), None);
+        assert_eq!(s.gone("a").unwrap(), Some(0));
+        assert_eq!(s.assign(), Some((0, 2, "b".into())));
+        s.finished("b", 0);
+        assert!(s.is_done());
+    }
+
+    #[test]
+    fn a_result_that_beats_its_workers_departure_is_kept_once() {
+        let mut s = Schedule::new(1);
+        s.joined("a");
+        s.joined("b");
+        assert_eq!(s.assign(), Some((0, 1, "a".into())));
+        assert_eq!(s.gone("a").unwrap(), Some(0));
+        s.finished("a", 0);
+        assert!(s.is_done());
+        assert_eq!(s.assign(), None, "nothing is run twice");
+        assert_eq!(s.idle, ["b"]);
+    }
+
+    #[test]
+    fn failed_attempts_are_retried_up_to_the_limit() {
+        let mut s = Schedule::new(1);
+        s.joined("a");
+        for attempt in 1..=3 {
+            assert_eq!(s.assign(), Some((0, attempt, "a".into())));
+            let r = s.failed("a", 0);
+            assert_eq!(r.is_err(), attempt == 3, "attempt {attempt}");
+        }
+        assert_eq!(s.left(), 1);
+    }
 }
