@@ -6,6 +6,7 @@ mod api;
 mod common;
 mod dashboard;
 mod experiment;
+mod foxglove;
 
 use std::time::Duration;
 

@@ -66,6 +66,10 @@ enum Command {
         /// the whole pipeline); default: <host>-<pid>.
         #[arg(long)]
         worker: Option<String>,
+        /// Serve every task's messages live to Foxglove over its WebSocket
+        /// protocol at this host:port (e.g. 127.0.0.1:8765; port 0 picks one).
+        #[arg(long)]
+        foxglove: Option<String>,
         #[command(flatten)]
         zenoh: vservo_bus::ZenohArgs,
     },
@@ -239,8 +243,16 @@ fn run(cli: Cli) -> Result<()> {
             services,
             recordings,
             worker,
+            foxglove,
             zenoh,
-        } => up(&http, &services, &recordings, worker, zenoh)?,
+        } => up(
+            &http,
+            &services,
+            &recordings,
+            worker,
+            foxglove.as_deref(),
+            zenoh,
+        )?,
         Command::Analyze {
             file,
             json,
@@ -730,6 +742,7 @@ fn up(
     services: &str,
     recordings: &std::path::Path,
     worker: Option<String>,
+    foxglove: Option<&str>,
     mut zenoh: vservo_bus::ZenohArgs,
 ) -> Result<()> {
     let names = stack::parse_services(services)?;
@@ -776,6 +789,11 @@ fn up(
             &placement,
             &vservo_bus::Placement::Shared,
         );
+        if let Some(addr) = foxglove {
+            let port = vservo_recorder::live::serve(session.clone(), addr).await?;
+            let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
+            eprintln!("vservo up: Foxglove live view on ws://{host}:{port}");
+        }
         if names.iter().any(|n| n == "api") {
             let limits = vservo_api::Limits {
                 running: http.max_running.into(),

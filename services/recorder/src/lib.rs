@@ -6,8 +6,9 @@
 //! Foxglove-ready: `/tf` (FrameTransforms), and per camera `/camera/<side>/image`
 //! (RawImage), `/status` (the task's status, for plots), `/camera/<side>/leds` (ImageAnnotations of the detected LEDs)
 //! and `/camera/<side>/calibration` (CameraCalibration of the true camera).
+//! The same layout serves a live view over Foxglove's WebSocket (`live`).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -32,6 +33,8 @@ use vservo_schemas::messages::{
     TaskSpec,
 };
 use vservo_schemas::scenario::CameraSide;
+
+pub mod live;
 
 pub const NAME: &str = "record";
 /// A task that sends nothing for this long has died; its file is finished.
@@ -68,18 +71,104 @@ pub struct Sample {
     pub log_time: u64,
 }
 
-/// An open MCAP file of one task.
-pub struct Recording {
+/// A channel's schema: name, encoding (`jsonschema`, `protobuf`) and text.
+pub struct SchemaDef<'a> {
+    pub name: &'a str,
+    pub encoding: &'a str,
+    pub data: &'a [u8],
+}
+
+/// Where the channels go: an MCAP file, or Foxglove's live WebSocket.
+pub trait Sink {
+    /// Declares `topic`, once; returns its id for `log`.
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: Option<SchemaDef>,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<u32>;
+    fn log(
+        &mut self,
+        channel: u32,
+        sequence: u32,
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()>;
+}
+
+/// An MCAP file's writer, with its schemas by name.
+pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
-    path: PathBuf,
     schemas: HashMap<String, u16>,
-    channels: HashMap<String, (u16, u32)>,
+}
+
+impl Sink for McapSink {
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: Option<SchemaDef>,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<u32> {
+        let schema_id = match schema {
+            Some(s) => match self.schemas.get(s.name) {
+                Some(id) => *id,
+                None => {
+                    let id = self.writer.add_schema(s.name, s.encoding, s.data)?;
+                    self.schemas.insert(s.name.to_string(), id);
+                    id
+                }
+            },
+            // Images and anything unknown go in without a schema.
+            None => 0,
+        };
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, message_encoding, metadata)?;
+        Ok(id.into())
+    }
+
+    fn log(
+        &mut self,
+        channel: u32,
+        sequence: u32,
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let channel_id = u16::try_from(channel).context("more channels than MCAP can hold")?;
+        self.writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence,
+                log_time,
+                publish_time,
+            },
+            payload,
+        )?;
+        Ok(())
+    }
+}
+
+/// How samples become channels (a channel per key, and the derived Foxglove
+/// ones), over any sink.
+pub struct Layout<S: Sink> {
+    sink: S,
+    channels: HashMap<String, (u32, u32)>,
     json_schemas: HashMap<&'static str, serde_json::Value>,
     messages: u64,
     /// The true cameras, for `/tf` and the calibrations.
     cameras: [vservo_sim::Camera; 2],
     /// Reused for every derived Foxglove message.
     scratch: Vec<u8>,
+}
+
+/// An open MCAP file of one task.
+pub struct Recording {
+    layout: Layout<McapSink>,
+    path: PathBuf,
 }
 
 /// The derived channel of frame transforms for Foxglove's 3D panel.
@@ -142,37 +231,63 @@ impl Recording {
             name: "vservo.task".into(),
             metadata,
         })?;
-        Ok(Recording {
+        let sink = McapSink {
             writer,
-            path: path.to_path_buf(),
             schemas: HashMap::new(),
-            channels: HashMap::new(),
-            json_schemas: codec::message_schemas().into_iter().collect(),
-            messages: 0,
-            cameras: vservo_sim::StereoRig::from_setup(&spec.scenario.head).cameras(),
-            scratch: Vec::new(),
+        };
+        Ok(Recording {
+            layout: Layout::new(sink, &spec.scenario.head),
+            path: path.to_path_buf(),
         })
     }
 
-    /// The id of a schema, added on first use.
-    fn schema_id(&mut self, name: &str, encoding: &str, data: &[u8]) -> Result<u16> {
-        if let Some(id) = self.schemas.get(name) {
-            return Ok(*id);
+    /// Writes one sample (and what it derives).
+    pub fn write(&mut self, s: &Sample) -> Result<()> {
+        self.layout.write(s)
+    }
+
+    /// Writes the summary and index, and closes the file.
+    pub fn finish(mut self) -> Result<Recorded> {
+        self.layout
+            .sink
+            .writer
+            .finish()
+            .context("finishing the MCAP file")?;
+        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        Ok(Recorded {
+            path: self.path.display().to_string(),
+            messages: self.layout.messages,
+            bytes,
+        })
+    }
+}
+
+impl<S: Sink> Layout<S> {
+    pub fn new(sink: S, head: &vservo_schemas::HeadSetup) -> Self {
+        Layout {
+            sink,
+            channels: HashMap::new(),
+            json_schemas: codec::message_schemas().into_iter().collect(),
+            messages: 0,
+            cameras: vservo_sim::StereoRig::from_setup(head).cameras(),
+            scratch: Vec::new(),
         }
-        let id = self.writer.add_schema(name, encoding, data)?;
-        self.schemas.insert(name.to_string(), id);
-        Ok(id)
+    }
+
+    /// The true cameras of a (new) task's head.
+    pub fn set_head(&mut self, head: &vservo_schemas::HeadSetup) {
+        self.cameras = vservo_sim::StereoRig::from_setup(head).cameras();
     }
 
     /// A known channel's id and next sequence number.
-    fn next_of(&mut self, key: &str) -> Option<(u16, u32)> {
+    fn next_of(&mut self, key: &str) -> Option<(u32, u32)> {
         self.channels.get_mut(key).map(|c| {
             c.1 += 1;
             *c
         })
     }
 
-    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u16, u32)> {
+    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u32, u32)> {
         if let Some(c) = self.next_of(key) {
             return Ok(c);
         }
@@ -182,11 +297,6 @@ impl Recording {
             .get(name)
             .map(serde_json::to_vec)
             .transpose()?;
-        let schema_id = match &json {
-            Some(s) => self.schema_id(name, "jsonschema", s)?,
-            // Images and anything unknown go in without a schema.
-            None => 0,
-        };
         let encoding = if json.is_some() {
             "json"
         } else if name == IMAGE_SCHEMA {
@@ -194,11 +304,16 @@ impl Recording {
         } else {
             "application/octet-stream"
         };
-        let mut meta = std::collections::BTreeMap::new();
+        let mut meta = BTreeMap::new();
         if !name.is_empty() {
             meta.insert("schema".to_string(), name.to_string());
         }
-        let id = self.writer.add_channel(schema_id, key, encoding, &meta)?;
+        let schema = json.as_deref().map(|data| SchemaDef {
+            name,
+            encoding: "jsonschema",
+            data,
+        });
+        let id = self.sink.channel(key, schema, encoding, &meta)?;
         self.channels.insert(key.to_string(), (id, 0));
         Ok((id, 0))
     }
@@ -217,20 +332,13 @@ impl Recording {
 
     fn put_on(
         &mut self,
-        (channel_id, sequence): (u16, u32),
+        (channel, sequence): (u32, u32),
         payload: &[u8],
         log_time: u64,
         publish_time: u64,
     ) -> Result<()> {
-        self.writer.write_to_known_channel(
-            &MessageHeader {
-                channel_id,
-                sequence,
-                log_time,
-                publish_time,
-            },
-            payload,
-        )?;
+        self.sink
+            .log(channel, sequence, payload, log_time, publish_time)?;
         self.messages += 1;
         Ok(())
     }
@@ -247,10 +355,14 @@ impl Recording {
             Some(c) => c,
             None => {
                 let schema = T::get_schema().context("a Foxglove message without a schema")?;
-                let schema_id = self.schema_id(&schema.name, &schema.encoding, &schema.data)?;
-                let id = self.writer.add_channel(
-                    schema_id,
+                let schema = SchemaDef {
+                    name: &schema.name,
+                    encoding: &schema.encoding,
+                    data: &schema.data,
+                };
+                let id = self.sink.channel(
                     topic,
+                    Some(schema),
                     &T::get_message_encoding(),
                     &Default::default(),
                 )?;
@@ -419,17 +531,6 @@ impl Recording {
             return None;
         };
         Some(FrameTransforms { transforms })
-    }
-
-    /// Writes the summary and index, and closes the file.
-    pub fn finish(mut self) -> Result<Recorded> {
-        self.writer.finish().context("finishing the MCAP file")?;
-        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
-        Ok(Recorded {
-            path: self.path.display().to_string(),
-            messages: self.messages,
-            bytes,
-        })
     }
 }
 

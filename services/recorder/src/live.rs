@@ -1,0 +1,113 @@
+//! `vservo up --foxglove ADDR`: every task's messages, live, over Foxglove's
+//! WebSocket protocol, laid out as a recording is (a channel per key, `/tf`,
+//! `/status`, the cameras), so a layout made for recordings works live too.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use bytes::Bytes;
+use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use vservo_bus::zenoh::Session;
+use vservo_schemas::codec;
+use vservo_schemas::messages::TaskSpec;
+
+use crate::{Layout, Sample, SchemaDef, Sink, now_ns, schema_of};
+
+/// Foxglove's WebSocket server as a sink: a raw channel per topic.
+pub struct LiveSink {
+    context: Arc<foxglove::Context>,
+    channels: Vec<Arc<RawChannel>>,
+}
+
+impl Sink for LiveSink {
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: Option<SchemaDef>,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<u32> {
+        let schema = schema.map(|s| Schema::new(s.name, s.encoding, s.data.to_vec()));
+        let channel = ChannelBuilder::new(topic)
+            .message_encoding(message_encoding)
+            .schema(schema)
+            .metadata(metadata.clone())
+            .context(&self.context)
+            .build_raw()
+            .map_err(|e| anyhow::anyhow!("the live channel {topic}: {e}"))?;
+        self.channels.push(channel);
+        u32::try_from(self.channels.len() - 1).context("too many live channels")
+    }
+
+    fn log(
+        &mut self,
+        channel: u32,
+        _sequence: u32,
+        payload: &[u8],
+        log_time: u64,
+        _publish_time: u64,
+    ) -> Result<()> {
+        let channel = &self.channels[channel as usize];
+        // Nothing is encoded for nobody.
+        if channel.has_sinks() {
+            channel.log_with_meta(
+                payload,
+                PartialMetadata {
+                    log_time: Some(log_time),
+                },
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Starts the live view on `addr` (`host:port`, port 0 picks one); returns
+/// the bound port. It runs as long as the session.
+pub async fn serve(session: Session, addr: &str) -> Result<u16> {
+    let (host, port) = addr
+        .rsplit_once(':')
+        .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
+        .with_context(|| format!("--foxglove `{addr}` is not host:port, e.g. 127.0.0.1:8765"))?;
+    let context = foxglove::Context::new();
+    let server = WebSocketServer::new()
+        .name("vservo")
+        .context(&context)
+        .bind(host, port)
+        .start()
+        .await
+        .map_err(|e| anyhow::anyhow!("starting the Foxglove WebSocket server on {addr}: {e}"))?;
+    let bound = server.port();
+    let (tx, rx) = std::sync::mpsc::channel::<Sample>();
+    let subscriber = session
+        .declare_subscriber("vservo/**")
+        .callback(move |sample| {
+            let _ = tx.send(Sample {
+                key: sample.key_expr().as_str().to_string(),
+                schema: schema_of(&sample.encoding().to_string()),
+                payload: Bytes::from(sample.payload().to_bytes().into_owned()),
+                log_time: now_ns(),
+            });
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to vservo/**: {e}"))?;
+    tokio::task::spawn_blocking(move || {
+        let _keep = (server, subscriber);
+        let sink = LiveSink {
+            context,
+            channels: Vec::new(),
+        };
+        let mut layout = Layout::new(sink, &Default::default());
+        while let Ok(s) = rx.recv() {
+            if s.key.ends_with("/task")
+                && let Ok(spec) = codec::decode::<TaskSpec>(&s.payload)
+            {
+                layout.set_head(&spec.scenario.head);
+            }
+            if let Err(e) = layout.write(&s) {
+                tracing::warn!(key = %s.key, "not shown live: {e:#}");
+            }
+        }
+    });
+    Ok(bound)
+}
