@@ -165,6 +165,18 @@ pub struct Layout<S: Sink> {
     scratch: Vec<u8>,
 }
 
+impl Sample {
+    /// A Zenoh sample as it arrives, stamped with the time now.
+    pub fn received(sample: &vservo_bus::zenoh::sample::Sample) -> Sample {
+        Sample {
+            key: sample.key_expr().as_str().to_string(),
+            schema: schema_of(&sample.encoding().to_string()),
+            payload: Bytes::from(sample.payload().to_bytes().into_owned()),
+            log_time: now_ns(),
+        }
+    }
+}
+
 /// An open MCAP file of one task.
 pub struct Recording {
     layout: Layout<McapSink>,
@@ -620,12 +632,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
     let _all = session
         .declare_subscriber(keys.all())
         .callback(move |sample| {
-            let _ = tx.send(Sample {
-                key: sample.key_expr().as_str().to_string(),
-                schema: schema_of(&sample.encoding().to_string()),
-                payload: Bytes::from(sample.payload().to_bytes().into_owned()),
-                log_time: now_ns(),
-            });
+            let _ = tx.send(Sample::received(&sample));
         })
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;

@@ -6,13 +6,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use bytes::Bytes;
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use vservo_bus::zenoh::Session;
 use vservo_schemas::codec;
 use vservo_schemas::messages::TaskSpec;
 
-use crate::{Layout, Sample, SchemaDef, Sink, now_ns, schema_of};
+use crate::{Layout, Sample, SchemaDef, Sink};
 
 /// Foxglove's WebSocket server as a sink: a raw channel per topic.
 pub struct LiveSink {
@@ -82,12 +81,7 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
     let subscriber = session
         .declare_subscriber("vservo/**")
         .callback(move |sample| {
-            let _ = tx.send(Sample {
-                key: sample.key_expr().as_str().to_string(),
-                schema: schema_of(&sample.encoding().to_string()),
-                payload: Bytes::from(sample.payload().to_bytes().into_owned()),
-                log_time: now_ns(),
-            });
+            let _ = tx.send(Sample::received(&sample));
         })
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to vservo/**: {e}"))?;
