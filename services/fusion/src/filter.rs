@@ -439,12 +439,11 @@ impl Filter {
         (gating, cams, kinematic, active)
     }
 
-    /// σ (rad) to which this frame's measurements alone pin δν at `x`, every
-    /// other active state free: √((Λ⁻¹)_νν) of their information Λ. None
-    /// when they cannot pin it at all.
-    fn verge_sigma(&self, x: &State, frame: &Frame) -> Option<f64> {
-        let lambda = decoupled(self.linearise(x, frame, None).lambda, &frame.active);
-        let inverse = lambda.cholesky()?.inverse();
+    /// σ (rad) to which a frame's measurements alone, of information Λ, pin
+    /// δν with every other active state free: √((Λ⁻¹)_νν). None when they
+    /// cannot pin it at all.
+    fn verge_sigma(lambda: &Info, active: &[bool; DIM]) -> Option<f64> {
+        let inverse = decoupled(*lambda, active).cholesky()?.inverse();
         Some(inverse[(VERGE, VERGE)].sqrt())
     }
 
@@ -468,11 +467,6 @@ impl Filter {
             kinematic,
             active,
         };
-        if frame.active[VERGE] {
-            let sigma = self.verge_sigma(&self.state, &frame);
-            frame.active[VERGE] = sigma.is_some_and(|s| s < self.config.verge_observable_rad);
-        }
-        let active = frame.active;
         let mut report = UpdateReport {
             gating,
             leds_used: [0; 2],
@@ -487,6 +481,20 @@ impl Filter {
         if gating == Gating::None {
             return Ok(report);
         }
+        // The first linearisation, at the prior, also tells whether δν is
+        // observable; without it, its row and column simply drop out.
+        let mut first = self.linearise(&self.state, &frame, Some(&mut report));
+        if frame.active[VERGE]
+            && Self::verge_sigma(&first.lambda, &frame.active)
+                .is_none_or(|s| s >= self.config.verge_observable_rad)
+        {
+            frame.active[VERGE] = false;
+            first.lambda.row_mut(VERGE).fill(0.0);
+            first.lambda.column_mut(VERGE).fill(0.0);
+            first.g[VERGE] = 0.0;
+        }
+        let active = frame.active;
+        report.active = active;
 
         // Prior information of the active measured states; frozen ones are
         // decoupled (identity rows), so their step is exactly zero.
@@ -501,14 +509,17 @@ impl Filter {
         let mut x = prior;
         let mut delta = SVector::<f64, MEASURED>::zeros();
         let mut info_chol = None;
+        let mut first = Some(first);
         for j in 0..self.config.max_iterations {
-            let first = j == 0;
-            let normal = self.linearise(&x, &frame, first.then_some(&mut report));
+            let normal = match first.take() {
+                Some(normal) => normal,
+                None => self.linearise(&x, &frame, None),
+            };
             let a = prior_info + normal.lambda;
             let chol = a.cholesky().ok_or(FusionError::Covariance)?;
             let next = chol.solve(&(normal.g + normal.lambda * delta));
             let step = next - delta;
-            if first {
+            if j == 0 {
                 // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g, and next = A⁻¹g.
                 report.nis = normal.rr - normal.g.dot(&next);
             }

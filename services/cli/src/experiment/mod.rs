@@ -112,7 +112,7 @@ async fn sweep(
         std::process::id() & 0xffff
     );
     // This process records its own trials, wherever they run.
-    let mut services = crate::stack::spawn(
+    crate::stack::spawn(
         session,
         &["record".to_string()],
         recordings,
@@ -124,13 +124,7 @@ async fn sweep(
         let id = format!("{prefix}-local{k}");
         let names = vservo_supervisor::TASK_SERVICES.map(String::from);
         let placement = Placement::Worker(id.as_str().into());
-        services.extend(crate::stack::spawn(
-            session,
-            &names,
-            recordings,
-            &placement,
-            &Placement::Shared,
-        ));
+        crate::stack::spawn(session, &names, recordings, &placement, &Placement::Shared);
         let _ = tx.send(WorkerEvent::Up(id));
     }
     let _watch = session
