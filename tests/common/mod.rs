@@ -11,6 +11,13 @@ use serde_json::Value;
 
 pub const VSERVO: &str = env!("CARGO_BIN_EXE_vservo");
 
+/// Held by a test that runs a realtime task, and by one that keeps every
+/// core busy, so that the two never run at once.
+pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A port nobody listens on right now.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

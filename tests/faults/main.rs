@@ -17,6 +17,7 @@ use vservo_schemas::messages::{Estimate, GroundTruth, Status};
 
 #[test]
 fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
+    let _alone = common::exclusive();
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let up = Up::start(&[
         "--services",
@@ -195,6 +196,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
 
 #[test]
 fn sigterm_finishes_the_recording_of_a_running_task() {
+    let _alone = common::exclusive();
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let mut up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
     let id = post_task(&up, &json!({"clock": "realtime"}));
@@ -268,6 +270,7 @@ fn trial_results(dir: &std::path::Path) -> std::collections::BTreeMap<String, se
 
 #[test]
 fn a_sweep_over_two_workers_survives_killing_one_and_matches_the_local_run() {
+    let _alone = common::exclusive();
     use std::io::{BufRead, BufReader};
     let tmp = std::env::temp_dir().join(format!("vservo-sweep-{}", std::process::id()));
     let (z1, z2) = (

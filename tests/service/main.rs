@@ -3,6 +3,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod experiment;
 
 use std::time::{Duration, Instant};
 

@@ -5,7 +5,6 @@ mod api;
 #[path = "../common/mod.rs"]
 mod common;
 mod dashboard;
-mod experiment;
 mod foxglove;
 
 use std::time::Duration;

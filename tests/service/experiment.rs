@@ -1,5 +1,7 @@
 //! `vservo experiment`: the paper's claims, re-measured through the stack
-//! (every trial a recorded lockstep task on a worker of this process).
+//! (every trial a recorded lockstep task on a worker of that process). Here,
+//! not in the stack tier, because they keep both cores busy and the stack
+//! tier has realtime tasks.
 
 use serde_json::Value;
 
