@@ -168,6 +168,17 @@ impl TaskState {
     }
 }
 
+/// How a task's measured e_T and e_θ were obtained.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum MeasuredBy {
+    /// Both cameras saw at least 3 associated LEDs that fit the gripper's
+    /// shape, and both target markers, in the frames averaged.
+    Stereo,
+}
+
 /// `vservo/<task>/task`: announces a task to every service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -265,6 +276,11 @@ pub struct LedMeasurement {
     pub leds: [Option<[f64; 2]>; 6],
     /// LED-coloured blobs the detector found.
     pub candidates: usize,
+    /// The initialisation these LEDs were associated after (0: the task's
+    /// first; each re-initialisation counts one up). Fusion applies that
+    /// initialisation before fusing them.
+    #[serde(default)]
+    pub epoch: u32,
 }
 
 /// `vservo/<task>/vision/init`: the autonomous initialisation's outcome.
@@ -284,6 +300,12 @@ pub struct InitResult {
     /// Frames the procedure took.
     pub frames: u32,
     pub message: String,
+    /// 0 for the task's first initialisation; a re-initialisation during the
+    /// task (the gripper came into view, or was lost, or the estimate
+    /// disagreed with its measurements) counts one up and restarts the
+    /// estimator from it. Only found re-initialisations are published.
+    #[serde(default)]
+    pub epoch: u32,
 }
 
 /// `vservo/<task>/fault`: a service could not go on with the task.
@@ -390,6 +412,16 @@ pub struct Status {
     pub visible: [usize; 2],
     pub gating: String,
     pub error: Option<String>,
+    /// How `e_t_mm` and `e_theta_rad` were measured; null when they are.
+    #[serde(default)]
+    pub measured_by: Option<MeasuredBy>,
+    /// Why they are null (e.g. `the left camera sees 2 LEDs`).
+    #[serde(default)]
+    pub unmeasured_reason: Option<String>,
+    /// What the task's own checks find wrong with the estimate now (its
+    /// innovations out of their χ² band); vision re-initialises on it.
+    #[serde(default)]
+    pub doubt: Option<String>,
 }
 
 /// A task's result (contract, "Task result"); `vservo/<task>/result`.
@@ -409,6 +441,13 @@ pub struct TaskResult {
     pub k1: Option<f64>,
     pub recording: Option<String>,
     pub error: Option<String>,
+    /// How `e_t_mm` and `e_theta_rad` were measured (`stereo`); null when
+    /// the cameras could not measure them.
+    #[serde(default)]
+    pub measured_by: Option<MeasuredBy>,
+    /// Why the measured errors are null.
+    #[serde(default)]
+    pub unmeasured_reason: Option<String>,
 }
 
 /// `vservo/<task>/recorded`: the recorder has finished the task's file.

@@ -235,6 +235,8 @@ fn queued(spec: &TaskSpec) -> TaskResult {
         k1: None,
         recording: spec.recording.clone(),
         error: None,
+        measured_by: None,
+        unmeasured_reason: Some("the task has not started".into()),
     }
 }
 

@@ -247,6 +247,8 @@ pub struct Fusion {
     rig: StereoRig,
     e_g: [nalgebra::Point3<f64>; LED_COUNT],
     init: Option<InitResult>,
+    /// The initialisation the estimator started from.
+    epoch: Option<u32>,
     estimator: Option<Estimator>,
     pending: Pending,
     last_t: Option<f64>,
@@ -260,6 +262,7 @@ impl Fusion {
             e_g: Gripper::default().e_g(),
             spec,
             init: None,
+            epoch: None,
             estimator: None,
             pending: Pending::default(),
             last_t: None,
@@ -271,34 +274,46 @@ impl Fusion {
     /// go on (ECL without the gripper in view).
     pub fn take(&mut self, msg: &Incoming) -> Result<Option<Estimate>> {
         let keys = &self.keys;
-        if msg.key == keys.init() {
-            match msg.decode::<InitResult>() {
-                Ok(i) => self.init = Some(i),
-                Err(e) => dropped(&msg.key, &e),
-            }
-            return Ok(None);
-        }
         let inputs = [
             keys.kinematics(),
             keys.leds(CameraSide::Left),
             keys.leds(CameraSide::Right),
         ];
-        if !inputs.contains(&msg.key) {
+        if msg.key == keys.init() {
+            match msg.decode::<InitResult>() {
+                // A re-initialisation only counts when it found the gripper.
+                Ok(i) if self.init.as_ref().is_none_or(|old| i.epoch > old.epoch && i.found) => {
+                    self.init = Some(i)
+                }
+                Ok(_) => dropped(&msg.key, &"an initialisation of an old epoch"),
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else if inputs.contains(&msg.key) {
+            self.pending.take(msg, keys);
+        } else {
             return Ok(None);
         }
-        self.pending.take(msg, keys);
         let Some(frame) = self.pending.complete() else {
             return Ok(None);
         };
         let Some(init) = &self.init else {
             return Ok(None);
         };
+        // LEDs associated after a re-initialisation wait for it.
+        let epoch = self.pending.leds.iter().flatten().map(|m| m.epoch).max();
+        if epoch.is_some_and(|e| e > init.epoch) {
+            return Ok(None);
+        }
         let pending = std::mem::take(&mut self.pending);
         let kin = pending.kinematics.clone().expect("complete");
         let Some(b_h_e) = kin.b_h_e.isometry() else {
             dropped(&keys.kinematics(), &"a degenerate kinematic pose");
             return Ok(None);
         };
+        if self.epoch != Some(init.epoch) {
+            self.estimator = None;
+            self.epoch = Some(init.epoch);
+        }
         let estimator = match &mut self.estimator {
             Some(e) => e,
             None => self.estimator.insert(start(&self.spec, init, &b_h_e)?),

@@ -17,16 +17,25 @@ use vservo_schemas::messages::*;
 use vservo_sim::{Camera, Gaze, Gripper, StereoRig, World};
 use vservo_vision::triangulate;
 
+pub mod checks;
+pub use checks::Checks;
+
 pub const NAME: &str = "supervisor";
 /// The services every task needs, in pipeline order.
 pub const TASK_SERVICES: [&str; 5] = ["sim", "vision", "fusion", "control", "supervisor"];
 /// Reconstructions averaged for e_T and e_θ, as in the paper.
 pub const AVERAGED_FRAMES: usize = 10;
+/// The LEDs both cameras triangulate must fit the scaled LED model within
+/// this RMS (m); a wrong association or a merge with clutter does not.
+pub const SHAPE_TOLERANCE_M: f64 = 0.008;
 /// A lockstep task that makes no progress for this long has failed.
 pub const STALL: Duration = Duration::from_secs(5);
 /// A task whose estimate has had no measurement for this many frames (2 s)
 /// has lost the gripper.
 pub const LOST_FRAMES: u64 = 50;
+/// A converged claim that the task's own checks doubt for this many frames
+/// (2 s) fails the task, naming the doubt.
+pub const DOUBT_FRAMES: u32 = 50;
 /// A realtime task fails when the estimates fall this many frames behind.
 pub const REALTIME_LAG_FRAMES: u64 = 12;
 
@@ -45,21 +54,18 @@ pub fn e_theta(g3: &Point3<f64>, g5: &Point3<f64>, a: &Point3<f64>, b: &Point3<f
 pub type Points = [Point3<f64>; 4];
 
 /// e_T (m) and e_θ (rad) of points averaged over frames.
-pub fn errors(frames: &VecDeque<Points>) -> Option<(f64, f64)> {
-    let n = frames.len();
+pub fn errors<'a>(frames: impl Iterator<Item = &'a Points>) -> Option<(f64, f64)> {
+    let (mut sum, mut n) = ([nalgebra::Vector3::zeros(); 4], 0usize);
+    for p in frames {
+        for (s, x) in sum.iter_mut().zip(p) {
+            *s += x.coords;
+        }
+        n += 1;
+    }
     if n == 0 {
         return None;
     }
-    let mean = |i: usize| {
-        Point3::from(
-            frames
-                .iter()
-                .map(|p| p[i].coords)
-                .sum::<nalgebra::Vector3<f64>>()
-                / n as f64,
-        )
-    };
-    let [g3, g5, a, b] = [0, 1, 2, 3].map(mean);
+    let [g3, g5, a, b] = sum.map(|s| Point3::from(s / n as f64));
     Some((e_t(&g3, &g5, &a), e_theta(&g3, &g5, &a, &b)))
 }
 
@@ -183,11 +189,14 @@ struct Supervisor {
     rig: StereoRig,
     cams: [Camera; 2],
     e_g: [Point3<f64>; 6],
-    measured: VecDeque<Points>,
-    last_markers: [Option<Point3<f64>>; 2],
+    /// The last frames' reconstructions; None where the cameras could not measure.
+    measured: VecDeque<Option<Points>>,
     last: Option<Status>,
     k1: Option<f64>,
     frames: u64,
+    checks: Checks,
+    /// Frames in a row that the controller claimed convergence while a check doubted it.
+    doubted: u32,
 }
 
 impl Supervisor {
@@ -195,30 +204,31 @@ impl Supervisor {
         let rig =
             StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
         Supervisor {
+            checks: Checks::new(spec.controller),
             rig,
             cams: rig.cameras(),
             e_g: Gripper::default().e_g(),
             spec,
             measured: VecDeque::new(),
-            last_markers: [None; 2],
             last: None,
             k1: None,
             frames: 0,
+            doubted: 0,
         }
     }
 
-    /// This frame's reconstructions. G3 and G5: the LED model fitted, with
-    /// free scale, to every LED both cameras saw (three at least), so the
-    /// measurement is the cameras' and not the estimator's; with fewer, where
-    /// the estimate puts them. A and B: the object tracker's, else their last.
-    fn reconstruct(&mut self, p: &Pending) -> Option<Points> {
-        let estimate = p.estimate.as_ref()?;
-        let w_h_e = estimate.w_h_e.isometry()?;
-        let k1 = estimate.k1.unwrap_or(1.0);
-        if let Some(delta) = estimate.verge_correction_rad.filter(|d| d.is_finite()) {
-            self.cams = self.rig.verged_by(delta).cameras();
-        }
+    /// This frame's stereo reconstructions, or why the cameras could not
+    /// measure. G3 and G5: the LED model fitted, with free scale, to the LEDs
+    /// both cameras saw (three at least) and only if they fit its shape; A and
+    /// B: this frame's triangulations. Never the estimator's belief.
+    fn reconstruct(&mut self, p: &Pending) -> Result<Points, String> {
         let [l, r] = [&p.leds[0], &p.leds[1]].map(|m| m.as_ref().expect("complete"));
+        for m in [l, r] {
+            let n = m.leds.iter().flatten().count();
+            if n < 3 {
+                return Err(format!("the {} camera sees {n} LEDs", m.side.name()));
+            }
+        }
         let w_h_c = Gaze {
             pan: l.gaze[0],
             tilt: l.gaze[1],
@@ -240,30 +250,52 @@ impl Supervisor {
                 n += 1;
             }
         }
-        let (scale, w_h_e) = similarity_fit(&model[..n], &seen[..n]).unwrap_or((k1, w_h_e));
-        let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
-        let object = p.object.as_ref()?;
-        for (slot, seen) in self.last_markers.iter_mut().zip([object.a, object.b]) {
-            if let Some(v) = seen {
-                *slot = Some(v.point());
-            }
+        if n < 3 {
+            return Err(format!("only {n} LEDs are seen by both cameras"));
         }
-        let [Some(a), Some(b)] = self.last_markers else {
-            return None;
+        let Some((scale, w_h_e)) = similarity_fit(&model[..n], &seen[..n]) else {
+            return Err("the LEDs seen by both cameras are collinear".into());
         };
-        Some([led(2), led(4), a, b])
+        let rms = (model[..n]
+            .iter()
+            .zip(&seen[..n])
+            .map(|(m, x)| (w_h_e * Point3::from(m.coords * scale) - x).norm_squared())
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        if rms > SHAPE_TOLERANCE_M {
+            return Err(format!(
+                "the LEDs' triangulations do not fit the gripper's shape ({:.1} mm RMS)",
+                rms * 1e3
+            ));
+        }
+        let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
+        let object = p.object.as_ref().expect("complete");
+        let marker = |v: Option<Vec3>, name: &str| {
+            v.map(|v| v.point())
+                .ok_or_else(|| format!("marker {name} is not seen by both cameras"))
+        };
+        let (a, b) = (marker(object.a, "A")?, marker(object.b, "B")?);
+        Ok([led(2), led(4), a, b])
     }
 
     fn status(&mut self, p: &Pending) -> Status {
         let truth = p.truth.as_ref().expect("complete");
         let estimate = p.estimate.as_ref().expect("complete");
-        if let Some(points) = self.reconstruct(p) {
-            self.measured.push_back(points);
-            if self.measured.len() > AVERAGED_FRAMES {
-                self.measured.pop_front();
-            }
+        if let Some(delta) = estimate.verge_correction_rad.filter(|d| d.is_finite()) {
+            self.cams = self.rig.verged_by(delta).cameras();
         }
-        let measured = errors(&self.measured);
+        let now = self.reconstruct(p);
+        self.measured.push_back(now.as_ref().ok().copied());
+        if self.measured.len() > AVERAGED_FRAMES {
+            self.measured.pop_front();
+        }
+        // The frames of the window that the cameras measured, and only
+        // while they measure now.
+        let measured = match &now {
+            Ok(_) => errors(self.measured.iter().flatten()),
+            Err(_) => None,
+        };
         let true_points = [truth.g3, truth.g5, truth.a, truth.b].map(|v| v.point());
         let (true_t, true_theta) = (
             e_t(&true_points[0], &true_points[1], &true_points[2]),
@@ -275,12 +307,25 @@ impl Supervisor {
             ),
         );
         let screw = p.screw.as_ref().expect("complete");
-        let state = if screw.converged {
-            TaskState::Converged
+        self.checks.observe(estimate);
+        let doubt = screw
+            .converged
+            .then(|| self.checks.doubt(truth.frame, measured))
+            .flatten();
+        self.doubted = if doubt.is_some() { self.doubted + 1 } else { 0 };
+        let (state, error) = if screw.converged && doubt.is_none() {
+            (TaskState::Converged, None)
+        } else if let Some(doubt) = doubt.filter(|_| self.doubted >= DOUBT_FRAMES) {
+            (
+                TaskState::Failed,
+                Some(format!(
+                    "the controller settled on its estimate for {DOUBT_FRAMES} frames, but {doubt}"
+                )),
+            )
         } else if truth.t >= self.spec.scenario.max_time_s {
-            TaskState::TimedOut
+            (TaskState::TimedOut, Some(timed_out(truth.t, screw)))
         } else {
-            TaskState::Running
+            (TaskState::Running, None)
         };
         self.k1 = estimate.k1;
         self.frames = truth.frame;
@@ -300,7 +345,10 @@ impl Supervisor {
             k1: estimate.k1,
             visible,
             gating: estimate.gating.clone(),
-            error: None,
+            error,
+            measured_by: measured.map(|_| MeasuredBy::Stereo),
+            unmeasured_reason: now.err(),
+            doubt: self.checks.inconsistency(),
         }
     }
 
@@ -318,6 +366,9 @@ impl Supervisor {
             visible: [0; 2],
             gating: "none".into(),
             error: None,
+            measured_by: None,
+            unmeasured_reason: Some("no frame was measured".into()),
+            doubt: None,
         });
         s.state = state;
         s.error = reason;
@@ -339,7 +390,21 @@ impl Supervisor {
             k1: self.k1,
             recording: self.spec.recording.clone(),
             error: status.error.clone(),
+            measured_by: status.measured_by,
+            unmeasured_reason: status.unmeasured_reason.clone(),
         }
+    }
+}
+
+/// Why a task ran out of time: what the controller still saw.
+fn timed_out(t: f64, screw: &ControlScrew) -> String {
+    match (screw.error_m, screw.error_rad) {
+        (Some(m), Some(r)) => format!(
+            "timed out after {t:.2} s with the controller's error still {:.1} mm and {r:.3} rad",
+            m * 1e3
+        ),
+        _ if screw.stale => format!("timed out after {t:.2} s with no estimate to servo on"),
+        _ => format!("timed out after {t:.2} s without a target to servo to"),
     }
 }
 
@@ -399,6 +464,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             keys.screw(),
             keys.leds(CameraSide::Left),
             keys.leds(CameraSide::Right),
+            keys.init(),
             keys.fault(),
             keys.cancel(),
         ],
@@ -432,6 +498,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 && let Ok(e) = msg.decode::<Estimate>()
             {
                 last_estimate = Some(e.frame);
+            }
+            if msg.key == keys.init() {
+                match msg.decode::<InitResult>() {
+                    Ok(init) => sup.checks.initialised(init.found, init.epoch),
+                    Err(e) => dropped(&msg.key, &e),
+                }
             }
             take(&mut pending, msg, &keys);
         }
@@ -514,13 +586,25 @@ pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>
     let keys = TaskKeys::new(&spec.id);
     let mut sup = Supervisor::new(spec.clone());
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
+    let mut inits = Vec::new();
     for msg in messages {
+        if msg.key == keys.init()
+            && let Ok(init) = msg.decode::<InitResult>()
+        {
+            inits.push(init);
+        }
         take(&mut pending, &msg, &keys);
     }
+    // Each initialisation counts from its frame on, as it does live (it
+    // comes before that frame's estimate).
+    let mut inits = inits.into_iter().peekable();
     pending
-        .into_values()
-        .filter(|p| p.missing().is_empty())
-        .map(|p| {
+        .into_iter()
+        .filter(|(_, p)| p.missing().is_empty())
+        .map(|(frame, p)| {
+            while let Some(init) = inits.next_if(|i| i.frame <= frame) {
+                sup.checks.initialised(init.found, init.epoch);
+            }
             let s = sup.status(&p);
             sup.last = Some(s.clone());
             s

@@ -108,6 +108,7 @@ fn initialisation(
             rms_px: Some(init.rms_px),
             frames: init.frames,
             message: format!("gripper found; eq. 5 fit {:.3} px RMS", init.rms_px),
+            epoch: 0,
         },
         Err(e) => InitResult {
             frame: 0,
@@ -119,8 +120,106 @@ fn initialisation(
             rms_px: None,
             frames: 0,
             message: e.to_string(),
+            epoch: 0,
         },
     })
+}
+
+/// The initialisation again, mid-task, from where the head looks now: the
+/// world holds still while the LEDs are lit one by one. Through the
+/// calibrated rig, as at the start, because the estimator restarts from it.
+fn reinitialisation(
+    session: Session,
+    keys: &TaskKeys,
+    rig: StereoRig,
+    gaze: [f64; 2],
+    frame: u64,
+    t: f64,
+    epoch: u32,
+) -> Result<Result<InitResult, String>> {
+    let mut source = Captures {
+        session,
+        key: keys.capture(),
+        images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
+        gaze,
+        failure: None,
+    };
+    let start = Gaze {
+        pan: gaze[0],
+        tilt: gaze[1],
+    };
+    let outcome = initialise(&mut source, &rig, &Gripper::default().e_g(), start, false);
+    if let Some(e) = source.failure.take() {
+        return Err(e.context("the re-initialisation's capture failed"));
+    }
+    Ok(outcome
+        .map(|init| InitResult {
+            frame,
+            t,
+            gaze: [init.gaze.pan, init.gaze.tilt],
+            found: true,
+            w_h_e: Some(Pose::from(&init.w_h_e)),
+            k1: Some(init.k1),
+            rms_px: Some(init.rms_px),
+            frames: init.frames,
+            message: format!(
+                "gripper found again at frame {frame}; eq. 5 fit {:.3} px RMS",
+                init.rms_px
+            ),
+            epoch,
+        })
+        .map_err(|e| e.to_string()))
+}
+
+/// When to run the initialisation again: the gripper should be in view but
+/// a camera does not find it, or the task's checks doubt the estimate.
+#[derive(Debug, Clone, Default)]
+struct Recovery {
+    /// Frames in a row that a camera found fewer than 3 LEDs where the
+    /// prediction puts at least 3 inside both images.
+    unseen: u32,
+    /// Statuses in a row that carried a doubt.
+    doubted: u32,
+    /// No attempt before this frame; the wait doubles after each failure.
+    next_frame: u64,
+    wait: u64,
+    found_once: bool,
+}
+
+/// Frames of a missing gripper, or of doubt, before re-initialising.
+const UNSEEN_FRAMES: u32 = 5;
+const DOUBTED_FRAMES: u32 = 10;
+/// The first wait after an attempt (frames), and the longest.
+const RETRY_FRAMES: u64 = 25;
+const MAX_RETRY_FRAMES: u64 = 200;
+
+impl Recovery {
+    fn observe(&mut self, predicted: [usize; 2], found: [usize; 2]) {
+        let expected = predicted.iter().all(|&n| n >= 3);
+        self.unseen = if expected && found.iter().any(|&n| n < 3) {
+            self.unseen + 1
+        } else {
+            0
+        };
+    }
+
+    /// Whether to re-initialise at `frame`. EOL keeps the hand-eye
+    /// transform of its first successful initialisation.
+    fn due(&self, frame: u64, controller: Controller) -> bool {
+        let wanted = self.unseen >= UNSEEN_FRAMES || self.doubted >= DOUBTED_FRAMES;
+        wanted && frame >= self.next_frame && !(controller == Controller::Eol && self.found_once)
+    }
+
+    fn attempted(&mut self, frame: u64, found: bool) {
+        self.wait = match found {
+            true => RETRY_FRAMES,
+            false => (self.wait * 2).clamp(RETRY_FRAMES, MAX_RETRY_FRAMES),
+        };
+        self.next_frame = frame + self.wait;
+        self.found_once |= found;
+        self.unseen = 0;
+        self.doubted = 0;
+    }
 }
 
 /// Where the LEDs should be: a pose and scale, with the velocity to carry
@@ -162,6 +261,9 @@ struct Vision {
     /// Each camera's LEDs of the last frame; the head moves by a few pixels
     /// a frame at most, well inside the matcher's gate.
     last: [Leds; 2],
+    /// LEDs the prediction put inside each image in the last measurement.
+    predicted: [usize; 2],
+    epoch: u32,
 }
 
 type Leds = [Option<[f64; 2]>; LED_COUNT];
@@ -202,7 +304,10 @@ impl Vision {
                     .filter(|uv| self.cams[k].intrinsics.contains(uv))
                     .map(|uv| [uv.x, uv.y])
             });
+            self.predicted[k] = predicted.iter().flatten().count();
             leds = self.associate(k, &predicted);
+        } else {
+            self.predicted[k] = 0;
         }
         let seen = |l: &Leds| l.iter().flatten().count();
         let last = self.last[k];
@@ -218,6 +323,7 @@ impl Vision {
             gaze: header.gaze,
             leds,
             candidates: self.found.len(),
+            epoch: self.epoch,
         }
     }
 
@@ -325,6 +431,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             image: RgbImage::new(1, 1),
         }),
         last: [[None; LED_COUNT]; 2],
+        predicted: [0; 2],
+        epoch: 0,
+    };
+    let mut recovery = Recovery {
+        found_once: init.found,
+        ..Recovery::default()
     };
     let mut prediction = init
         .w_h_e
@@ -365,6 +477,17 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             }
         } else if msg.key.contains("/sim/image/") {
             vision.take_image(&msg);
+        } else if msg.key == keys.status() {
+            match msg.decode::<Status>() {
+                Ok(st) => {
+                    recovery.doubted = match st.doubt {
+                        Some(_) => recovery.doubted + 1,
+                        None => 0,
+                    }
+                }
+                Err(e) => dropped(&msg.key, &e),
+            }
+            continue;
         } else {
             continue;
         }
@@ -378,9 +501,40 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         if lockstep && frame > first && predicted_through.is_none_or(|f| f + 1 < frame) {
             continue;
         }
-        for k in 0..2 {
-            let m = vision.leds(k, prediction.as_ref());
-            put(&session, &keys.leds(m.side), &m).await?;
+        let mut leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
+        let seen = leds.each_ref().map(|m| m.leds.iter().flatten().count());
+        recovery.observe(vision.predicted, seen);
+        if recovery.due(frame, spec.controller) {
+            let (s, k) = (session.clone(), keys.clone());
+            let (gaze, t, epoch) = (leds[0].gaze, leds[0].t, vision.epoch + 1);
+            let outcome = tokio::task::spawn_blocking(move || {
+                reinitialisation(s, &k, rig, gaze, frame, t, epoch)
+            })
+            .await??;
+            recovery.attempted(frame, outcome.is_ok());
+            match outcome {
+                Ok(init) => {
+                    tracing::info!(task = %spec.id, frame, "{}", init.message);
+                    vision.epoch = epoch;
+                    vision.cams = rig.cameras();
+                    vision.last = [[None; LED_COUNT]; 2];
+                    prediction = init.w_h_e.and_then(|p| p.isometry()).map(|w_h_e| Prediction {
+                        frame: Some(frame),
+                        t,
+                        w_h_e,
+                        velocity: Twist::default(),
+                        k1: init.k1.unwrap_or(1.0),
+                    });
+                    put(&session, &keys.init(), &init).await?;
+                    leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
+                }
+                Err(why) => {
+                    tracing::info!(task = %spec.id, frame, "re-initialisation found nothing: {why}")
+                }
+            }
+        }
+        for m in &leds {
+            put(&session, &keys.leds(m.side), m).await?;
         }
         let object = vision.object();
         put(&session, &keys.object(), &object).await?;

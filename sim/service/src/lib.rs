@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use image::RgbImage;
-use vservo_bus::zenoh::Session;
+use vservo_bus::zenoh::{self, Session};
 use vservo_bus::{Inbox, image_encoding, put, put_bytes};
 use vservo_geometry::Screw;
 use vservo_schemas::CameraSide;
@@ -119,31 +119,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
 
-    // The initialisation: still frames on request, until its result.
+    // The initialisation: frames on request, until its result.
     loop {
         tokio::select! {
             query = captures.recv_async() => {
                 let Ok(query) = query else { return Ok(()) };
-                let request = query.payload().map(|p| codec::decode::<CaptureRequest>(&p.to_bytes()));
-                match request {
-                    Some(Ok(req)) => {
-                        if let Some(g) = req.gaze {
-                            sim.look(g);
-                        }
-                        sim.world.gripper.lit = req.lit;
-                        sim.world.step(&Screw::ZERO);
-                        sim.render();
-                        let pair = encode_pair(&sim.bufs[0], &sim.bufs[1]);
-                        let _ = query.reply(query.key_expr().clone(), pair).encoding(image_encoding()).await;
-                    }
-                    Some(Err(e)) => {
-                        vservo_bus::dropped(query.key_expr().as_str(), &e);
-                        let _ = query.reply_err(e.to_string()).await;
-                    }
-                    None => {
-                        let _ = query.reply_err("a capture needs a CaptureRequest payload").await;
-                    }
-                }
+                sim.capture(&query, true).await;
             }
             msg = inbox.rx.recv() => {
                 let Some(msg) = msg else { return Ok(()) };
@@ -161,9 +142,49 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             }
         }
     }
-    drop(captures);
-    sim.world.gripper.lit = [true; LED_COUNT];
-    run_loop(&session, &keys, &spec, &mut sim, &mut inbox).await
+    run_loop(&session, &keys, &spec, &mut sim, &mut inbox, &captures).await
+}
+
+type Captures = zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>;
+
+impl Sim {
+    /// Answers one capture: the head turned as asked, the LEDs lit as asked.
+    /// Before the task a capture takes a frame of sim time; during it
+    /// (re-initialisation) the world holds still and the capture is one more
+    /// exposure of the current frame, with its own noise.
+    async fn capture(&mut self, query: &zenoh::query::Query, advance: bool) {
+        let request = query
+            .payload()
+            .map(|p| codec::decode::<CaptureRequest>(&p.to_bytes()));
+        match request {
+            Some(Ok(req)) => {
+                if let Some(g) = req.gaze {
+                    self.look(g);
+                }
+                self.world.gripper.lit = req.lit;
+                if advance {
+                    self.world.step(&Screw::ZERO);
+                } else {
+                    self.world.exposure += 1;
+                }
+                self.render();
+                let pair = encode_pair(&self.bufs[0], &self.bufs[1]);
+                let _ = query
+                    .reply(query.key_expr().clone(), pair)
+                    .encoding(image_encoding())
+                    .await;
+            }
+            Some(Err(e)) => {
+                vservo_bus::dropped(query.key_expr().as_str(), &e);
+                let _ = query.reply_err(e.to_string()).await;
+            }
+            None => {
+                let _ = query
+                    .reply_err("a capture needs a CaptureRequest payload")
+                    .await;
+            }
+        }
+    }
 }
 
 /// What came back for the frames.
@@ -221,12 +242,15 @@ async fn run_loop(
     spec: &TaskSpec,
     sim: &mut Sim,
     inbox: &mut Inbox,
+    captures: &Captures,
 ) -> Result<()> {
     let image_keys = [keys.image(CameraSide::Left), keys.image(CameraSide::Right)];
     let mut commands = Commands::default();
     let (mut arm_stopped, mut speed) = (false, 0.0);
     let mut next_tick = Instant::now();
     loop {
+        // Captures of a re-initialisation may have left some LEDs dark.
+        sim.world.gripper.lit = [true; LED_COUNT];
         let visible = sim.render();
         for k in 0..2 {
             put_bytes(
@@ -256,9 +280,12 @@ async fn run_loop(
         let screw = match spec.clock {
             Clock::Lockstep => {
                 while !commands.complete(frame) && !commands.finished() {
-                    match inbox.rx.recv().await {
-                        Some(msg) => commands.take(msg, keys),
-                        None => return Ok(()),
+                    tokio::select! {
+                        msg = inbox.rx.recv() => match msg {
+                            Some(msg) => commands.take(msg, keys),
+                            None => return Ok(()),
+                        },
+                        Ok(query) = captures.recv_async() => sim.capture(&query, false).await,
                     }
                 }
                 arm_stopped = commands.screw.as_ref().is_none_or(|(s, _)| s.stale);
@@ -266,10 +293,14 @@ async fn run_loop(
             }
             Clock::Realtime => {
                 next_tick += Duration::from_secs_f64(FRAME_DT_S);
-                while let Ok(Some(msg)) =
-                    tokio::time::timeout_at(next_tick.into(), inbox.rx.recv()).await
-                {
-                    commands.take(msg, keys);
+                loop {
+                    tokio::select! {
+                        msg = tokio::time::timeout_at(next_tick.into(), inbox.rx.recv()) => match msg {
+                            Ok(Some(msg)) => commands.take(msg, keys),
+                            _ => break,
+                        },
+                        Ok(query) = captures.recv_async() => sim.capture(&query, false).await,
+                    }
                 }
                 let fresh = commands
                     .screw

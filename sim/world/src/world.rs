@@ -83,6 +83,9 @@ pub struct World {
     /// Sim time (s) and frame count.
     pub t: f64,
     pub frame: u64,
+    /// Still exposures taken within the current frame (a re-initialisation's
+    /// captures): each draws its own pixel noise.
+    pub exposure: u64,
     encoder_rng: ChaCha8Rng,
 }
 
@@ -165,6 +168,7 @@ impl World {
             distractors,
             t: 0.0,
             frame: 0,
+            exposure: 0,
             encoder_rng: ChaCha8Rng::seed_from_u64(stream_seed(seed, 2)),
         })
     }
@@ -221,6 +225,7 @@ impl World {
     pub fn step(&mut self, e_screw: &Screw) -> MotionReport {
         let report = self.controller.integrate(&mut self.q, e_screw, FRAME_DT_S);
         self.frame += 1;
+        self.exposure = 0;
         self.t = self.frame as f64 * FRAME_DT_S;
         report
     }
@@ -243,7 +248,10 @@ impl World {
             side,
             t: self.t,
             pixel_sigma: self.scenario.noise.pixel_sigma_px,
-            noise_seed: stream_seed(self.seed, 3 + 2 * self.frame + side as u64),
+            noise_seed: match (stream_seed(self.seed, 3 + 2 * self.frame + side as u64), self.exposure) {
+                (frame, 0) => frame,
+                (frame, exposure) => stream_seed(frame, exposure),
+            },
         }
     }
 

@@ -1,0 +1,192 @@
+//! The task's own checks that a converged claim must pass: the estimator
+//! never vouches for itself. A claim is doubted when the estimate rests on
+//! no calibrated view of the gripper, when the filter's innovations leave
+//! their χ² band, or when the cameras measure a larger error than the
+//! controller believes.
+
+use std::collections::VecDeque;
+
+use vservo_fusion::chi_square_band;
+use vservo_schemas::messages::{Controller, Estimate};
+
+/// Frames over which the innovations are judged.
+pub const NIS_WINDOW: usize = 25;
+/// A frame's NIS is out of band above the 99 % quantile of its χ²...
+const NIS_COVERAGE: f64 = 0.98;
+/// ...and the filter is inconsistent when this share of the window is.
+const NIS_OUT_SHARE: f64 = 0.5;
+/// Stereo frames that calibrate the hand-eye transform when the
+/// initialisation did not (1 s).
+pub const CALIBRATING_FRAMES: u32 = 25;
+/// Frames within which ECL, which has nothing but vision, must have seen
+/// the gripper.
+const VISION_RECENT_FRAMES: u64 = 10;
+/// The cameras' measurement confirms a converged claim within these
+/// (m, rad): the controller's own threshold plus what one calibrated stereo
+/// pair cannot resolve near the target.
+pub const CONFIRM_M: f64 = 0.004;
+pub const CONFIRM_RAD: f64 = 0.04;
+
+#[derive(Debug, Clone)]
+pub struct Checks {
+    controller: Controller,
+    /// (NIS, its χ² upper bound) of the last frames.
+    nis: VecDeque<(f64, f64)>,
+    /// The last frame an LED measurement took part in the estimate.
+    vision_frame: Option<u64>,
+    stereo_frames: u32,
+    init_found: bool,
+}
+
+impl Checks {
+    pub fn new(controller: Controller) -> Checks {
+        Checks {
+            controller,
+            nis: VecDeque::with_capacity(NIS_WINDOW + 1),
+            vision_frame: None,
+            stereo_frames: 0,
+            init_found: false,
+        }
+    }
+
+    /// An initialisation's outcome: whether it saw and identified the
+    /// gripper. A re-initialisation that did restarts the filter, so its
+    /// innovations are judged afresh.
+    pub fn initialised(&mut self, found: bool, epoch: u32) {
+        self.init_found |= found;
+        if found && epoch > 0 {
+            self.nis.clear();
+        }
+    }
+
+    pub fn observe(&mut self, e: &Estimate) {
+        if e.dof > 0 && e.nis.is_finite() {
+            self.nis
+                .push_back((e.nis, chi_square_band(e.dof, NIS_COVERAGE).1));
+            if self.nis.len() > NIS_WINDOW {
+                self.nis.pop_front();
+            }
+        }
+        match e.gating.as_str() {
+            "stereo" => {
+                self.stereo_frames += 1;
+                self.vision_frame = Some(e.frame);
+            }
+            "monocular" => self.vision_frame = Some(e.frame),
+            _ => {}
+        }
+    }
+
+    /// What is wrong with the estimate now, whatever the controller
+    /// claims: its innovations out of their χ² band over the window.
+    pub fn inconsistency(&self) -> Option<String> {
+        let out = self.nis.iter().filter(|(nis, hi)| nis > hi).count();
+        (self.nis.len() >= NIS_WINDOW / 2 && out as f64 > NIS_OUT_SHARE * self.nis.len() as f64)
+            .then(|| {
+                format!(
+                    "the filter's innovations left their 99 % χ² band in {out} of the last {} frames: its measurements disagree with it",
+                    self.nis.len()
+                )
+            })
+    }
+
+    /// Why a converged claim at `frame` cannot be trusted, if it cannot;
+    /// `measured` is the cameras' e_T (m) and e_θ (rad) when they measure.
+    pub fn doubt(&self, frame: u64, measured: Option<(f64, f64)>) -> Option<String> {
+        let calibrated = self.init_found || self.stereo_frames >= CALIBRATING_FRAMES;
+        match self.controller {
+            Controller::Eol if !self.init_found => {
+                return Some(
+                    "EOL's hand-eye transform is the uncalibrated prior: the initialisation never found the gripper".into(),
+                );
+            }
+            Controller::Ecl
+                if self
+                    .vision_frame
+                    .is_none_or(|f| f + VISION_RECENT_FRAMES < frame) =>
+            {
+                return Some("ECL has not seen the gripper for 10 frames".into());
+            }
+            Controller::Hybrid | Controller::HybridVerge if !calibrated => {
+                return Some(format!(
+                    "the estimate rests on the kinematics through an uncalibrated hand-eye transform: \
+                     the cameras saw the gripper in {} stereo frames",
+                    self.stereo_frames
+                ));
+            }
+            _ => {}
+        }
+        if let Some(why) = self.inconsistency() {
+            return Some(why);
+        }
+        if let Some((t, theta)) = measured
+            && (t > CONFIRM_M || theta > CONFIRM_RAD)
+        {
+            return Some(format!(
+                "the cameras measure e_T {:.1} mm and e_θ {theta:.3} rad",
+                t * 1e3
+            ));
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vservo_schemas::messages::{Pose, Twist};
+
+    fn estimate(frame: u64, gating: &str, nis: f64, dof: usize) -> Estimate {
+        Estimate {
+            frame,
+            t: frame as f64 * 0.04,
+            controller: Controller::Hybrid,
+            w_h_e: Pose::from(&nalgebra::Isometry3::identity()),
+            velocity: Twist::default(),
+            b_h_w: Pose::from(&nalgebra::Isometry3::identity()),
+            k1: Some(1.0),
+            verge_correction_rad: None,
+            covariance: Vec::new(),
+            gating: gating.into(),
+            leds_used: [6, 6],
+            iterations: 1,
+            nis,
+            dof,
+        }
+    }
+
+    #[test]
+    fn a_claim_on_kinematics_alone_is_doubted_until_the_cameras_calibrate() {
+        let mut c = Checks::new(Controller::Hybrid);
+        for f in 0..100 {
+            c.observe(&estimate(f, "kinematic", 5.0, 6));
+        }
+        assert!(c.doubt(100, None).unwrap().contains("uncalibrated"));
+        for f in 100..100 + CALIBRATING_FRAMES as u64 {
+            c.observe(&estimate(f, "stereo", 30.0, 30));
+        }
+        assert_eq!(c.doubt(125, Some((0.001, 0.005))), None);
+        let mut eol = Checks::new(Controller::Eol);
+        assert!(eol.doubt(1, None).is_some());
+        eol.initialised(true, 0);
+        assert_eq!(eol.doubt(1, None), None);
+    }
+
+    #[test]
+    fn innovations_out_of_band_or_a_measured_error_doubt_the_claim() {
+        let mut c = Checks::new(Controller::HybridVerge);
+        c.initialised(true, 0);
+        // 2.5 times the innovation variance the filter expects.
+        for f in 0..NIS_WINDOW as u64 {
+            c.observe(&estimate(f, "stereo", 75.0, 30));
+        }
+        assert!(c.doubt(25, None).unwrap().contains("χ² band"));
+        // A consistent filter passes, whatever its mild excursions.
+        for f in 25..50 {
+            c.observe(&estimate(f, "stereo", if f % 7 == 0 { 60.0 } else { 31.0 }, 30));
+        }
+        assert_eq!(c.doubt(50, Some((0.0015, 0.01))), None);
+        assert!(c.doubt(50, Some((0.0094, 0.01))).unwrap().contains("9.4 mm"));
+        assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
+    }
+}
