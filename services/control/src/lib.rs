@@ -6,6 +6,7 @@ pub mod service;
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 use vservo_geometry::{Screw, angle_axis};
+use vservo_sim::FRAME_DT_S;
 
 /// Gains, limits and termination of the controller.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -26,6 +27,10 @@ pub struct ControlConfig {
     pub gaze_switch_m: f64,
     /// Head speed limit (rad/s).
     pub gaze_rate_rad_s: f64,
+    /// With no target in sight the gripper rises this far at this speed
+    /// (m, m/s), in case it hides a marker.
+    pub clear_height_m: f64,
+    pub clear_speed_m_s: f64,
 }
 
 impl Default for ControlConfig {
@@ -40,6 +45,8 @@ impl Default for ControlConfig {
             settle_frames: 10,
             gaze_switch_m: 0.05,
             gaze_rate_rad_s: 0.6,
+            clear_height_m: 0.12,
+            clear_speed_m_s: 0.05,
         }
     }
 }
@@ -120,6 +127,24 @@ impl Settling {
         let small = command.error_m < config.done_m && command.error_rad < config.done_rad;
         self.frames = if small { self.frames + 1 } else { 0 };
         self.frames >= config.settle_frames
+    }
+}
+
+/// Moving the gripper clear of a target it may hide: straight up in W
+/// (−y), at `clear_speed_m_s` until it has risen `clear_height_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Clearing {
+    risen_m: f64,
+}
+
+impl Clearing {
+    /// This frame's velocity of the flange in W.
+    pub fn step(&mut self, config: &ControlConfig) -> Vector3<f64> {
+        if self.risen_m >= config.clear_height_m {
+            return Vector3::zeros();
+        }
+        self.risen_m += config.clear_speed_m_s * FRAME_DT_S;
+        -Vector3::y() * config.clear_speed_m_s
     }
 }
 

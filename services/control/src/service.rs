@@ -10,7 +10,7 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 
-use crate::{ControlConfig, Settling, gaze_point, gaze_step, scaled_grasp, servo};
+use crate::{Clearing, ControlConfig, Settling, gaze_point, gaze_step, scaled_grasp, servo};
 
 pub const NAME: &str = "control";
 /// An estimate this many frames behind the images, or this many frames
@@ -33,6 +33,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     vservo_bus::ready(&session, &keys, NAME).await?;
 
     let mut settling = Settling::default();
+    let mut clearing = Clearing::default();
     let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
     let mut done_through = None;
     let mut unmeasured = 0;
@@ -111,7 +112,28 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     gaze_step(&config, gaze_now, [target.pan, target.tilt], FRAME_DT_S),
                 )
             }
-            (current, _) => (
+            // No target yet: the gripper may be hiding a marker, so it
+            // rises clear of the target on its estimate, for a while.
+            (Some(e), None) => {
+                let w_h_e = e.w_h_e.isometry().expect("checked");
+                let lift = clearing.step(&config);
+                (
+                    ControlScrew {
+                        frame,
+                        t: obs.t,
+                        e_screw: Twist {
+                            omega: [0.0; 3],
+                            v: (w_h_e.rotation.inverse() * lift).into(),
+                        },
+                        error_m: None,
+                        error_rad: None,
+                        converged: false,
+                        stale: false,
+                    },
+                    gaze_now,
+                )
+            }
+            (None, _) => (
                 ControlScrew {
                     frame,
                     t: obs.t,
@@ -119,7 +141,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     error_m: None,
                     error_rad: None,
                     converged: false,
-                    stale: current.is_none(),
+                    stale: true,
                 },
                 gaze_now,
             ),

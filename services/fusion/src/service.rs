@@ -282,7 +282,12 @@ impl Fusion {
         if msg.key == keys.init() {
             match msg.decode::<InitResult>() {
                 // A re-initialisation only counts when it found the gripper.
-                Ok(i) if self.init.as_ref().is_none_or(|old| i.epoch > old.epoch && i.found) => {
+                Ok(i)
+                    if self
+                        .init
+                        .as_ref()
+                        .is_none_or(|old| i.epoch > old.epoch && i.found) =>
+                {
                     self.init = Some(i)
                 }
                 Ok(_) => dropped(&msg.key, &"an initialisation of an old epoch"),

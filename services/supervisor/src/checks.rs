@@ -183,10 +183,19 @@ mod tests {
         assert!(c.doubt(25, None).unwrap().contains("χ² band"));
         // A consistent filter passes, whatever its mild excursions.
         for f in 25..50 {
-            c.observe(&estimate(f, "stereo", if f % 7 == 0 { 60.0 } else { 31.0 }, 30));
+            c.observe(&estimate(
+                f,
+                "stereo",
+                if f % 7 == 0 { 60.0 } else { 31.0 },
+                30,
+            ));
         }
         assert_eq!(c.doubt(50, Some((0.0015, 0.01))), None);
-        assert!(c.doubt(50, Some((0.0094, 0.01))).unwrap().contains("9.4 mm"));
+        assert!(
+            c.doubt(50, Some((0.0094, 0.01)))
+                .unwrap()
+                .contains("9.4 mm")
+        );
         assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
     }
 }

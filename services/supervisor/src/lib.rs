@@ -36,6 +36,13 @@ pub const LOST_FRAMES: u64 = 50;
 /// A converged claim that the task's own checks doubt for this many frames
 /// (2 s) fails the task, naming the doubt.
 pub const DOUBT_FRAMES: u32 = 50;
+/// A converged claim that the cameras cannot measure (a camera blind, the
+/// LEDs hidden) fails the task after this many frames (5 s): long enough
+/// for an occlusion to pass.
+pub const UNCONFIRMED_FRAMES: u32 = 125;
+/// A task that has not found its target in this many frames (10 s), the
+/// gripper having risen clear of it, fails naming what is missing.
+pub const TARGETLESS_FRAMES: u32 = 250;
 /// A realtime task fails when the estimates fall this many frames behind.
 pub const REALTIME_LAG_FRAMES: u64 = 12;
 
@@ -197,6 +204,8 @@ struct Supervisor {
     checks: Checks,
     /// Frames in a row that the controller claimed convergence while a check doubted it.
     doubted: u32,
+    /// Frames in a row without an object frame from vision.
+    targetless: u32,
 }
 
 impl Supervisor {
@@ -214,6 +223,7 @@ impl Supervisor {
             k1: None,
             frames: 0,
             doubted: 0,
+            targetless: 0,
         }
     }
 
@@ -270,12 +280,17 @@ impl Supervisor {
             ));
         }
         let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
-        let object = p.object.as_ref().expect("complete");
-        let marker = |v: Option<Vec3>, name: &str| {
-            v.map(|v| v.point())
-                .ok_or_else(|| format!("marker {name} is not seen by both cameras"))
-        };
-        let (a, b) = (marker(object.a, "A")?, marker(object.b, "B")?);
+        // The target is still: its markers as the cameras last saw them
+        // whole (the gripper shades them near the grasp), through today's
+        // cameras. O's origin is A and its y points to B.
+        let w_h_o = p
+            .object
+            .as_ref()
+            .and_then(|o| o.w_h_o)
+            .and_then(|o| o.isometry())
+            .ok_or("the target's markers have not both been seen whole by both cameras")?;
+        let a = w_h_o * Point3::origin();
+        let b = w_h_o * Point3::new(0.0, 1.0, 0.0);
         Ok([led(2), led(4), a, b])
     }
 
@@ -308,20 +323,37 @@ impl Supervisor {
         );
         let screw = p.screw.as_ref().expect("complete");
         self.checks.observe(estimate);
+        // A converged claim stands only when the checks agree and the
+        // cameras confirm it now.
         let doubt = screw
             .converged
-            .then(|| self.checks.doubt(truth.frame, measured))
+            .then(|| {
+                self.checks
+                    .doubt(truth.frame, measured)
+                    .map(|d| (d, DOUBT_FRAMES))
+                    .or_else(|| {
+                        now.as_ref().err().map(|why| {
+                            (
+                                format!("the cameras cannot confirm it: {why}"),
+                                UNCONFIRMED_FRAMES,
+                            )
+                        })
+                    })
+            })
             .flatten();
         self.doubted = if doubt.is_some() { self.doubted + 1 } else { 0 };
         let (state, error) = if screw.converged && doubt.is_none() {
             (TaskState::Converged, None)
-        } else if let Some(doubt) = doubt.filter(|_| self.doubted >= DOUBT_FRAMES) {
+        } else if let Some((doubt, _)) = doubt.filter(|(_, patience)| self.doubted >= *patience) {
             (
                 TaskState::Failed,
                 Some(format!(
-                    "the controller settled on its estimate for {DOUBT_FRAMES} frames, but {doubt}"
+                    "the controller settled on its estimate for {} frames, but {doubt}",
+                    self.doubted
                 )),
             )
+        } else if let Some(missing) = self.targetless(p) {
+            (TaskState::Failed, Some(missing))
         } else if truth.t >= self.spec.scenario.max_time_s {
             (TaskState::TimedOut, Some(timed_out(truth.t, screw)))
         } else {
@@ -350,6 +382,32 @@ impl Supervisor {
             unmeasured_reason: now.err(),
             doubt: self.checks.inconsistency(),
         }
+    }
+
+    /// Why the task gives up on finding its target, once it has been
+    /// missing for `TARGETLESS_FRAMES`.
+    fn targetless(&mut self, p: &Pending) -> Option<String> {
+        let object = p.object.as_ref().expect("complete");
+        self.targetless = match object.w_h_o {
+            Some(_) => 0,
+            None => self.targetless + 1,
+        };
+        if self.targetless < TARGETLESS_FRAMES {
+            return None;
+        }
+        let missing: Vec<&str> = [(object.a, "A"), (object.b, "B")]
+            .into_iter()
+            .filter(|(seen, _)| seen.is_none())
+            .map(|(_, name)| name)
+            .collect();
+        Some(format!(
+            "the target was not found in {:.0} s: marker {} not seen whole by both cameras, with the gripper risen clear",
+            TARGETLESS_FRAMES as f64 * vservo_sim::FRAME_DT_S,
+            match missing.as_slice() {
+                [] => "A or B".to_string(),
+                m => m.join(" and "),
+            }
+        ))
     }
 
     /// A status that ends the task for `reason`, carrying the last measurements.

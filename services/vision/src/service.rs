@@ -518,13 +518,16 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     vision.epoch = epoch;
                     vision.cams = rig.cameras();
                     vision.last = [[None; LED_COUNT]; 2];
-                    prediction = init.w_h_e.and_then(|p| p.isometry()).map(|w_h_e| Prediction {
-                        frame: Some(frame),
-                        t,
-                        w_h_e,
-                        velocity: Twist::default(),
-                        k1: init.k1.unwrap_or(1.0),
-                    });
+                    prediction = init
+                        .w_h_e
+                        .and_then(|p| p.isometry())
+                        .map(|w_h_e| Prediction {
+                            frame: Some(frame),
+                            t,
+                            w_h_e,
+                            velocity: Twist::default(),
+                            k1: init.k1.unwrap_or(1.0),
+                        });
                     put(&session, &keys.init(), &init).await?;
                     leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
                 }

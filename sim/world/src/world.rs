@@ -248,7 +248,10 @@ impl World {
             side,
             t: self.t,
             pixel_sigma: self.scenario.noise.pixel_sigma_px,
-            noise_seed: match (stream_seed(self.seed, 3 + 2 * self.frame + side as u64), self.exposure) {
+            noise_seed: match (
+                stream_seed(self.seed, 3 + 2 * self.frame + side as u64),
+                self.exposure,
+            ) {
                 (frame, 0) => frame,
                 (frame, exposure) => stream_seed(frame, exposure),
             },
