@@ -1,6 +1,6 @@
 //! The experiments' plans: what the paper ran, trial by trial.
 
-use vservo_cli::experiment::{Experiment, plan};
+use vservo_cli::experiment::{Experiment, Request, plan, plan_request};
 use vservo_schemas::messages::Controller;
 
 #[test]
@@ -119,6 +119,89 @@ fn the_command_line_names_a_bad_argument() {
         ),
         (&["experiment", "verge", "--at", "abc"], "abc"),
         (&["experiment", "verge", "--local", "0"], "no workers"),
+    ] {
+        let (ok, _, err) = crate::vservo(args);
+        assert!(!ok, "{args:?}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_campaign_runs_every_controller_on_the_same_scenes() {
+    let request = Request {
+        scenes: Some(3),
+        ..Request::default()
+    };
+    let trials = plan_request(Experiment::Campaign, &request).unwrap();
+    let names: Vec<&str> = trials.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "s0000-hybrid-verge",
+            "s0000-hybrid",
+            "s0001-hybrid-verge",
+            "s0001-hybrid",
+            "s0002-hybrid-verge",
+            "s0002-hybrid"
+        ]
+    );
+    for pair in trials.chunks(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        assert_eq!((&a.scenario, a.seed), (&b.scenario, b.seed), "{}", a.name);
+        assert_eq!(a.scene, b.scene);
+        a.scenario.validate().unwrap();
+        assert_eq!(
+            a.scene.as_ref().unwrap().campaign_seed,
+            1,
+            "the default seed"
+        );
+    }
+    assert_ne!(trials[0].scenario, trials[2].scenario);
+    // Another seed draws other scenes; a chosen controller runs alone.
+    let other = plan_request(
+        Experiment::Campaign,
+        &Request {
+            scenes: Some(3),
+            seed: Some(2),
+            controllers: vec![Controller::Ecl],
+            ..Request::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(other.len(), 3);
+    assert!(other.iter().all(|t| t.controller == Controller::Ecl));
+    assert_ne!(other[0].scenario, trials[0].scenario);
+    // The paper's experiments plan as they did.
+    let table1 = plan_request(Experiment::Table1, &Request::default()).unwrap();
+    assert_eq!(table1.len(), 15);
+    assert!(table1.iter().all(|t| t.scene.is_none()));
+}
+
+#[test]
+fn the_command_line_refuses_flags_an_experiment_does_not_take() {
+    for (args, needle) in [
+        (&["experiment", "campaign", "--scenes", "0"][..], "--scenes"),
+        (&["experiment", "campaign", "--scenes", "many"], "--scenes"),
+        (&["experiment", "campaign", "--trials", "2"], "--trials"),
+        (&["experiment", "campaign", "--at", "0.01"], "--at"),
+        (&["experiment", "campaign", "--seed", "x"], "--seed"),
+        (
+            &[
+                "experiment",
+                "campaign",
+                "--controller",
+                "hybrid",
+                "--controller",
+                "hybrid",
+            ],
+            "--controller hybrid is given twice",
+        ),
+        (
+            &["experiment", "campaign", "--keep-recordings", "some"],
+            "--keep-recordings",
+        ),
+        (&["experiment", "table1", "--scenes", "3"], "--scenes"),
+        (&["experiment", "verge", "--seed", "2"], "--seed"),
     ] {
         let (ok, _, err) = crate::vservo(args);
         assert!(!ok, "{args:?}");

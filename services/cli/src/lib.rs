@@ -101,17 +101,26 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Reproduce one experiment of the paper through the real stack: every
-    /// trial a recorded lockstep task on a worker; a table (Markdown, JSON)
-    /// and plots in --out.
+    /// Reproduce one experiment of the paper, or run the robustness
+    /// campaign, through the real stack: every trial a recorded lockstep
+    /// task on a worker; a table (Markdown, JSON) and plots in --out.
     Experiment {
         #[arg(value_enum)]
         experiment: experiment::Experiment,
         /// Trials (seeds 1..N) per controller and swept value (default: 5
-        /// for table1, else 1).
+        /// for table1, else 1; not for campaign).
         #[arg(long)]
         trials: Option<usize>,
-        /// Run only these controllers (repeatable; default: the experiment's).
+        /// Campaign only: random scenes, each run by every controller
+        /// (default 200).
+        #[arg(long)]
+        scenes: Option<usize>,
+        /// Campaign only: the seed its scenes are drawn from (default 1);
+        /// scene i of seed S is the same on every machine.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run only these controllers (repeatable; default: the experiment's,
+        /// hybrid-verge and hybrid for campaign).
         #[arg(long = "controller")]
         controllers: Vec<String>,
         /// Run the sweep (baseline, verge) at these values only (repeatable).
@@ -120,6 +129,11 @@ enum Command {
         /// Output folder (default: experiment-<name>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Which trials' MCAP files stay in --out/recordings: all, failures
+        /// (not converged, or converged but truly more than 5 mm or 0.05 rad
+        /// off) or none (default: failures for campaign, else all).
+        #[arg(long, value_enum)]
+        keep_recordings: Option<experiment::Keep>,
         /// Worker stacks in this process (default: one per core); 0 runs
         /// every trial on the worker stacks found through --connect/--listen.
         #[arg(long)]
@@ -279,9 +293,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Experiment {
             experiment,
             trials,
+            scenes,
+            seed,
             controllers,
             values,
             out,
+            keep_recordings,
             local,
             zenoh,
         } => {
@@ -298,10 +315,15 @@ fn run(cli: Cli) -> Result<()> {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             experiment::run(experiment::Options {
                 experiment,
-                trials: trials.unwrap_or(experiment.default_trials()),
-                controllers,
-                values,
+                request: experiment::Request {
+                    trials,
+                    scenes,
+                    seed,
+                    controllers,
+                    values,
+                },
                 out: out.unwrap_or_else(|| format!("experiment-{}", experiment.name()).into()),
+                keep: keep_recordings.unwrap_or(experiment::Keep::default_for(experiment)),
                 local: local.unwrap_or(cores),
                 zenoh,
             })?

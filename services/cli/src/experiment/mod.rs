@@ -21,9 +21,12 @@ use vservo_bus::Placement;
 use vservo_bus::zenoh::Session;
 use vservo_bus::zenoh::sample::SampleKind;
 use vservo_schemas::keys::{ALL_WORKERS, TaskKeys, worker_of};
-use vservo_schemas::messages::{Clock, Controller, Recorded, Status, TaskResult, TaskSpec};
+use vservo_schemas::messages::{Clock, Recorded, Status, TaskResult, TaskSpec, TaskState};
 
-pub use plan::{Experiment, Trial, plan};
+pub use plan::{
+    CAMPAIGN_SCENES, CAMPAIGN_SEED, Experiment, Request, SceneInfo, StartKind, Trial, campaign,
+    campaign_scene, plan, plan_request,
+};
 
 /// How long a sweep waits for a first (or a next) worker before giving up.
 const NO_WORKER_PATIENCE: Duration = Duration::from_secs(60);
@@ -32,11 +35,11 @@ const MAX_ATTEMPTS: u32 = 3;
 
 pub struct Options {
     pub experiment: Experiment,
-    pub trials: usize,
-    pub controllers: Vec<Controller>,
-    /// Swept values to run instead of the experiment's own.
-    pub values: Vec<f64>,
+    /// Trials or scenes, controllers, swept values, campaign seed.
+    pub request: Request,
     pub out: PathBuf,
+    /// Which trials' MCAP files stay in --out.
+    pub keep: Keep,
     /// Worker stacks to run in this process.
     pub local: usize,
     pub zenoh: vservo_bus::ZenohArgs,
@@ -51,11 +54,41 @@ pub struct Outcome {
     /// The worker that ran the accepted attempt, and how many attempts it took.
     pub worker: String,
     pub attempts: u32,
-    /// The trial's MCAP file, relative to --out.
-    pub recording: String,
+    /// The trial's MCAP file, relative to --out; None: deleted (--keep-recordings).
+    pub recording: Option<String>,
     pub wall_s: f64,
     #[serde(skip)]
     pub series: Vec<Status>,
+}
+
+/// Which recordings an experiment keeps (each trial's is about 70 MB).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Keep {
+    /// Every trial's.
+    All,
+    /// Trials that did not converge, and silent failures.
+    Failures,
+    /// No trial's (the experiment still waits for each file to be complete).
+    None,
+}
+
+impl Keep {
+    /// The default: every recording for the paper's experiments, the
+    /// failures' for a campaign.
+    pub fn default_for(experiment: Experiment) -> Keep {
+        match experiment {
+            Experiment::Campaign => Keep::Failures,
+            _ => Keep::All,
+        }
+    }
+
+    fn keeps(self, r: &TaskResult) -> bool {
+        match self {
+            Keep::All => true,
+            Keep::Failures => r.state != TaskState::Converged || report::silent_failure(r),
+            Keep::None => false,
+        }
+    }
 }
 
 enum WorkerEvent {
@@ -64,12 +97,14 @@ enum WorkerEvent {
 }
 
 pub fn run(options: Options) -> Result<()> {
-    let trials = plan(
-        options.experiment,
-        options.trials,
-        &options.controllers,
-        &options.values,
-    )?;
+    if options.experiment == Experiment::Campaign {
+        // Each scene's start is checked against the geometry: a few seconds.
+        eprintln!(
+            "campaign: drawing {} scenes",
+            options.request.scenes.unwrap_or(CAMPAIGN_SCENES)
+        );
+    }
+    let trials = plan_request(options.experiment, &options.request)?;
     let remote = !(options.zenoh.listen.is_empty()
         && options.zenoh.connect.is_empty()
         && options.zenoh.zenoh_config.is_none());
@@ -208,17 +243,28 @@ async fn sweep(
                     Ok((mut result, series)) => {
                         plan.finished(&worker, k);
                         let name = format!("{}.mcap", trials[k].name);
-                        let kept = recordings.join(&name);
-                        std::fs::rename(&file, &kept)
-                            .with_context(|| format!("renaming {}", file.display()))?;
-                        result.recording = Some(kept.display().to_string());
+                        let recording = match options.keep.keeps(&result) {
+                            true => {
+                                let kept = recordings.join(&name);
+                                std::fs::rename(&file, &kept)
+                                    .with_context(|| format!("renaming {}", file.display()))?;
+                                result.recording = Some(kept.display().to_string());
+                                Some(format!("recordings/{name}"))
+                            }
+                            false => {
+                                std::fs::remove_file(&file)
+                                    .with_context(|| format!("removing {}", file.display()))?;
+                                result.recording = None;
+                                None
+                            }
+                        };
                         bar.finished(&trials[k].name, &worker, &result);
                         outcomes[k] = Some(Outcome {
                             trial: trials[k].clone(),
                             result,
                             worker,
                             attempts: plan.attempts[k],
-                            recording: format!("recordings/{name}"),
+                            recording,
                             wall_s,
                             series,
                         });
