@@ -537,20 +537,30 @@ fn spread(values: impl Iterator<Item = Option<f64>>) -> Spread {
     }
 }
 
-/// Similar reasons count together: the text before the first digit or ':'.
+/// Similar reasons count together: the text before the first ':' with
+/// every number as '#' ("timed out after # s without a target to servo to").
 fn reason_group(error: Option<&str>) -> String {
     let Some(e) = error else {
         return "(no reason given)".into();
     };
-    let head = e
-        .split(|c: char| c.is_ascii_digit() || c == ':')
+    let head: Vec<char> = e
+        .split(':')
         .next()
         .unwrap_or_default()
-        .trim();
-    match head.is_empty() {
-        true => e.trim().to_string(),
-        false => head.to_string(),
+        .trim()
+        .chars()
+        .collect();
+    let mut group = String::new();
+    for (k, &c) in head.iter().enumerate() {
+        let decimal_point =
+            c == '.' && group.ends_with('#') && head.get(k + 1).is_some_and(char::is_ascii_digit);
+        match c.is_ascii_digit() || decimal_point {
+            true if group.ends_with('#') => {}
+            true => group.push('#'),
+            false => group.push(c),
+        }
     }
+    group
 }
 
 /// Failed or timed-out trials of one controller that share a reason.
@@ -604,6 +614,8 @@ pub struct Silent {
     pub true_e_theta_rad: Option<f64>,
     pub e_t_mm: Option<f64>,
     pub e_theta_rad: Option<f64>,
+    /// Why the cameras could not measure them.
+    pub unmeasured_reason: Option<String>,
     pub k1: Option<f64>,
     pub verge_offset_rad: f64,
     pub baseline_scale: f64,
@@ -642,17 +654,17 @@ pub struct Group {
 }
 
 /// The groups of `of` by `key`, in the order of `names`; empty ones left out.
-fn groups(of: &[&Outcome], names: &[&str], key: impl Fn(&SceneInfo) -> &'static str) -> Vec<Group> {
+fn groups(of: &[&Outcome], names: &[String], key: impl Fn(&SceneInfo) -> String) -> Vec<Group> {
     names
         .iter()
-        .map(|&name| {
+        .map(|name| {
             let of: Vec<&Outcome> = of
                 .iter()
                 .copied()
-                .filter(|o| o.trial.scene.as_ref().is_some_and(|s| key(s) == name))
+                .filter(|o| o.trial.scene.as_ref().is_some_and(|s| key(s) == *name))
                 .collect();
             Group {
-                group: name.to_string(),
+                group: name.clone(),
                 subset: subset(&of),
             }
         })
@@ -660,14 +672,24 @@ fn groups(of: &[&Outcome], names: &[&str], key: impl Fn(&SceneInfo) -> &'static 
         .collect()
 }
 
-const GOAL_SEEN: &str = "seen";
-const GOAL_UNSEEN: &str = "not seen";
+/// Whether both cameras see 3 or more LEDs.
+fn seen(leds: [usize; 2]) -> &'static str {
+    match leds.iter().all(|&n| n >= 3) {
+        true => "seen",
+        false => "not seen",
+    }
+}
 
-/// Whether both cameras would see 3 or more LEDs with the gripper at the goal.
-fn goal(s: &SceneInfo) -> &'static str {
-    match s.leds_at_goal.iter().all(|&n| n >= 3) {
-        true => GOAL_SEEN,
-        false => GOAL_UNSEEN,
+const VIEWS: [&str; 2] = ["seen", "not seen"];
+
+fn start_group(s: &SceneInfo) -> String {
+    format!("{}, gripper {}", s.start.name(), seen(s.leds_at_start))
+}
+
+fn target_group(s: &SceneInfo) -> String {
+    match s.target_hidden_at_start {
+        true => "hidden by the gripper".into(),
+        false => "in view".into(),
     }
 }
 
@@ -686,9 +708,13 @@ pub struct CampaignRow {
     pub reasons: Vec<Reason>,
     /// Trials with |verge offset| ≤ 0.05 rad.
     pub paper_verge: Subset,
+    /// By start kind and whether both cameras see the gripper (3 or more
+    /// LEDs) at t = 0.
     pub by_start: Vec<Group>,
-    /// By whether both cameras would see the gripper (3 or more LEDs) at the goal.
+    /// By whether both cameras would see the gripper at the goal.
     pub by_goal: Vec<Group>,
+    /// By whether the gripper hides a target marker at t = 0.
+    pub by_target: Vec<Group>,
 }
 
 /// Scenes one controller ended well on (converged, not a silent failure)
@@ -743,7 +769,10 @@ pub fn campaign_summary(outcomes: &[Outcome]) -> CampaignSummary {
                 .copied()
                 .filter(|o| o.trial.scenario.camera_error.verge_offset_rad.abs() <= PAPER_VERGE_RAD)
                 .collect();
-            let kinds = StartKind::ALL.map(StartKind::name);
+            let starts: Vec<String> = StartKind::ALL
+                .iter()
+                .flat_map(|k| VIEWS.map(|v| format!("{}, gripper {v}", k.name())))
+                .collect();
             CampaignRow {
                 controller: c,
                 all: subset(&of),
@@ -759,6 +788,7 @@ pub fn campaign_summary(outcomes: &[Outcome]) -> CampaignSummary {
                         true_e_theta_rad: o.result.true_e_theta_rad,
                         e_t_mm: o.result.e_t_mm,
                         e_theta_rad: o.result.e_theta_rad,
+                        unmeasured_reason: o.result.unmeasured_reason.clone(),
                         k1: o.result.k1,
                         verge_offset_rad: o.trial.scenario.camera_error.verge_offset_rad,
                         baseline_scale: o.trial.scenario.camera_error.baseline_scale,
@@ -772,8 +802,15 @@ pub fn campaign_summary(outcomes: &[Outcome]) -> CampaignSummary {
                     .collect(),
                 reasons: reasons(&of),
                 paper_verge: subset(&paper),
-                by_start: groups(&of, &kinds, |s| s.start.name()),
-                by_goal: groups(&of, &[GOAL_SEEN, GOAL_UNSEEN], goal),
+                by_start: groups(&of, &starts, start_group),
+                by_goal: groups(&of, &VIEWS.map(String::from), |s| {
+                    seen(s.leds_at_goal).into()
+                }),
+                by_target: groups(
+                    &of,
+                    &["in view".into(), "hidden by the gripper".into()],
+                    target_group,
+                ),
             }
         })
         .collect();
@@ -814,7 +851,10 @@ pub fn campaign_summary(outcomes: &[Outcome]) -> CampaignSummary {
             .map(|k| (k, scenes.iter().filter(|s| s.start == k).count()))
             .collect(),
         target_hidden_at_start: scenes.iter().filter(|s| s.target_hidden_at_start).count(),
-        goal_unseen: scenes.iter().filter(|s| goal(s) == GOAL_UNSEEN).count(),
+        goal_unseen: scenes
+            .iter()
+            .filter(|s| seen(s.leds_at_goal) != "seen")
+            .count(),
         impossible: scenes
             .iter()
             .filter(|s| s.impossible.is_some())
@@ -890,12 +930,17 @@ fn campaign_markdown(
         for s in &r.silent {
             let _ = writeln!(
                 md,
-                "- `{}`: true e_T {} mm, e_theta {} rad; measured {} mm, {} rad; K1 {}; verge offset {:+.3} rad, baseline x{:.3}, start {}",
+                "- `{}`: true e_T {} mm, e_theta {} rad; measured {}; K1 {}; verge offset {:+.3} rad, baseline x{:.3}, start {}",
                 s.trial,
                 num(s.true_e_t_mm, 2),
                 num(s.true_e_theta_rad, 4),
-                num(s.e_t_mm, 2),
-                num(s.e_theta_rad, 4),
+                match (s.e_t_mm, s.e_theta_rad) {
+                    (Some(t), Some(r)) => format!("{t:.2} mm, {r:.4} rad"),
+                    _ => format!(
+                        "nothing ({})",
+                        s.unmeasured_reason.as_deref().unwrap_or("no reason given")
+                    ),
+                },
                 num(s.k1, 3),
                 s.verge_offset_rad,
                 s.baseline_scale,
@@ -989,12 +1034,23 @@ fn campaign_markdown(
             }
         }
     };
-    by(&mut md, "By start", "start", &|r| &r.by_start);
+    by(
+        &mut md,
+        "By start",
+        "start (kind, gripper at t = 0)",
+        &|r| &r.by_start,
+    );
     by(
         &mut md,
         "By what the cameras would see at the goal",
         "gripper at the goal (both cameras ≥ 3 LEDs)",
         &|r| &r.by_goal,
+    );
+    by(
+        &mut md,
+        "By the target at t = 0",
+        "target markers at t = 0",
+        &|r| &r.by_target,
     );
     let _ = writeln!(md, "\n## Why trials failed or timed out\n");
     if summary.controllers.iter().all(|r| r.reasons.is_empty()) {
@@ -1070,9 +1126,10 @@ fn plot_campaign(summary: &CampaignSummary, outcomes: &[Outcome], out: &Path) ->
     let controllers: Vec<Controller> = summary.controllers.iter().map(|r| r.controller).collect();
     cdf_panel(
         &panels[0],
-        "true e_T at the end (mm), CDF over trials",
+        "true e_T at the end, CDF over trials",
+        "true e_T (mm, log scale)",
         CDF_E_T_MM,
-        SILENT_E_T_MM,
+        (SILENT_E_T_MM, "mm"),
         &controllers
             .iter()
             .map(|&c| (c, of(c, &|r| r.true_e_t_mm)))
@@ -1080,9 +1137,10 @@ fn plot_campaign(summary: &CampaignSummary, outcomes: &[Outcome], out: &Path) ->
     )?;
     cdf_panel(
         &panels[1],
-        "true e_theta at the end (rad), CDF over trials",
+        "true e_theta at the end, CDF over trials",
+        "true e_theta (rad, log scale)",
         CDF_E_THETA_RAD,
-        SILENT_E_THETA_RAD,
+        (SILENT_E_THETA_RAD, "rad"),
         &controllers
             .iter()
             .map(|&c| (c, of(c, &|r| r.true_e_theta_rad)))
@@ -1112,19 +1170,22 @@ fn cdf(values: &[Option<f64>], (lo, hi): (f64, f64)) -> Vec<(f64, f64)> {
 fn cdf_panel(
     area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
     title: &str,
+    x_desc: &str,
     range: (f64, f64),
-    threshold: f64,
+    (threshold, unit): (f64, &str),
     series: &[(Controller, Vec<Option<f64>>)],
 ) -> Result<()> {
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 16))
         .margin(10)
-        .x_label_area_size(32)
+        .margin_right(30)
+        .x_label_area_size(40)
         .y_label_area_size(48)
         .build_cartesian_2d((range.0..range.1).log_scale(), 0.0..1.02)
         .map_err(plot_err)?;
     chart
         .configure_mesh()
+        .x_desc(x_desc)
         .y_desc("fraction of trials")
         .x_label_formatter(&|x| format!("{x}"))
         .draw()
@@ -1138,7 +1199,7 @@ fn cdf_panel(
             grey.stroke_width(1),
         ))
         .map_err(plot_err)?
-        .label(format!("silent-failure threshold {threshold}"))
+        .label(format!("silent-failure threshold {threshold} {unit}"))
         .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], grey));
     for (c, values) in series {
         let colour = colour(*c);
@@ -1183,7 +1244,7 @@ mod tests {
             redraws: 0,
             leds_at_start: [6, 6],
             leds_at_goal: if goal_seen { [6, 6] } else { [0, 2] },
-            target_hidden_at_start: false,
+            target_hidden_at_start: index == 3,
             ab_yaw_rad: 0.0,
             verge_error_rad: verge.abs(),
             impossible: None,
@@ -1223,6 +1284,8 @@ mod tests {
                 k1: Some(1.0),
                 recording: None,
                 error: error.map(String::from),
+                measured_by: None,
+                unmeasured_reason: None,
             },
             worker: "w".into(),
             attempts: 1,
@@ -1265,7 +1328,7 @@ mod tests {
     }
 
     #[test]
-    fn reasons_group_by_their_words_before_any_number() {
+    fn reasons_group_by_their_words_with_the_numbers_blanked() {
         assert_eq!(
             reason_group(Some(
                 "lost the gripper: no LED or kinematic measurement for 50 frames"
@@ -1274,10 +1337,20 @@ mod tests {
         );
         assert_eq!(
             reason_group(Some("stalled at frame 12 for 5s: no estimate")),
-            "stalled at frame"
+            "stalled at frame # for #s"
+        );
+        assert_eq!(
+            reason_group(Some("timed out after 30.00 s without a target to servo to")),
+            reason_group(Some("timed out after 29.96 s without a target to servo to")),
+        );
+        assert_ne!(
+            reason_group(Some("timed out after 30.00 s without a target to servo to")),
+            reason_group(Some(
+                "timed out after 30.00 s with the controller's error still 435.1 mm and 0.001 rad"
+            )),
         );
         assert_eq!(reason_group(Some("fusion: singular matrix")), "fusion");
-        assert_eq!(reason_group(Some("42")), "42");
+        assert_eq!(reason_group(Some("K1 is 0.5.")), "K# is #.");
         assert_eq!(reason_group(None), "(no reason given)");
     }
 
@@ -1394,19 +1467,29 @@ mod tests {
         // |verge| <= 0.05: scenes 0, 2 and 3.
         assert_eq!(rv.paper_verge.trials, 3);
         assert_eq!(rv.paper_verge.true_e_t_mm.median, Some(48.0));
+        let groups = |g: &[Group]| {
+            g.iter()
+                .map(|g| (g.group.clone(), g.subset.trials, g.subset.silent_failures))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(
-            rv.by_start
-                .iter()
-                .map(|g| (g.group.as_str(), g.subset.trials))
-                .collect::<Vec<_>>(),
-            [("in_view", 2), ("out_of_view", 2), ("above_target", 1)]
+            groups(&rv.by_start),
+            [
+                ("in_view, gripper seen".into(), 2, 0),
+                ("out_of_view, gripper seen".into(), 2, 1),
+                ("above_target, gripper seen".into(), 1, 0)
+            ]
         );
         assert_eq!(
-            rv.by_goal
-                .iter()
-                .map(|g| (g.group.as_str(), g.subset.silent_failures))
-                .collect::<Vec<_>>(),
-            [(GOAL_SEEN, 0), (GOAL_UNSEEN, 1)]
+            groups(&rv.by_goal),
+            [("seen".into(), 4, 0), ("not seen".into(), 1, 1)]
+        );
+        assert_eq!(
+            groups(&rv.by_target),
+            [
+                ("in view".into(), 4, 1),
+                ("hidden by the gripper".into(), 1, 0)
+            ]
         );
         // Ended well (converged within the thresholds) for one, not the other.
         let pair = |a, b| {
@@ -1421,7 +1504,10 @@ mod tests {
         assert!(pair(h, v).is_empty());
         let md = campaign_markdown(&sum, &outcomes, 1.0, "campaign.svg");
         assert!(md.contains("| hybrid-verge | **1** | 3 | 5 |"), "{md}");
-        assert!(md.contains("`s0000-hybrid`: true e_T 7.00 mm"), "{md}");
+        assert!(
+            md.contains("`s0000-hybrid`: true e_T 7.00 mm, e_theta 0.0020 rad; measured 0.50 mm, 0.0010 rad;"),
+            "{md}"
+        );
     }
 
     #[test]
