@@ -24,8 +24,8 @@ use vservo_schemas::keys::{ALL_WORKERS, TaskKeys, worker_of};
 use vservo_schemas::messages::{Clock, Recorded, Status, TaskResult, TaskSpec, TaskState};
 
 pub use plan::{
-    CAMPAIGN_SCENES, CAMPAIGN_SEED, Experiment, Request, SceneInfo, StartKind, Trial, campaign,
-    campaign_scene, plan, plan_request,
+    CAMPAIGN_SCENES, Experiment, Request, SceneInfo, StartKind, Trial, campaign_scene, plan,
+    plan_request,
 };
 
 /// How long a sweep waits for a first (or a next) worker before giving up.
@@ -61,7 +61,8 @@ pub struct Outcome {
     pub series: Vec<Status>,
 }
 
-/// Which recordings an experiment keeps (each trial's is about 70 MB).
+/// Which recordings an experiment keeps (a table1 trial's is about 70 MB,
+/// a 30 s time-out's 200 to 370 MB).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Keep {
     /// Every trial's.
