@@ -30,14 +30,25 @@ fn table1_hybrid_beats_the_paper_and_both_baselines() {
     let ecl = run_embedded(&["--controller", "ecl", "--scenario", "table1", "--seed", "1"]);
     let eol = run_embedded(&["--controller", "eol", "--scenario", "table1", "--seed", "1"]);
     eprintln!("hybrid {hybrid}\necl {ecl}\neol {eol}");
-    for r in [&hybrid, &eol] {
-        assert_eq!(r["state"], "converged", "{r}");
-        assert!(f(r, "sim_time_s") < 15.0, "{r}");
-    }
-    // ECL may settle, or creep on to the time limit: its rigid model fits the
-    // mis-calibrated images with half the LEDs (see README, Table I).
+    assert_eq!(hybrid["state"], "converged", "{hybrid}");
+    assert_eq!(hybrid["measured_by"], "stereo", "{hybrid}");
+    assert!(f(&hybrid, "sim_time_s") < 15.0, "{hybrid}");
+    // EOL settles on its own belief, 25 mm off; the cameras measure that, so
+    // it does not get to say converged.
+    assert_eq!(eol["state"], "failed", "{eol}");
     assert!(
-        matches!(ecl["state"].as_str(), Some("converged" | "timed_out")),
+        eol["error"]
+            .as_str()
+            .unwrap()
+            .contains("the cameras measure"),
+        "{eol}"
+    );
+    // ECL may settle, creep on to the time limit or be doubted: its rigid
+    // model fits the mis-calibrated images with half the LEDs (README, Table
+    // I). Whatever it does, it is not converged without a reason.
+    assert!(
+        ecl["state"] == "converged" && f(&ecl, "true_e_t_mm") < 5.0
+            || ecl["state"] != "converged" && ecl["error"].is_string(),
         "{ecl}"
     );
     // Table I: the paper's hybrid reached 5.4 mm and 0.11 rad.

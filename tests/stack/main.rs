@@ -34,7 +34,13 @@ fn a_stack_split_over_two_processes_gives_the_embedded_result() {
         );
         let mut split = wait_task(&rest, &id, Duration::from_secs(120));
         let embedded = run_embedded(&["--controller", controller, "--seed", &seed.to_string()]);
-        assert_eq!(split["state"], "converged", "{split}");
+        // EOL settles on its belief while the cameras measure it off.
+        let expected = if controller == "eol" {
+            "failed"
+        } else {
+            "converged"
+        };
+        assert_eq!(split["state"], expected, "{split}");
         // The API records every task, into `vservo up`'s recordings folder.
         let recording = split["recording"].as_str().unwrap().to_string();
         assert!(

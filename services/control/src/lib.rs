@@ -31,6 +31,9 @@ pub struct ControlConfig {
     /// (m, m/s), in case it hides a marker.
     pub clear_height_m: f64,
     pub clear_speed_m_s: f64,
+    /// Where the head looks for a target it has not found (W, m): the
+    /// middle of the workspace, a configuration, not where any target is.
+    pub home_w_m: [f64; 3],
 }
 
 impl Default for ControlConfig {
@@ -47,6 +50,7 @@ impl Default for ControlConfig {
             gaze_rate_rad_s: 0.6,
             clear_height_m: 0.12,
             clear_speed_m_s: 0.05,
+            home_w_m: [0.05, 0.30, 0.60],
         }
     }
 }

@@ -113,7 +113,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 )
             }
             // No target yet: the gripper may be hiding a marker, so it
-            // rises clear of the target on its estimate, for a while.
+            // rises clear of the target on its estimate, for a while, and
+            // the head turns back to the workspace (the initialisation may
+            // have turned it to a gripper far from the target).
             (Some(e), None) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
                 let lift = clearing.step(&config);
@@ -130,7 +132,10 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                         converged: false,
                         stale: false,
                     },
-                    gaze_now,
+                    {
+                        let home = Gaze::looking_at(&Point3::from(config.home_w_m));
+                        gaze_step(&config, gaze_now, [home.pan, home.tilt], FRAME_DT_S)
+                    },
                 )
             }
             (None, _) => (

@@ -40,6 +40,13 @@ pub const DOUBT_FRAMES: u32 = 50;
 /// LEDs hidden) fails the task after this many frames (5 s): long enough
 /// for an occlusion to pass.
 pub const UNCONFIRMED_FRAMES: u32 = 125;
+/// The estimate agrees with the cameras when its G3 and G5 lie this close
+/// to the measured ones (m); one camera's LEDs then carry that agreement
+/// for `AGREED_FRAMES` (2 s), as the paper's hybrid filter does through an
+/// occlusion. Longer, and K1 frozen with one camera lets errors of 10 mm
+/// pass (campaign seed 1, scene 11).
+pub const AGREE_M: f64 = 0.004;
+pub const AGREED_FRAMES: u64 = 50;
 /// A task that has not found its target in this many frames (10 s), the
 /// gripper having risen clear of it, fails naming what is missing.
 pub const TARGETLESS_FRAMES: u32 = 250;
@@ -206,6 +213,8 @@ struct Supervisor {
     doubted: u32,
     /// Frames in a row without an object frame from vision.
     targetless: u32,
+    /// The last frame whose estimate agreed with the cameras' measurement.
+    agreed_frame: Option<u64>,
 }
 
 impl Supervisor {
@@ -224,6 +233,7 @@ impl Supervisor {
             frames: 0,
             doubted: 0,
             targetless: 0,
+            agreed_frame: None,
         }
     }
 
@@ -301,6 +311,9 @@ impl Supervisor {
             self.cams = self.rig.verged_by(delta).cameras();
         }
         let now = self.reconstruct(p);
+        if let Ok(points) = &now {
+            self.agreement(estimate, points);
+        }
         self.measured.push_back(now.as_ref().ok().copied());
         if self.measured.len() > AVERAGED_FRAMES {
             self.measured.pop_front();
@@ -332,12 +345,15 @@ impl Supervisor {
                     .doubt(truth.frame, measured)
                     .map(|d| (d, DOUBT_FRAMES))
                     .or_else(|| {
-                        now.as_ref().err().map(|why| {
-                            (
-                                format!("the cameras cannot confirm it: {why}"),
-                                UNCONFIRMED_FRAMES,
-                            )
-                        })
+                        now.as_ref()
+                            .err()
+                            .filter(|_| !self.vouched(estimate))
+                            .map(|why| {
+                                (
+                                    format!("the cameras cannot confirm it: {why}"),
+                                    UNCONFIRMED_FRAMES,
+                                )
+                            })
                     })
             })
             .flatten();
@@ -382,6 +398,30 @@ impl Supervisor {
             unmeasured_reason: now.err(),
             doubt: self.checks.inconsistency(),
         }
+    }
+
+    /// Notes whether the estimate's grasp LEDs (G3, G5) lie where the
+    /// cameras measure them this frame.
+    fn agreement(&mut self, estimate: &Estimate, points: &Points) {
+        let Some(w_h_e) = estimate.w_h_e.isometry() else {
+            return;
+        };
+        let k1 = estimate.k1.unwrap_or(1.0);
+        let off = [(2, 0), (4, 1)]
+            .map(|(i, j)| (w_h_e * Point3::from(self.e_g[i].coords * k1) - points[j]).norm());
+        if off.iter().all(|d| *d < AGREE_M) {
+            self.agreed_frame = Some(estimate.frame);
+        }
+    }
+
+    /// Whether an estimate the cameras cannot measure now (one camera
+    /// blind) may still be trusted: it agreed with a stereo measurement in
+    /// the last `AGREED_FRAMES`, and the LEDs of a camera back it now.
+    fn vouched(&self, estimate: &Estimate) -> bool {
+        estimate.gating == "monocular"
+            && self
+                .agreed_frame
+                .is_some_and(|f| f + AGREED_FRAMES >= estimate.frame)
     }
 
     /// Why the task gives up on finding its target, once it has been

@@ -69,7 +69,7 @@ pub enum Keep {
     All,
     /// Trials that did not converge, and silent failures.
     Failures,
-    /// No trial's (the experiment still waits for each file to be complete).
+    /// No trial's: nothing is recorded, which also spares the recorder's work.
     None,
 }
 
@@ -189,7 +189,12 @@ async fn sweep(
         while let Some((k, attempt, worker)) = plan.assign() {
             let id = format!("{prefix}-{k}-{attempt}");
             let file = recordings.join(format!("{}.attempt{attempt}.mcap", trials[k].name));
-            let spec = spec_of(&trials[k], &id, &worker, &file);
+            let spec = spec_of(
+                &trials[k],
+                &id,
+                &worker,
+                (options.keep != Keep::None).then_some(file.as_path()),
+            );
             bar.started(&trials[k].name, &worker);
             let (session, worker2) = (session.clone(), worker.clone());
             let handle = running.spawn(async move {
@@ -253,8 +258,10 @@ async fn sweep(
                                 Some(format!("recordings/{name}"))
                             }
                             false => {
-                                std::fs::remove_file(&file)
-                                    .with_context(|| format!("removing {}", file.display()))?;
+                                if file.exists() {
+                                    std::fs::remove_file(&file)
+                                        .with_context(|| format!("removing {}", file.display()))?;
+                                }
                                 result.recording = None;
                                 None
                             }
@@ -394,9 +401,11 @@ impl Schedule {
     }
 }
 
-fn spec_of(trial: &Trial, id: &str, worker: &str, file: &Path) -> TaskSpec {
+fn spec_of(trial: &Trial, id: &str, worker: &str, file: Option<&Path>) -> TaskSpec {
     let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
-    services.push(vservo_recorder::NAME.into());
+    if file.is_some() {
+        services.push(vservo_recorder::NAME.into());
+    }
     TaskSpec {
         id: id.to_string(),
         controller: trial.controller,
@@ -404,18 +413,19 @@ fn spec_of(trial: &Trial, id: &str, worker: &str, file: &Path) -> TaskSpec {
         seed: trial.seed,
         clock: Clock::Lockstep,
         services,
-        recording: Some(file.display().to_string()),
+        recording: file.map(|f| f.display().to_string()),
         worker: Some(worker.to_string()),
     }
 }
 
-/// Runs one trial to its result and waits until its recording is complete.
+/// Runs one trial to its result and, if it is recorded, waits until its
+/// recording is complete.
 async fn run_trial(session: &Session, spec: &TaskSpec) -> Result<(TaskResult, Vec<Status>)> {
     let keys = TaskKeys::new(&spec.id);
     let mut recorded = vservo_bus::Inbox::subscribe(session, &[keys.recorded()]).await?;
     let mut series = Vec::new();
     let result = vservo_supervisor::follow(session, spec, |s| series.push(s.clone())).await?;
-    loop {
+    while spec.recording.is_some() {
         let msg = recorded
             .next(vservo_recorder::IDLE)
             .await

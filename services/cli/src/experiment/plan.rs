@@ -376,8 +376,11 @@ pub struct SceneInfo {
 ///
 /// - task seed: U over u32;
 /// - `target.a_w_m` (W, m): x U[−0.10, 0.20], y U[0.22, 0.38], z U[0.50, 0.72];
-/// - `target.b_minus_a_m`: length U[0.04, 0.08] m, yaw about W's vertical
-///   U[−π, π) (any horizontal direction), elevation U[−0.3, 0.3] rad;
+/// - `target.b_minus_a_m`: length U[0.04, 0.08] m, elevation U[−0.3, 0.3]
+///   rad, and B left of A turned about W's vertical by U[−1.2, 1.2] rad
+///   (towards or away from the head): the grasp frame's x is O's, so a bar
+///   with B to the right of A would turn the gripper's LEDs away from the
+///   cameras at the goal, where no visual servo can see them;
 /// - `camera_error`: baseline_scale U[0.7, 1.5], verge_offset_rad
 ///   U[−0.07, 0.07], focal_scale U[0.97, 1.03];
 /// - `hand_eye_error`: translation uniform direction, length U[0, 0.03] m;
@@ -511,18 +514,23 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
         target_hidden_at_start: !target_in_view(&world, task_seed),
         ab_yaw_rad,
         verge_error_rad: scenario.camera_error.verge_offset_rad.abs(),
-        impossible: both_blind(&scenario.occlusions).map(|(from, to)| {
-            format!(
-                "both cameras fully occluded from {from:.2} s to {}",
-                to.map_or("the end".into(), |t| format!("{t:.2} s"))
-            )
-        }),
+        impossible: both_blind(&scenario.occlusions)
+            .map(|(from, to)| {
+                format!(
+                    "both cameras fully occluded from {from:.2} s to {}",
+                    to.map_or("the end".into(), |t| format!("{t:.2} s"))
+                )
+            })
+            .or_else(|| never_stereo(&scenario.occlusions)),
     };
     Ok((scenario, info))
 }
 
 /// Marker A in a box around the table1 target; A→B any horizontal way,
 /// tilted a little (see [`campaign_scene`]).
+/// How far the AB line turns from lying across the view, B left of A (rad).
+const AB_TURN_RAD: f64 = 1.2;
+
 fn draw_target(rng: &mut ChaCha8Rng) -> TargetSetup {
     use std::f64::consts::PI;
     let a_w_m = [
@@ -532,7 +540,7 @@ fn draw_target(rng: &mut ChaCha8Rng) -> TargetSetup {
     ];
     let (length, yaw, elevation): (f64, f64, f64) = (
         rng.random_range(0.04..=0.08),
-        rng.random_range(-PI..PI),
+        -PI / 2.0 + rng.random_range(-AB_TURN_RAD..=AB_TURN_RAD),
         rng.random_range(-0.3..=0.3),
     );
     // Yaw 0 points along W's z (away from the head), π/2 along W's x.
@@ -636,6 +644,27 @@ fn occlusion(rng: &mut ChaCha8Rng) -> Occlusion {
 }
 
 /// The first time span in which both cameras are occluded whole, if any.
+/// The initialisation's first stereo view of the target comes within this
+/// time of the start (s).
+const FIRST_VIEW_S: f64 = 0.5;
+
+/// A camera occluded whole from before its first view of the target to the
+/// end: no stereo pair ever triangulates the target, so no controller can
+/// know where it is.
+fn never_stereo(occlusions: &[Occlusion]) -> Option<String> {
+    let full = |o: &Occlusion| o.rect_px == [0.0, 0.0, IMAGE_WIDTH as f64, IMAGE_HEIGHT as f64];
+    occlusions
+        .iter()
+        .find(|o| full(o) && o.from_s < FIRST_VIEW_S && o.to_s.is_none())
+        .map(|o| {
+            format!(
+                "the {} camera is fully occluded from {:.2} s to the end: the target is never seen by both cameras",
+                o.camera.name(),
+                o.from_s
+            )
+        })
+}
+
 fn both_blind(occlusions: &[Occlusion]) -> Option<(f64, Option<f64>)> {
     let full = |o: &Occlusion| o.rect_px == [0.0, 0.0, IMAGE_WIDTH as f64, IMAGE_HEIGHT as f64];
     let end = |o: &Occlusion| o.to_s.unwrap_or(f64::INFINITY);
@@ -707,7 +736,11 @@ mod tests {
             ("a_w_m z", 0.50, 0.72),
             ("AB length", 0.04, 0.08),
             ("AB elevation", -0.3, 0.3),
-            ("AB yaw", -std::f64::consts::PI, std::f64::consts::PI),
+            (
+                "AB yaw",
+                -std::f64::consts::FRAC_PI_2 - AB_TURN_RAD,
+                -std::f64::consts::FRAC_PI_2 + AB_TURN_RAD,
+            ),
             ("baseline_scale", 0.7, 1.5),
             ("verge_offset_rad", -0.07, 0.07),
             ("focal_scale", 0.97, 1.03),
@@ -748,7 +781,7 @@ mod tests {
                 // The flag is what the geometry says, so the sim accepts it.
                 World::new(&s, info.task_seed).unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!((info.campaign_seed, info.index), (seed, index));
-                assert_eq!(info.impossible, None, "{name}");
+                assert_eq!(info.impossible, never_stereo(&s.occlusions), "{name}");
                 assert_eq!(info.verge_error_rad, s.camera_error.verge_offset_rad.abs());
                 assert!(info.ab_yaw_rad.abs() <= std::f64::consts::PI, "{name}");
                 kinds.push(info.start);
