@@ -507,3 +507,61 @@ fn replay_reproduces_the_recorded_estimates_bit_for_bit_and_can_play_ecl() {
     assert!(bytes.starts_with(b"\x89MCAP0\r\n"), "--out is an MCAP file");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A task from a scene of the robustness campaign (seed 1), checked in under
+/// `tests/service/scenes`, with its task seed.
+fn campaign_scene(file: &str, seed: u64) -> Value {
+    let path = format!("{}/tests/service/scenes/{file}", env!("CARGO_MANIFEST_DIR"));
+    let r = run_embedded(&[
+        "--controller",
+        "hybrid-verge",
+        "--scenario",
+        &path,
+        "--seed",
+        &seed.to_string(),
+    ]);
+    eprintln!("{file}: {r}");
+    r
+}
+
+/// Converged and truly there, or not converged and saying why: never a
+/// converged claim that is truly off.
+fn honest(r: &Value) {
+    if r["state"] == "converged" {
+        assert!(f(r, "true_e_t_mm") < 5.0, "silently off: {r}");
+        assert!(f(r, "true_e_theta_rad") < 0.05, "silently off: {r}");
+    } else {
+        assert!(r["error"].is_string(), "no reason: {r}");
+    }
+}
+
+#[test]
+fn a_gripper_that_hides_a_marker_at_the_start_rises_clear_and_converges() {
+    // Campaign scene 13: the start hides a target marker from a camera; the
+    // gripper rises on its estimate until both markers are seen whole.
+    let r = campaign_scene("hidden-marker.json", 4212101914);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 2.0, "{r}");
+}
+
+#[test]
+fn a_gripper_entering_among_clutter_then_occluded_is_found_and_converges() {
+    // Campaign scene 32: out of view, 4 red distractors near the target, the
+    // right image occluded from 8 to 13 s. The initialisation runs again
+    // once the gripper is in view (LEDs lit one by one ignore the clutter).
+    let r = campaign_scene("enters-among-clutter.json", 928302113);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 2.0, "{r}");
+}
+
+#[test]
+fn a_target_turned_towards_the_head_is_reached_in_position_and_angle() {
+    // Campaign scene 8: the AB line turned 1.15 rad from across the view,
+    // baseline x0.95, verge +0.060 rad, focal x1.018.
+    let r = campaign_scene("turned-target.json", 3712188178);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.03, "{r}");
+}

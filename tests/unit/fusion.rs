@@ -13,8 +13,10 @@ use vservo_fusion::{
     Variant, chi_square_band, synthetic,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
+use vservo_schemas::messages::{Controller, Estimate, Pose, Twist};
 use vservo_schemas::{CameraSide, Scenario};
 use vservo_sim::{FRAME_DT_S, LED_COUNT, World};
+use vservo_supervisor::Checks;
 use vservo_vision::{CameraView, project_led, project_led_jacobian, triangulate};
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
@@ -612,4 +614,87 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
     // takes the verge error as a scale (eq. 9).
     assert!((k1[1] - 1.0).abs() < 0.03, "hybrid-verge K1 {}", k1[1]);
     assert!((k1[0] - 1.0).abs() > 0.15, "hybrid K1 {}", k1[0]);
+}
+
+/// The supervisor's view of one update: what `Checks` reads of an estimate.
+fn estimate_of(frame: u64, filter: &Filter, report: &vservo_fusion::UpdateReport) -> Estimate {
+    let x = filter.state();
+    Estimate {
+        frame,
+        t: frame as f64 * FRAME_DT_S,
+        controller: Controller::HybridVerge,
+        w_h_e: Pose::from(&x.w_h_e),
+        velocity: Twist::default(),
+        b_h_w: Pose::from(&x.b_h_w),
+        k1: Some(x.k1),
+        verge_correction_rad: Some(x.verge),
+        covariance: Vec::new(),
+        gating: report.gating.name().into(),
+        leds_used: report.leds_used,
+        iterations: report.iterations,
+        nis: report.nis,
+        dof: report.dof,
+    }
+}
+
+#[test]
+fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
+    let scenario = crate::calibrated_table1();
+    let mut stream = Stream::new(&scenario, 11, 0.3);
+    let initial = stream.initial_state();
+    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+    let mut checks = Checks::new(Controller::HybridVerge);
+    checks.initialised(true, 0);
+    let frame = std::cell::Cell::new(0);
+    let step = |filter: &mut Filter, stream: &mut Stream, checks: &mut Checks, swap: bool| {
+        frame.set(frame.get() + 1);
+        stream.move_arm();
+        filter.predict(FRAME_DT_S).unwrap();
+        let mut z = stream.measure([false; 2]);
+        if swap {
+            // The forefinger's tip taken for the thumb's and back, in both
+            // images: a consistent but wrong identity.
+            for leds in &mut z.leds {
+                leds.swap(2, 4);
+            }
+        }
+        let report = filter.update(&stream.geometry(), &z).unwrap();
+        checks.observe(&estimate_of(frame.get(), filter, &report));
+    };
+    for _ in 0..50 {
+        step(&mut filter, &mut stream, &mut checks, false);
+    }
+    assert_eq!(
+        checks.inconsistency(),
+        None,
+        "a right association is consistent"
+    );
+    for _ in 0..25 {
+        step(&mut filter, &mut stream, &mut checks, true);
+    }
+    let why = checks
+        .inconsistency()
+        .expect("the wrong association is noticed");
+    assert!(why.contains("χ² band"), "{why}");
+    assert!(
+        checks.doubt(frame.get(), None).is_some(),
+        "no converged claim stands on it"
+    );
+    let lost = position_error(&filter.state().w_h_e, &stream.world.w_h_e());
+    // Recovery: the initialisation again (its LEDs lit one by one know each
+    // LED's identity) restarts the filter, which is consistent again.
+    let again = stream.initial_state();
+    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), again).unwrap();
+    checks.initialised(true, 1);
+    for _ in 0..50 {
+        step(&mut filter, &mut stream, &mut checks, false);
+    }
+    let error = position_error(&filter.state().w_h_e, &stream.world.w_h_e());
+    eprintln!(
+        "pose error {:.2} mm with the wrong identities, {:.2} mm after recovery",
+        lost * 1e3,
+        error * 1e3
+    );
+    assert_eq!(checks.inconsistency(), None);
+    assert!(error < 0.002, "pose error {error} m after recovery");
 }

@@ -18,6 +18,8 @@ const NIS_OUT_SHARE: f64 = 0.5;
 /// Stereo frames that calibrate the hand-eye transform when the
 /// initialisation did not (1 s).
 pub const CALIBRATING_FRAMES: u32 = 25;
+/// Stereo frames (3 s) after which one camera may carry the estimate on.
+pub const SETTLED_FRAMES: u32 = 75;
 /// Frames within which ECL, which has nothing but vision, must have seen
 /// the gripper.
 const VISION_RECENT_FRAMES: u64 = 10;
@@ -56,7 +58,14 @@ impl Checks {
         self.init_found |= found;
         if found && epoch > 0 {
             self.nis.clear();
+            self.stereo_frames = 0;
         }
+    }
+
+    /// Whether the filter has had the stereo frames that settle K1 and the
+    /// hand-eye transform, so that one camera may carry it on.
+    pub fn settled(&self) -> bool {
+        self.stereo_frames >= SETTLED_FRAMES
     }
 
     pub fn observe(&mut self, e: &Estimate) {

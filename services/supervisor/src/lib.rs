@@ -42,11 +42,11 @@ pub const DOUBT_FRAMES: u32 = 50;
 pub const UNCONFIRMED_FRAMES: u32 = 125;
 /// The estimate agrees with the cameras when its G3 and G5 lie this close
 /// to the measured ones (m); one camera's LEDs then carry that agreement
-/// for `AGREED_FRAMES` (2 s), as the paper's hybrid filter does through an
-/// occlusion. Longer, and K1 frozen with one camera lets errors of 10 mm
-/// pass (campaign seed 1, scene 11).
+/// for `AGREED_FRAMES` (10 s), as the paper's hybrid filter does through an
+/// occlusion, provided the filter had settled in stereo first (without,
+/// K1 frozen early let 12 mm pass: a campaign scene blind from 0.9 s).
 pub const AGREE_M: f64 = 0.004;
-pub const AGREED_FRAMES: u64 = 50;
+pub const AGREED_FRAMES: u64 = 250;
 /// A task that has not found its target in this many frames (10 s), the
 /// gripper having risen clear of it, fails naming what is missing.
 pub const TARGETLESS_FRAMES: u32 = 250;
@@ -415,10 +415,12 @@ impl Supervisor {
     }
 
     /// Whether an estimate the cameras cannot measure now (one camera
-    /// blind) may still be trusted: it agreed with a stereo measurement in
-    /// the last `AGREED_FRAMES`, and the LEDs of a camera back it now.
+    /// blind) may still be trusted: it settled in stereo, agreed with a
+    /// stereo measurement in the last `AGREED_FRAMES`, and the LEDs of a
+    /// camera back it now.
     fn vouched(&self, estimate: &Estimate) -> bool {
         estimate.gating == "monocular"
+            && self.checks.settled()
             && self
                 .agreed_frame
                 .is_some_and(|f| f + AGREED_FRAMES >= estimate.frame)
