@@ -421,7 +421,19 @@ fn analyze_recomputes_the_live_result_and_reads_what_a_cut_file_kept() {
         assert_eq!(task[key], live[key], "{key}: {task}");
     }
     assert_eq!(task["matches_live"], true);
-    assert_eq!(task["convergence_time_s"], live["sim_time_s"]);
+    // EOL settles 20 mm off and the cameras say so: the task failed, so it
+    // has no convergence time.
+    assert_eq!(task["state"], live["state"]);
+    let converged = live["state"] == "converged";
+    assert_eq!(
+        task["convergence_time_s"],
+        if converged {
+            live["sim_time_s"].clone()
+        } else {
+            Value::Null
+        },
+        "{task}"
+    );
     assert!(
         task["visibility"]["both_ge3"].as_f64().unwrap() > 0.5,
         "{task}"

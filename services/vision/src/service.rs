@@ -17,7 +17,8 @@ use vservo_schemas::{CameraSide, Scenario};
 use vservo_sim::{Camera, Gaze, Gripper, LED_COUNT, StereoRig};
 
 use crate::{
-    Candidate, Detector, Matcher, ObjectTracker, Roi, StereoSource, initialise, project_led,
+    Candidate, Detector, Initialisation, Matcher, ObjectTracker, Roi, StereoSource, initialise,
+    project_led,
 };
 
 pub const NAME: &str = "vision";
@@ -98,18 +99,7 @@ fn initialisation(
         return Err(e.context("the initialisation's capture failed"));
     }
     Ok(match outcome {
-        Ok(init) => InitResult {
-            frame: 0,
-            t: 0.0,
-            gaze: [init.gaze.pan, init.gaze.tilt],
-            found: true,
-            w_h_e: Some(Pose::from(&init.w_h_e)),
-            k1: Some(init.k1),
-            rms_px: Some(init.rms_px),
-            frames: init.frames,
-            message: format!("gripper found; eq. 5 fit {:.3} px RMS", init.rms_px),
-            epoch: 0,
-        },
+        Ok(init) => found(&init, 0, 0.0, 0, "gripper found"),
         Err(e) => InitResult {
             frame: 0,
             t: 0.0,
@@ -153,22 +143,27 @@ fn reinitialisation(
         return Err(e.context("the re-initialisation's capture failed"));
     }
     Ok(outcome
-        .map(|init| InitResult {
-            frame,
-            t,
-            gaze: [init.gaze.pan, init.gaze.tilt],
-            found: true,
-            w_h_e: Some(Pose::from(&init.w_h_e)),
-            k1: Some(init.k1),
-            rms_px: Some(init.rms_px),
-            frames: init.frames,
-            message: format!(
-                "gripper found again at frame {frame}; eq. 5 fit {:.3} px RMS",
-                init.rms_px
-            ),
-            epoch,
+        .map(|init| {
+            let what = format!("gripper found again at frame {frame}");
+            found(&init, frame, t, epoch, &what)
         })
         .map_err(|e| e.to_string()))
+}
+
+/// The message of an initialisation that found the gripper.
+fn found(init: &Initialisation, frame: u64, t: f64, epoch: u32, what: &str) -> InitResult {
+    InitResult {
+        frame,
+        t,
+        gaze: [init.gaze.pan, init.gaze.tilt],
+        found: true,
+        w_h_e: Some(Pose::from(&init.w_h_e)),
+        k1: Some(init.k1),
+        rms_px: Some(init.rms_px),
+        frames: init.frames,
+        message: format!("{what}; eq. 5 fit {:.3} px RMS", init.rms_px),
+        epoch,
+    }
 }
 
 /// When to run the initialisation again: the gripper should be in view but
