@@ -262,6 +262,11 @@ pub struct GroundTruth {
     pub arm_stopped: bool,
     /// Largest joint speed over the last frame (rad/s).
     pub max_joint_speed: f64,
+    /// How the arm's Cartesian controller was held back over the last
+    /// frame (joints at their position limits, rates scaled to the speed
+    /// limits); null when it was not.
+    #[serde(default)]
+    pub saturation: Option<String>,
 }
 
 /// `vservo/<task>/vision/leds/<side>`: the associated LEDs of one image.

@@ -371,7 +371,7 @@ impl Supervisor {
         } else if let Some(missing) = self.targetless(p) {
             (TaskState::Failed, Some(missing))
         } else if truth.t >= self.spec.scenario.max_time_s {
-            (TaskState::TimedOut, Some(timed_out(truth.t, screw)))
+            (TaskState::TimedOut, Some(timed_out(truth, screw)))
         } else {
             (TaskState::Running, None)
         };
@@ -496,15 +496,21 @@ impl Supervisor {
     }
 }
 
-/// Why a task ran out of time: what the controller still saw.
-fn timed_out(t: f64, screw: &ControlScrew) -> String {
-    match (screw.error_m, screw.error_rad) {
+/// Why a task ran out of time: what the controller still saw, and what
+/// held the arm back.
+fn timed_out(truth: &GroundTruth, screw: &ControlScrew) -> String {
+    let t = truth.t;
+    let why = match (screw.error_m, screw.error_rad) {
         (Some(m), Some(r)) => format!(
             "timed out after {t:.2} s with the controller's error still {:.1} mm and {r:.3} rad",
             m * 1e3
         ),
         _ if screw.stale => format!("timed out after {t:.2} s with no estimate to servo on"),
         _ => format!("timed out after {t:.2} s without a target to servo to"),
+    };
+    match &truth.saturation {
+        Some(held) => format!("{why}; the arm was held back: {held}"),
+        None => why,
     }
 }
 

@@ -70,7 +70,13 @@ impl Sim {
         }
     }
 
-    fn truth(&self, visible: [[bool; LED_COUNT]; 2], arm_stopped: bool, speed: f64) -> GroundTruth {
+    fn truth(
+        &self,
+        visible: [[bool; LED_COUNT]; 2],
+        arm_stopped: bool,
+        speed: f64,
+        saturation: Option<String>,
+    ) -> GroundTruth {
         let w = &self.world;
         let w_h_e = w.w_h_e();
         let e_g = w.gripper.e_g();
@@ -89,6 +95,7 @@ impl Sim {
             joints_rad: w.q,
             arm_stopped,
             max_joint_speed: speed,
+            saturation,
         }
     }
 }
@@ -232,6 +239,28 @@ impl Commands {
     }
 }
 
+/// What held the arm back over a frame, in words; None when nothing did.
+fn held_back(report: &vservo_sim::MotionReport) -> Option<String> {
+    if !report.saturated() {
+        return None;
+    }
+    let joints: Vec<String> = (1..=6)
+        .filter(|j| report.at_position_limit[j - 1])
+        .map(|j| j.to_string())
+        .collect();
+    let mut what = Vec::new();
+    if !joints.is_empty() {
+        what.push(format!("joint {} at its position limit", joints.join(", ")));
+    }
+    if report.speed_scale < 1.0 {
+        what.push(format!(
+            "joint rates scaled by {:.2} to the speed limits",
+            report.speed_scale
+        ));
+    }
+    Some(what.join(", "))
+}
+
 fn finite_twist(t: &Twist) -> bool {
     t.omega.iter().chain(&t.v).all(|v| v.is_finite())
 }
@@ -246,7 +275,7 @@ async fn run_loop(
 ) -> Result<()> {
     let image_keys = [keys.image(CameraSide::Left), keys.image(CameraSide::Right)];
     let mut commands = Commands::default();
-    let (mut arm_stopped, mut speed) = (false, 0.0);
+    let (mut arm_stopped, mut speed, mut saturation) = (false, 0.0, None);
     let mut next_tick = Instant::now();
     loop {
         // Captures of a re-initialisation may have left some LEDs dark.
@@ -272,7 +301,7 @@ async fn run_loop(
         put(
             session,
             &keys.truth(),
-            &sim.truth(visible, arm_stopped, speed),
+            &sim.truth(visible, arm_stopped, speed, saturation.clone()),
         )
         .await?;
 
@@ -321,8 +350,10 @@ async fn run_loop(
             v: t.v,
         });
         let before = sim.world.q;
-        sim.world
+        let report = sim
+            .world
             .step(if arm_stopped { &Screw::ZERO } else { &screw });
+        saturation = held_back(&report);
         speed = before
             .iter()
             .zip(&sim.world.q)
