@@ -66,7 +66,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         let current = estimate.as_ref().filter(|e| e.frame == frame);
         let stale = estimate
             .as_ref()
-            .is_none_or(|e| e.frame + STALE_FRAMES < frame);
+            .is_none_or(|e| e.frame.saturating_add(STALE_FRAMES) < frame);
         // Lockstep: wait for this frame's estimate; realtime: go on without it.
         if current.is_none() && !(spec.clock == Clock::Realtime && stale) {
             continue;

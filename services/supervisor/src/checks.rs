@@ -112,7 +112,7 @@ impl Checks {
             Controller::Ecl
                 if self
                     .vision_frame
-                    .is_none_or(|f| f + VISION_RECENT_FRAMES < frame) =>
+                    .is_none_or(|f| f.saturating_add(VISION_RECENT_FRAMES) < frame) =>
             {
                 return Some("ECL has not seen the gripper for 10 frames".into());
             }

@@ -423,7 +423,7 @@ impl Supervisor {
             && self.checks.settled()
             && self
                 .agreed_frame
-                .is_some_and(|f| f + AGREED_FRAMES >= estimate.frame)
+                .is_some_and(|f| f.saturating_add(AGREED_FRAMES) >= estimate.frame)
     }
 
     /// Why the task gives up on finding its target, once it has been

@@ -210,7 +210,7 @@ impl Recovery {
             true => RETRY_FRAMES,
             false => (self.wait * 2).clamp(RETRY_FRAMES, MAX_RETRY_FRAMES),
         };
-        self.next_frame = frame + self.wait;
+        self.next_frame = frame.saturating_add(self.wait);
         self.found_once |= found;
         self.unseen = 0;
         self.doubted = 0;

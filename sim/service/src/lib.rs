@@ -158,13 +158,15 @@ impl Sim {
     /// Answers one capture: the head turned as asked, the LEDs lit as asked.
     /// Before the task a capture takes a frame of sim time; during it
     /// (re-initialisation) the world holds still and the capture is one more
-    /// exposure of the current frame, with its own noise.
+    /// exposure of the current frame, with its own noise, after which the
+    /// head and LEDs are as they were.
     async fn capture(&mut self, query: &zenoh::query::Query, advance: bool) {
         let request = query
             .payload()
             .map(|p| codec::decode::<CaptureRequest>(&p.to_bytes()));
         match request {
             Some(Ok(req)) => {
+                let (gaze, lit) = (self.world.gaze, self.world.gripper.lit);
                 if let Some(g) = req.gaze {
                     self.look(g);
                 }
@@ -175,6 +177,12 @@ impl Sim {
                     self.world.exposure += 1;
                 }
                 self.render();
+                // During the task a capture is a look, not a command: the
+                // head and the LEDs go back, so no peer's capture moves the
+                // robot (the head follows control's commands alone).
+                if !advance {
+                    (self.world.gaze, self.world.gripper.lit) = (gaze, lit);
+                }
                 let pair = encode_pair(&self.bufs[0], &self.bufs[1]);
                 let _ = query
                     .reply(query.key_expr().clone(), pair)

@@ -869,6 +869,20 @@ fn num(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".into(), |v| format!("{v:.digits$}"))
 }
 
+/// A subset's cells of a Markdown row: controller, trials, converged,
+/// silent failures, true e_T and e_θ median / p95.
+fn subset_cells(controller: Controller, p: &Subset) -> String {
+    format!(
+        "{} | {} | {} | {} | {} | {}",
+        controller.name(),
+        p.trials,
+        p.converged,
+        p.silent_failures,
+        spread_cell(&p.true_e_t_mm, 2, false),
+        spread_cell(&p.true_e_theta_rad, 4, false),
+    )
+}
+
 fn spread_cell(s: &Spread, digits: usize, with_max: bool) -> String {
     let mut c = format!("{} / {}", num(s.median, digits), num(s.p95, digits));
     if with_max {
@@ -991,17 +1005,7 @@ fn campaign_markdown(
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|");
     for r in &summary.controllers {
-        let p = &r.paper_verge;
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {} | {} | {} |",
-            r.controller.name(),
-            p.trials,
-            p.converged,
-            p.silent_failures,
-            spread_cell(&p.true_e_t_mm, 2, false),
-            spread_cell(&p.true_e_theta_rad, 4, false),
-        );
+        let _ = writeln!(md, "| {} |", subset_cells(r.controller, &r.paper_verge));
     }
     let by = |md: &mut String, title: &str, what: &str, rows: &dyn Fn(&CampaignRow) -> &[Group]| {
         let _ = writeln!(md, "\n## {title}\n");
@@ -1019,17 +1023,7 @@ fn campaign_markdown(
         for name in names {
             for r in &summary.controllers {
                 if let Some(g) = rows(r).iter().find(|g| g.group == name) {
-                    let p = &g.subset;
-                    let _ = writeln!(
-                        md,
-                        "| {name} | {} | {} | {} | {} | {} | {} |",
-                        r.controller.name(),
-                        p.trials,
-                        p.converged,
-                        p.silent_failures,
-                        spread_cell(&p.true_e_t_mm, 2, false),
-                        spread_cell(&p.true_e_theta_rad, 4, false),
-                    );
+                    let _ = writeln!(md, "| {name} | {} |", subset_cells(r.controller, &g.subset));
                 }
             }
         }
