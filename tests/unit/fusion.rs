@@ -6,7 +6,7 @@ use nalgebra::{Isometry3, Point2, SMatrix, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use vservo_fusion::model::{kinematic_residual, pose_from_kinematics};
+use vservo_fusion::model::{Reading, kinematic_residual, pose_from_kinematics};
 use vservo_fusion::state::{DIM, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
@@ -133,28 +133,39 @@ fn kinematic_jacobian_matches_finite_differences() {
             Vector3::new(0.003, 0.0, -0.002),
             Vector3::new(0.02, -0.03, 0.01),
         );
-    let (r0, h) = kinematic_residual(&b_h_w, &w_h_e, &b_h_e);
+    let k1 = 1.3;
     let eps = 1e-7;
-    let mut worst = 0.0f64;
-    for j in 0..12 {
-        let mut d = [0.0; 12];
-        d[j] = eps;
-        let v = |k: usize| Vector3::new(d[k], d[k + 1], d[k + 2]);
-        let moved = |h: &Isometry3<f64>, dp: Vector3<f64>, dr: Vector3<f64>| {
-            Isometry3::from_parts(
-                (h.translation.vector + dp).into(),
-                vservo_geometry::so3::exp(&dr) * h.rotation,
-            )
+    for scaled in [false, true] {
+        let reading = |k: f64| match scaled {
+            true => Reading::Scaled(k),
+            false => Reading::Metric,
         };
-        let (r1, _) = kinematic_residual(
-            &moved(&b_h_w, v(6), v(9)),
-            &moved(&w_h_e, v(0), v(3)),
-            &b_h_e,
+        let (r0, h) = kinematic_residual(&b_h_w, &w_h_e, reading(k1), &b_h_e);
+        let mut worst = 0.0f64;
+        for j in 0..13 {
+            let mut d = [0.0; 13];
+            d[j] = eps;
+            let v = |k: usize| Vector3::new(d[k], d[k + 1], d[k + 2]);
+            let moved = |h: &Isometry3<f64>, dp: Vector3<f64>, dr: Vector3<f64>| {
+                Isometry3::from_parts(
+                    (h.translation.vector + dp).into(),
+                    vservo_geometry::so3::exp(&dr) * h.rotation,
+                )
+            };
+            let (r1, _) = kinematic_residual(
+                &moved(&b_h_w, v(6), v(9)),
+                &moved(&w_h_e, v(0), v(3)),
+                reading(k1 + d[12]),
+                &b_h_e,
+            );
+            let fd = -(r1 - r0) / eps;
+            worst = worst.max((fd - h.column(j)).norm());
+        }
+        assert!(
+            worst < 1e-5,
+            "scaled {scaled}: worst Jacobian error {worst:e}"
         );
-        let fd = -(r1 - r0) / eps;
-        worst = worst.max((fd - h.column(j)).norm());
     }
-    assert!(worst < 1e-5, "worst Jacobian error {worst:e}");
 }
 
 /// Runs a filter over `frames` frames of a stream, predicting between them.
@@ -263,7 +274,7 @@ fn hand_eye_converges_while_both_cameras_see_the_gripper() {
     let truth = stream.world.b_h_w;
     let b_h_e = stream.measure([false; 2]).b_h_e.unwrap();
     let start = State {
-        w_h_e: pose_from_kinematics(&prior, &b_h_e),
+        w_h_e: pose_from_kinematics(&prior, &b_h_e, Reading::Metric),
         velocity: Screw::ZERO,
         b_h_w: prior,
         k1: 1.0,
@@ -366,7 +377,11 @@ fn gating_freezes_what_occlusions_make_unobservable() {
     eprintln!("kinematic only: arm moved {moved:.1} mm, worst pose error {worst:.2} mm");
     assert!(moved > 20.0, "the arm moved {moved} mm");
     let x = *filter.state();
-    let through = pose_from_kinematics(&x.b_h_w, &stream.measure([true, true]).b_h_e.unwrap());
+    let through = pose_from_kinematics(
+        &x.b_h_w,
+        &stream.measure([true, true]).b_h_e.unwrap(),
+        Reading::Metric,
+    );
     assert!(
         position_error(&x.w_h_e, &through) < 1e-3,
         "the pose follows the kinematic pose"
@@ -614,6 +629,28 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
     // takes the verge error as a scale (eq. 9).
     assert!((k1[1] - 1.0).abs() < 0.03, "hybrid-verge K1 {}", k1[1]);
     assert!((k1[0] - 1.0).abs() > 0.15, "hybrid K1 {}", k1[0]);
+}
+
+#[test]
+fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
+    // Read as scaled, eq. 16 lets a constant hand-eye transform explain the
+    // arm's metric motion in a reconstruction 1.4 times too large, so δν is
+    // left with the verge error alone.
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.baseline_scale = 1.4;
+    scenario.camera_error.verge_offset_rad = 0.05;
+    let mut stream = Stream::new(&scenario, 7, 0.3);
+    let initial = stream.initial_state();
+    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+    let gating = run(&mut filter, &mut stream, 250, true);
+    assert!(gating.iter().all(|g| *g == Gating::Stereo));
+    let x = filter.state();
+    eprintln!(
+        "baseline x1.4, verge +0.05: δν {:.4} rad, K1 {:.4}",
+        x.verge, x.k1
+    );
+    assert!((x.verge + 0.05).abs() < 0.005, "δν {}", x.verge);
+    assert!((x.k1 - 1.4).abs() < 0.03, "K1 {}", x.k1);
 }
 
 /// The supervisor's view of one update: what `Checks` reads of an estimate.

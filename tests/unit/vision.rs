@@ -248,11 +248,13 @@ fn too_few_consistent_pairs_give_none() {
             x: 101.0,
             y: 99.0,
             area_px: 9,
+            size_px: [3, 3],
         },
         Candidate {
             x: 141.0,
             y: 99.0,
             area_px: 9,
+            size_px: [3, 3],
         },
     ];
     assert!(Matcher::default().associate(&predicted, &found).is_empty());

@@ -34,6 +34,12 @@ pub struct ControlConfig {
     /// Where the head looks for a target it has not found (W, m): the
     /// middle of the workspace, a configuration, not where any target is.
     pub home_w_m: [f64; 3],
+    /// Searching for a target not found: after `search_after_frames`, the
+    /// gaze steps round home by offsets of this size (pan, tilt; rad),
+    /// `search_dwell_frames` each.
+    pub search_rad: [f64; 2],
+    pub search_after_frames: u32,
+    pub search_dwell_frames: u32,
 }
 
 impl Default for ControlConfig {
@@ -48,9 +54,13 @@ impl Default for ControlConfig {
             settle_frames: 10,
             gaze_switch_m: 0.05,
             gaze_rate_rad_s: 0.6,
-            clear_height_m: 0.12,
-            clear_speed_m_s: 0.05,
+            clear_height_m: 0.2,
+            clear_speed_m_s: 0.08,
             home_w_m: [0.05, 0.30, 0.60],
+            // About 60 and 50 px of image at the default 450 px focal length.
+            search_rad: [0.14, 0.11],
+            search_after_frames: 25,
+            search_dwell_frames: 20,
         }
     }
 }
@@ -152,6 +162,50 @@ impl Clearing {
     }
 }
 
+/// Directions the gaze steps through when searching: a near ring, then a
+/// far one, in units of `search_rad`. The far ring still keeps the home
+/// point inside the default images.
+const SEARCH_STEPS: [[f64; 2]; 16] = [
+    [0.0, 1.0],
+    [0.0, -1.0],
+    [1.0, 0.0],
+    [-1.0, 0.0],
+    [1.0, 1.0],
+    [-1.0, -1.0],
+    [1.0, -1.0],
+    [-1.0, 1.0],
+    [0.0, 2.0],
+    [0.0, -2.0],
+    [2.0, 0.0],
+    [-2.0, 0.0],
+    [2.0, 2.0],
+    [-2.0, -2.0],
+    [2.0, -2.0],
+    [-2.0, 2.0],
+];
+
+/// Active vision for a target not yet seen whole by both cameras: a marker
+/// hidden from one camera by something fixed in its image (a smudge, a
+/// cable, a nearer object) may come out from behind it when the head turns,
+/// so after `search_after_frames` the gaze steps round its home through
+/// offsets, `search_dwell_frames` each.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Searching {
+    frames: u32,
+}
+
+impl Searching {
+    /// This frame's gaze offset from home (pan, tilt; rad).
+    pub fn step(&mut self, config: &ControlConfig) -> [f64; 2] {
+        self.frames += 1;
+        let Some(since) = self.frames.checked_sub(config.search_after_frames) else {
+            return [0.0; 2];
+        };
+        let k = (since / config.search_dwell_frames.max(1)) as usize % SEARCH_STEPS.len();
+        [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i])
+    }
+}
+
 /// Active vision: where the head should look. While the error is large, at
 /// the object; once it is small, at the midpoint of object and grasp point.
 pub fn gaze_point(
@@ -204,6 +258,28 @@ mod tests {
             start.error_m > 0.09 && end.error_m < 1e-4 && end.error_rad < 1e-3,
             "{start:?} -> {end:?}"
         );
+    }
+
+    #[test]
+    fn searching_waits_then_steps_round_home() {
+        let config = ControlConfig::default();
+        let mut search = Searching::default();
+        for _ in 0..config.search_after_frames - 1 {
+            assert_eq!(search.step(&config), [0.0, 0.0]);
+        }
+        let mut offsets = vec![];
+        for _ in 0..SEARCH_STEPS.len() as u32 * config.search_dwell_frames {
+            let o = search.step(&config);
+            if offsets.last() != Some(&o) {
+                offsets.push(o);
+            }
+        }
+        assert_eq!(offsets.len(), SEARCH_STEPS.len(), "{offsets:?}");
+        assert!(offsets.iter().all(|o| {
+            o[0].abs() <= 2.0 * config.search_rad[0] && o[1].abs() <= 2.0 * config.search_rad[1]
+        }));
+        // Then round again.
+        assert_eq!(search.step(&config), offsets[0]);
     }
 
     #[test]

@@ -10,7 +10,9 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 
-use crate::{Clearing, ControlConfig, Settling, gaze_point, gaze_step, scaled_grasp, servo};
+use crate::{
+    Clearing, ControlConfig, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo,
+};
 
 pub const NAME: &str = "control";
 /// An estimate this many frames behind the images, or this many frames
@@ -34,6 +36,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 
     let mut settling = Settling::default();
     let mut clearing = Clearing::default();
+    let mut searching = Searching::default();
     let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
     let mut done_through = None;
     let mut unmeasured = 0;
@@ -134,7 +137,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     },
                     {
                         let home = Gaze::looking_at(&Point3::from(config.home_w_m));
-                        gaze_step(&config, gaze_now, [home.pan, home.tilt], FRAME_DT_S)
+                        let look = searching.step(&config);
+                        let target = [home.pan + look[0], home.tilt + look[1]];
+                        gaze_step(&config, gaze_now, target, FRAME_DT_S)
                     },
                 )
             }

@@ -3,7 +3,7 @@
 
 use nalgebra::Isometry3;
 
-use crate::model::pose_from_kinematics;
+use crate::model::{Reading, pose_from_kinematics};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Eol {
@@ -13,6 +13,6 @@ pub struct Eol {
 
 impl Eol {
     pub fn w_h_e(&self, b_h_e: &Isometry3<f64>) -> Isometry3<f64> {
-        pose_from_kinematics(&self.b_h_w, b_h_e)
+        pose_from_kinematics(&self.b_h_w, b_h_e, Reading::Metric)
     }
 }

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use vservo_sim::LED_COUNT;
 use vservo_vision::{CameraView, project_led_jacobian};
 
-use crate::model::kinematic_residual;
+use crate::model::{Reading, kinematic_residual};
 use crate::state::{
     Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State, Tangent,
     VEL, VERGE, transition,
@@ -37,6 +37,15 @@ impl Variant {
     /// the kinematics.
     pub fn calibrates(self) -> bool {
         matches!(self, Variant::Hybrid | Variant::HybridVerge)
+    }
+
+    /// How eq. 16 reads the estimated pose at `k1`: the paper's filters as
+    /// metric; hybrid-verge as scaled by K1, so the kinematics see K1 too.
+    pub fn reading(self, k1: f64) -> Reading {
+        match self {
+            Variant::HybridVerge => Reading::Scaled(k1),
+            Variant::Hybrid | Variant::Ecl => Reading::Metric,
+        }
     }
 }
 
@@ -631,12 +640,16 @@ impl Filter {
             }
         }
 
-        // The kinematic pose depends on the pose and the hand-eye transform,
-        // the first 12 states.
+        // The kinematic pose depends on the pose, the hand-eye transform and,
+        // read as scaled, K1: the first 13 states.
         if let (true, Some(b_h_e)) = (kinematic, &z.b_h_e) {
-            let (r, mut h) = kinematic_residual(&x.b_h_w, &x.w_h_e, b_h_e);
+            let reading = self.variant.reading(x.k1);
+            let (r, mut h) = kinematic_residual(&x.b_h_w, &x.w_h_e, reading, b_h_e);
             if !active[HAND_EYE_POS] {
                 h.columns_mut(6, 6).fill(0.0);
+            }
+            if !active[SCALE] {
+                h.column_mut(12).fill(0.0);
             }
             let sigma = [
                 self.config.kinematic_sigma_m,
@@ -648,9 +661,9 @@ impl Filter {
                 h.row_mut(k).scale_mut(w);
                 rw[k] *= w;
             }
-            let mut block = lambda.fixed_view_mut::<12, 12>(POS, POS);
+            let mut block = lambda.fixed_view_mut::<13, 13>(POS, POS);
             block += h.transpose() * h;
-            let mut rows = g.fixed_rows_mut::<12>(POS);
+            let mut rows = g.fixed_rows_mut::<13>(POS);
             rows += h.transpose() * rw;
             rr += rw.norm_squared();
             if let Some(rep) = report.as_deref_mut() {

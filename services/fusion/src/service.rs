@@ -17,7 +17,7 @@ use vservo_sim::world::hand_eye_prior;
 use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
 use vservo_vision::CameraView;
 
-use crate::model::pose_from_kinematics;
+use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
 use crate::{Eol, Filter, FilterConfig, Measurements, State, StereoGeometry, Variant};
 
 pub const NAME: &str = "fusion";
@@ -79,18 +79,26 @@ fn view_of(rig: &StereoRig, gaze: [f64; 2]) -> [CameraView; 2] {
 /// (ᴮH_W = ᴮH_E (ᵂH_E)⁻¹), else from the kinematics through the prior.
 fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<Estimator> {
     let prior = hand_eye_prior(&spec.scenario);
+    let variant = match spec.controller {
+        Controller::Eol => None,
+        Controller::Hybrid => Some(Variant::Hybrid),
+        Controller::HybridVerge => Some(Variant::HybridVerge),
+        Controller::Ecl => Some(Variant::Ecl),
+    };
+    let reading = |k1: f64| variant.map_or(Reading::Metric, |v| v.reading(k1));
     let found = init.w_h_e.and_then(|p| p.isometry());
     let (state, config) = match found {
-        Some(w_h_e) => (
-            State {
+        Some(w_h_e) => {
+            let k1 = init.k1.unwrap_or(1.0);
+            let state = State {
                 w_h_e,
                 velocity: Default::default(),
-                b_h_w: b_h_e * w_h_e.inverse(),
-                k1: init.k1.unwrap_or(1.0),
+                b_h_w: hand_eye_from(&w_h_e, b_h_e, reading(k1)),
+                k1,
                 verge: 0.0,
-            },
-            FilterConfig::default(),
-        ),
+            };
+            (state, FilterConfig::default())
+        }
         None => {
             if spec.controller == Controller::Ecl {
                 bail!("ECL needs the gripper in view: {}", init.message);
@@ -100,7 +108,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
             config.initial_sigma[0] = 0.05;
             config.initial_sigma[1] = 0.05;
             let state = State {
-                w_h_e: pose_from_kinematics(&prior, b_h_e),
+                w_h_e: pose_from_kinematics(&prior, b_h_e, reading(1.0)),
                 velocity: Default::default(),
                 b_h_w: prior,
                 k1: 1.0,
@@ -109,15 +117,9 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
             (state, config)
         }
     };
-    Ok(match spec.controller {
-        Controller::Eol => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
-        Controller::Hybrid => {
-            Estimator::Filter(Box::new(Filter::new(Variant::Hybrid, config, state)?))
-        }
-        Controller::HybridVerge => {
-            Estimator::Filter(Box::new(Filter::new(Variant::HybridVerge, config, state)?))
-        }
-        Controller::Ecl => Estimator::Filter(Box::new(Filter::new(Variant::Ecl, config, state)?)),
+    Ok(match variant {
+        None => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
+        Some(v) => Estimator::Filter(Box::new(Filter::new(v, config, state)?)),
     })
 }
 

@@ -47,9 +47,10 @@ pub const UNCONFIRMED_FRAMES: u32 = 125;
 /// K1 frozen early let 12 mm pass: a campaign scene blind from 0.9 s).
 pub const AGREE_M: f64 = 0.004;
 pub const AGREED_FRAMES: u64 = 250;
-/// A task that has not found its target in this many frames (10 s), the
-/// gripper having risen clear of it, fails naming what is missing.
-pub const TARGETLESS_FRAMES: u32 = 250;
+/// A task that has not found its target in this many frames (16 s), the
+/// gripper having risen clear of it and the head having searched round
+/// home, fails naming what is missing.
+pub const TARGETLESS_FRAMES: u32 = 400;
 /// A realtime task fails when the estimates fall this many frames behind.
 pub const REALTIME_LAG_FRAMES: u64 = 12;
 

@@ -11,6 +11,8 @@ pub struct Candidate {
     pub y: f64,
     /// Pixels that passed the colour filter.
     pub area_px: u32,
+    /// Width and height of their bounding box (px).
+    pub size_px: [u32; 2],
 }
 
 /// A region of interest [x0, x1) x [y0, y1) in pixels.
@@ -192,6 +194,7 @@ impl Detector {
                         x: sx as f64 / sw as f64,
                         y: sy as f64 / sw as f64,
                         area_px: area,
+                        size_px: [bx1 - bx0 + 1, by1 - by0 + 1],
                     });
                 }
             }

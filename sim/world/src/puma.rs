@@ -214,8 +214,16 @@ impl CartesianController {
 
     /// Integrates the tool screw ᴱṙ (in E, at E's origin) for `dt` seconds,
     /// moving the joints `q` of the true arm. The rates are computed from the
-    /// nominal model at the measured joints, as the real controller would.
-    pub fn integrate(&self, q: &mut Joints, e_screw: &Screw, dt: f64) -> MotionReport {
+    /// nominal model at the measured joints, as the real controller would:
+    /// the encoder `reading` at the start, advanced by the motion since.
+    pub fn integrate(
+        &self,
+        q: &mut Joints,
+        reading: &Joints,
+        e_screw: &Screw,
+        dt: f64,
+    ) -> MotionReport {
+        let offset: [f64; 6] = std::array::from_fn(|i| reading[i] - q[i]);
         let steps = ((dt * self.rate_hz).ceil() as u32).max(1);
         let h = dt / steps as f64;
         let mut report = MotionReport {
@@ -225,7 +233,8 @@ impl CartesianController {
             ..Default::default()
         };
         for _ in 0..steps {
-            let (j, b_h_e) = self.model.jacobian(q);
+            let measured: Joints = std::array::from_fn(|i| q[i] + offset[i]);
+            let (j, b_h_e) = self.model.jacobian(&measured);
             let b_screw = e_screw.rotate(&b_h_e.rotation).linear_first();
             let w = j.determinant().abs();
             let lambda = if w < self.manipulability_threshold {
@@ -313,7 +322,8 @@ mod tests {
         let start = arm.fk(&q);
         // 10 mm/s along the tool's own z axis, for 0.4 s: 4 mm.
         let screw = Screw::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 0.01));
-        let report = ctl.integrate(&mut q, &screw, 0.4);
+        let reading = q;
+        let report = ctl.integrate(&mut q, &reading, &screw, 0.4);
         assert_eq!(report.substeps, 200);
         assert!(!report.saturated());
         let end = arm.fk(&q);
@@ -328,7 +338,8 @@ mod tests {
         let ctl = CartesianController::new(arm.clone());
         let mut q = [0.2, 0.9, -2.6, 0.3, 0.6, 0.1];
         let screw = Screw::new(Vector3::new(0.0, 0.0, 20.0), Vector3::zeros());
-        let report = ctl.integrate(&mut q, &screw, 0.04);
+        let reading = q;
+        let report = ctl.integrate(&mut q, &reading, &screw, 0.04);
         assert!(report.speed_scale < 1.0);
         assert!(report.saturated());
     }
@@ -349,7 +360,8 @@ mod tests {
                 Vector3::new(col[0], col[1], col[2]),
             );
             let e_screw = b_screw.rotate(&b_h_e.rotation.inverse());
-            let r = ctl.integrate(&mut q, &e_screw, 0.04);
+            let reading = q;
+            let r = ctl.integrate(&mut q, &reading, &e_screw, 0.04);
             hit |= r.at_position_limit[4];
             for i in 0..6 {
                 let [lo, hi] = arm.links[i].qlim;

@@ -87,6 +87,8 @@ pub struct World {
     /// captures): each draws its own pixel noise.
     pub exposure: u64,
     encoder_rng: ChaCha8Rng,
+    /// The last encoder reading, which the Cartesian controller works from.
+    reading: Option<Joints>,
 }
 
 /// Independent random streams of one seed, so that adding draws to one never
@@ -170,6 +172,7 @@ impl World {
             frame: 0,
             exposure: 0,
             encoder_rng: ChaCha8Rng::seed_from_u64(stream_seed(seed, 2)),
+            reading: None,
         })
     }
 
@@ -213,6 +216,7 @@ impl World {
                 *qi += n.sample(&mut self.encoder_rng);
             }
         }
+        self.reading = Some(q);
         q
     }
 
@@ -221,9 +225,14 @@ impl World {
         self.controller.model.fk(encoders)
     }
 
-    /// Drives the arm with the tool screw ᴱṙ for one frame and advances the clock.
+    /// Drives the arm with the tool screw ᴱṙ for one frame and advances the
+    /// clock. The controller works from the frame's encoder reading, as the
+    /// robot's own would, never from the true angles.
     pub fn step(&mut self, e_screw: &Screw) -> MotionReport {
-        let report = self.controller.integrate(&mut self.q, e_screw, FRAME_DT_S);
+        let reading = self.reading.take().unwrap_or(self.q);
+        let report = self
+            .controller
+            .integrate(&mut self.q, &reading, e_screw, FRAME_DT_S);
         self.frame += 1;
         self.exposure = 0;
         self.t = self.frame as f64 * FRAME_DT_S;

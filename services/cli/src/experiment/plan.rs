@@ -365,8 +365,10 @@ pub struct SceneInfo {
     pub ab_yaw_rad: f64,
     /// |camera_error.verge_offset_rad|.
     pub verge_error_rad: f64,
-    /// Why no controller can finish the scene, if so: both cameras occluded
-    /// whole at once (the generator redraws such occlusions, so none yet).
+    /// Why no controller can finish the scene, if so: a camera occluded
+    /// whole from before the target's first stereo view to the end (the
+    /// first view comes later when the gripper hides a marker at the
+    /// start), or both cameras at once (the generator redraws those).
     pub impossible: Option<String>,
 }
 
@@ -502,6 +504,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
 
     let [a, d] = [scenario.target.a_w_m, scenario.target.b_minus_a_m];
     let ab_yaw_rad = (d[0].atan2(d[2]) - a[0].atan2(a[2]) + PI).rem_euclid(2.0 * PI) - PI;
+    let info_hidden = !target_in_view(&world, task_seed);
     let info = SceneInfo {
         campaign_seed: seed,
         index,
@@ -511,7 +514,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
         redraws,
         leds_at_start,
         leds_at_goal,
-        target_hidden_at_start: !target_in_view(&world, task_seed),
+        target_hidden_at_start: info_hidden,
         ab_yaw_rad,
         verge_error_rad: scenario.camera_error.verge_offset_rad.abs(),
         impossible: both_blind(&scenario.occlusions)
@@ -521,7 +524,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
                     to.map_or("the end".into(), |t| format!("{t:.2} s"))
                 )
             })
-            .or_else(|| never_stereo(&scenario.occlusions)),
+            .or_else(|| never_stereo(&scenario.occlusions, info_hidden)),
     };
     Ok((scenario, info))
 }
@@ -648,17 +651,36 @@ fn occlusion(rng: &mut ChaCha8Rng) -> Occlusion {
 /// time of the start (s).
 const FIRST_VIEW_S: f64 = 0.5;
 
-/// A camera occluded whole from before its first view of the target to the
+/// When both cameras can first see the target whole (s): at the
+/// initialisation's first view, or, when the gripper hides a marker at the
+/// start, once the control service has lifted it clear (nothing else moves
+/// the arm before the target is found).
+fn first_view_s(hidden_at_start: bool) -> f64 {
+    let c = vservo_control::ControlConfig::default();
+    match hidden_at_start {
+        false => FIRST_VIEW_S,
+        true => FIRST_VIEW_S + c.clear_height_m / c.clear_speed_m_s,
+    }
+}
+
+/// A camera occluded whole from before the first view of the target to the
 /// end: no stereo pair ever triangulates the target, so no controller can
 /// know where it is.
-fn never_stereo(occlusions: &[Occlusion]) -> Option<String> {
+fn never_stereo(occlusions: &[Occlusion], hidden_at_start: bool) -> Option<String> {
     let full = |o: &Occlusion| o.rect_px == [0.0, 0.0, IMAGE_WIDTH as f64, IMAGE_HEIGHT as f64];
+    let first = first_view_s(hidden_at_start);
     occlusions
         .iter()
-        .find(|o| full(o) && o.from_s < FIRST_VIEW_S && o.to_s.is_none())
+        .find(|o| full(o) && o.from_s < first && o.to_s.is_none())
         .map(|o| {
+            let why = match hidden_at_start {
+                true => format!(
+                    "before the gripper, hiding a marker at the start, has risen clear ({first:.2} s)"
+                ),
+                false => "before its first view".to_string(),
+            };
             format!(
-                "the {} camera is fully occluded from {:.2} s to the end: the target is never seen by both cameras",
+                "the {} camera is fully occluded from {:.2} s to the end, {why}: the target is never seen by both cameras",
                 o.camera.name(),
                 o.from_s
             )
@@ -781,7 +803,11 @@ mod tests {
                 // The flag is what the geometry says, so the sim accepts it.
                 World::new(&s, info.task_seed).unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!((info.campaign_seed, info.index), (seed, index));
-                assert_eq!(info.impossible, never_stereo(&s.occlusions), "{name}");
+                assert_eq!(
+                    info.impossible,
+                    never_stereo(&s.occlusions, info.target_hidden_at_start),
+                    "{name}"
+                );
                 assert_eq!(info.verge_error_rad, s.camera_error.verge_offset_rad.abs());
                 assert!(info.ab_yaw_rad.abs() <= std::f64::consts::PI, "{name}");
                 kinds.push(info.start);
