@@ -6,7 +6,9 @@ use nalgebra::{Isometry3, Point2, SMatrix, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use vservo_fusion::model::{Reading, kinematic_residual, pose_from_kinematics};
+use vservo_fusion::model::{
+    Reading, kinematic_residual, pose_from_kinematics, predicted_kinematic_pose,
+};
 use vservo_fusion::state::{DIM, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
@@ -448,7 +450,11 @@ fn nis_and_nees_are_consistent_over_long_runs() {
             }
             let kin = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
             let rot = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
-            let b_h_e = truth.b_h_w * truth.w_h_e;
+            let b_h_e = predicted_kinematic_pose(
+                &truth.b_h_w,
+                &truth.w_h_e,
+                Variant::HybridVerge.reading(truth.k1),
+            );
             z.b_h_e = Some(Isometry3::from_parts(
                 (b_h_e.translation.vector + kin * config.kinematic_sigma_m).into(),
                 vservo_geometry::so3::exp(&(rot * config.kinematic_sigma_rad)) * b_h_e.rotation,

@@ -54,9 +54,13 @@ const REMEMBERED_VIEWS: usize = 50;
 /// and its box is square and as large as the largest box, within
 /// `WHOLE_SLACK_PX`: a marker is a disc in the image, and a disc cut by the
 /// gripper or the frame's edge loses a pixel or two of one side while its
-/// area barely changes. The pixel noise moves an edge by a pixel at most.
+/// area barely changes. The pixel noise moves an edge by a pixel, so a cut
+/// of one pixel still passes: a third of a pixel of bias at most.
 const WHOLE_SHARE: f64 = 0.9;
 const WHOLE_SLACK_PX: f64 = 1.0;
+/// The smaller of a whole marker's two areas, left and right, is at least
+/// this share of the larger.
+const BOTH_SHARE: f64 = 0.8;
 
 /// A marker's blob as it would look on the optical axis. A ball's image
 /// grows as 1/cos θ away from the axis (its depth shrinks at the same
@@ -152,8 +156,9 @@ impl ObjectTracker {
         for (m, slot) in seen.iter_mut().enumerate() {
             let l = self.marker(m, 0, images[0], &cameras[0].intrinsics);
             let r = self.marker(m, 1, images[1], &cameras[1].intrinsics);
-            // Both cameras see a marker from nearly the same distance, so a
-            // whole marker has nearly the same area in both.
+            // Both cameras see a marker from nearly the same distance (a
+            // tenth apart at most), so a whole marker has nearly the same
+            // area in both.
             let (Some((l, l_axis)), Some((r, r_axis))) = (l, r) else {
                 continue;
             };
@@ -161,7 +166,7 @@ impl ObjectTracker {
                 l_axis.area_px.min(r_axis.area_px),
                 l_axis.area_px.max(r_axis.area_px),
             );
-            if lo < WHOLE_SHARE * hi {
+            if lo < BOTH_SHARE * hi {
                 continue;
             }
             let px = [l, r].map(|c| Point2::new(c.x, c.y));
@@ -214,12 +219,12 @@ mod tests {
     use super::*;
     use image::Rgb;
 
-    /// A blue marker disc of radius 5.5 px centred at (60.3, 40.6) on grey,
-    /// with the columns right of `cut_x` painted grey, as by an occluder.
+    /// A blue marker disc of radius 8 px centred at (60.3, 40.6) on grey,
+    /// with the columns from `cut_x` on painted grey, as by an occluder.
     fn disc(cut_x: f64) -> RgbImage {
         RgbImage::from_fn(120, 80, |x, y| {
             let (dx, dy) = (x as f64 - 60.3, y as f64 - 40.6);
-            if dx * dx + dy * dy <= 5.5 * 5.5 && (x as f64) < cut_x {
+            if dx * dx + dy * dy <= 8.0 * 8.0 && (x as f64) < cut_x {
                 Rgb([50, 90, 215])
             } else {
                 Rgb([120, 120, 120])
@@ -234,11 +239,13 @@ mod tests {
         let (whole, _) = tracker
             .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
             .expect("a whole marker");
+        // A hard-edged disc of whole pixels: its centre to a fifth of a pixel.
         assert!(
-            (whole.x - 60.3).abs() < 0.1 && (whole.y - 40.6).abs() < 0.1,
+            (whole.x - 60.3).abs() < 0.2 && (whole.y - 40.6).abs() < 0.2,
             "{whole:?}"
         );
-        let cut = disc(65.0);
+        // Two columns off: the box loses 2 px, beyond the noise's 1 px.
+        let cut = disc(67.0);
         let mut probe = Detector::new(ColourFilter::marker(2));
         let mut found = Vec::new();
         probe.detect(&cut, None, &mut found);

@@ -94,23 +94,36 @@ pub struct Trial {
 const START_TRANSLATION_M: f64 = 0.1;
 const START_ROTATION_RAD: f64 = 0.25;
 
+/// Exposures of the start that `target_in_view` looks at: the tracker
+/// takes a marker only from a view where it looks whole, and the pixel
+/// noise of one exposure can move an edge pixel.
+const START_EXPOSURES: u64 = 5;
+
 /// Whether both cameras see both target markers at the start (the gripper
-/// can hide one), as the vision service would find them.
-fn target_in_view(world: &World, seed: u64) -> bool {
+/// can hide one), as the vision service would find them over its first
+/// frames.
+fn target_in_view(world: &mut World, seed: u64) -> bool {
     let mut renderer = vservo_sim::Renderer::new(seed);
     let mut images = [image::RgbImage::new(1, 1), image::RgbImage::new(1, 1)];
-    for (k, side) in [CameraSide::Left, CameraSide::Right]
-        .into_iter()
-        .enumerate()
-    {
-        world.render(&mut renderer, side, &mut images[k]);
-    }
-    let view = vservo_vision::ObjectTracker::default().observe(
-        [&images[0], &images[1]],
-        &world.calibrated_rig.cameras(),
-        &world.gaze.w_h_c(),
-    );
-    view.a.is_some() && view.b.is_some()
+    let mut tracker = vservo_vision::ObjectTracker::default();
+    let exposed = world.exposure;
+    let seen = (0..START_EXPOSURES).any(|exposure| {
+        world.exposure = exposure;
+        for (k, side) in [CameraSide::Left, CameraSide::Right]
+            .into_iter()
+            .enumerate()
+        {
+            world.render(&mut renderer, side, &mut images[k]);
+        }
+        let view = tracker.observe(
+            [&images[0], &images[1]],
+            &world.calibrated_rig.cameras(),
+            &world.gaze.w_h_c(),
+        );
+        view.w_h_o.is_some()
+    });
+    world.exposure = exposed;
+    seen
 }
 
 /// A table1 scenario whose initial error has the paper's magnitude and a
@@ -127,7 +140,7 @@ fn table1_start(seed: u64) -> Result<Scenario> {
         let mut scenario = Preset::Table1.scenario();
         scenario.initial_error.translation_m = direction(START_TRANSLATION_M);
         scenario.initial_error.rotation_rad = direction(START_ROTATION_RAD);
-        if World::new(&scenario, seed).is_ok_and(|w| target_in_view(&w, seed)) {
+        if World::new(&scenario, seed).is_ok_and(|mut w| target_in_view(&mut w, seed)) {
             return Ok(scenario);
         }
     }
@@ -475,7 +488,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
         _ => StartKind::AboveTarget,
     };
     let (mut redraws, mut unreachable) = (0, 0);
-    let (world, leds_at_start) = loop {
+    let (mut world, leds_at_start) = loop {
         scenario.initial_error = start(kind, &mut rng, &scenario);
         match World::build(&scenario, task_seed) {
             Ok(world) => {
@@ -504,7 +517,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
 
     let [a, d] = [scenario.target.a_w_m, scenario.target.b_minus_a_m];
     let ab_yaw_rad = (d[0].atan2(d[2]) - a[0].atan2(a[2]) + PI).rem_euclid(2.0 * PI) - PI;
-    let info_hidden = !target_in_view(&world, task_seed);
+    let info_hidden = !target_in_view(&mut world, task_seed);
     let info = SceneInfo {
         campaign_seed: seed,
         index,
