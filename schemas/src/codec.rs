@@ -5,10 +5,12 @@
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::check::{Check, MAX_IMAGE_SIDE};
 use crate::messages::*;
 
-/// A JSON message type and the schema name it is tagged with.
-pub trait Message: Serialize + DeserializeOwned {
+/// A JSON message type and the schema name it is tagged with; `decode`
+/// runs its `Check`.
+pub trait Message: Serialize + DeserializeOwned + Check {
     const SCHEMA: &'static str;
 }
 
@@ -71,13 +73,18 @@ pub fn encode<T: Message>(msg: &T) -> Vec<u8> {
     serde_json::to_vec(msg).expect("messages serialise")
 }
 
-/// Decodes a JSON message; the error names the field that failed.
+/// Decodes a JSON message and checks it; the error names the field that failed.
 pub fn decode<T: Message>(bytes: &[u8]) -> Result<T, DecodeError> {
     let de = &mut serde_json::Deserializer::from_slice(bytes);
-    serde_path_to_error::deserialize(de).map_err(|e| DecodeError::Json {
+    let msg: T = serde_path_to_error::deserialize(de).map_err(|e| DecodeError::Json {
         schema: T::SCHEMA,
         reason: e.to_string(),
-    })
+    })?;
+    msg.check().map_err(|e| DecodeError::Json {
+        schema: T::SCHEMA,
+        reason: e.to_string(),
+    })?;
+    Ok(msg)
 }
 
 /// Writes an image message into `out` (cleared first, its capacity reused).
@@ -92,18 +99,17 @@ pub fn encode_image(header: &ImageHeader, rgb: &[u8], out: &mut Vec<u8>) {
 /// Splits an image message into its header and RGB8 pixels, checking sizes.
 pub fn decode_image(bytes: &[u8]) -> Result<(ImageHeader, &[u8]), DecodeError> {
     let bad = |s: &str| DecodeError::Image(s.to_string());
-    let len = bytes
-        .get(..4)
-        .ok_or_else(|| bad("shorter than its 4-byte header length"))?;
-    let len = u32::from_le_bytes(len.try_into().expect("4 bytes")) as usize;
-    let json = bytes
-        .get(4..4 + len)
-        .ok_or_else(|| bad("truncated header"))?;
+    let (len, rest) =
+        split_length(bytes).ok_or_else(|| bad("shorter than its 4-byte header length"))?;
+    let json = rest.get(..len).ok_or_else(|| bad("truncated header"))?;
+    let rgb = &rest[len..];
     let header: ImageHeader =
         serde_json::from_slice(json).map_err(|e| bad(&format!("header: {e}")))?;
-    let rgb = &bytes[4 + len..];
+    header.check().map_err(|e| bad(&format!("header: {e}")))?;
+    // Both sides are at most MAX_IMAGE_SIDE, so the product cannot overflow.
+    debug_assert!(MAX_IMAGE_SIDE as usize * MAX_IMAGE_SIDE as usize * 3 < usize::MAX);
     let want = header.width as usize * header.height as usize * 3;
-    if header.width == 0 || header.height == 0 || rgb.len() != want {
+    if rgb.len() != want {
         return Err(DecodeError::Image(format!(
             "{}x{} RGB needs {want} bytes, got {}",
             header.width,
@@ -112,6 +118,12 @@ pub fn decode_image(bytes: &[u8]) -> Result<(ImageHeader, &[u8]), DecodeError> {
         )));
     }
     Ok((header, rgb))
+}
+
+/// A little-endian u32 length and what follows it.
+fn split_length(bytes: &[u8]) -> Option<(usize, &[u8])> {
+    let (len, rest) = bytes.split_first_chunk::<4>()?;
+    Some((u32::from_le_bytes(*len) as usize, rest))
 }
 
 /// A stereo pair of image messages in one payload (the capture reply).
@@ -124,12 +136,8 @@ pub fn encode_pair(left: &[u8], right: &[u8]) -> Vec<u8> {
 }
 
 pub fn decode_pair(bytes: &[u8]) -> Result<[(ImageHeader, &[u8]); 2], DecodeError> {
-    let len = bytes
-        .get(..4)
-        .ok_or_else(|| DecodeError::Image("truncated pair".into()))?;
-    let len = u32::from_le_bytes(len.try_into().expect("4 bytes")) as usize;
-    let left = bytes
-        .get(4..4 + len)
-        .ok_or_else(|| DecodeError::Image("truncated pair".into()))?;
-    Ok([decode_image(left)?, decode_image(&bytes[4 + len..])?])
+    let truncated = || DecodeError::Image("truncated pair".into());
+    let (len, rest) = split_length(bytes).ok_or_else(truncated)?;
+    let left = rest.get(..len).ok_or_else(truncated)?;
+    Ok([decode_image(left)?, decode_image(&rest[len..])?])
 }

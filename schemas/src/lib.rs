@@ -2,6 +2,7 @@
 //! every message on the Zenoh key space. Each type derives its JSON Schema;
 //! the checked-in copies under `schemas/json/` are kept current by a test.
 
+pub mod check;
 pub mod codec;
 pub mod keys;
 pub mod messages;

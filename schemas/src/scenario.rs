@@ -402,6 +402,12 @@ impl Scenario {
                 );
             }
         }
+        if self.occlusions.len() > MAX_OCCLUSIONS {
+            v.fail(
+                "occlusions",
+                format!("lists {}, at most {MAX_OCCLUSIONS}", self.occlusions.len()),
+            );
+        }
         for (i, o) in self.occlusions.iter().enumerate() {
             let f = |name: &str| format!("occlusions[{i}].{name}");
             v.range(&f("from_s"), o.from_s, 0.0, 1e6);
@@ -429,6 +435,9 @@ impl Scenario {
         v.finish()
     }
 }
+
+/// Most occlusions a scenario may list: each costs every frame a test.
+pub const MAX_OCCLUSIONS: usize = 64;
 
 /// Collects the first failing field, so the message names it.
 #[derive(Default)]

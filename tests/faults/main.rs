@@ -129,14 +129,55 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         k.fault(),
         "vservo/x/task".to_string(),
     ];
-    let garbage: [&[u8]; 6] = [
+    // An image header whose size product overflows, and a frame at u64::MAX.
+    let huge = br#"{"frame":18446744073709551615,"t":0,"side":"left","width":1432163965,"height":4293443238,"gaze":[0,0],"lit":[true,true,true,true,true,true]}"#;
+    let mut huge_image = (huge.len() as u32).to_le_bytes().to_vec();
+    huge_image.extend_from_slice(huge);
+    let garbage: [&[u8]; 7] = [
         b"\x00\xff\x13garbage",
         b"{}",
         b"null",
         br#"{"frame": "seven", "t": 1e999}"#,
         b"\x10\x00\x00\x00{\"frame\":",
         br#"{"service": 3}"#,
+        &huge_image,
     ];
+    // Well-formed task announcements a hostile peer might send: one that
+    // aborted a whole `vservo up` (4e9 distractors), one that names a file
+    // outside the recordings folder.
+    std::fs::create_dir_all(up.dir.join("outside")).unwrap();
+    let outside = up.dir.join("outside").join("evil.mcap");
+    let mut spec = serde_json::to_value(vservo_schemas::messages::TaskSpec {
+        id: "hostile1".into(),
+        controller: vservo_schemas::messages::Controller::Hybrid,
+        scenario: vservo_schemas::Preset::Table1.scenario(),
+        seed: 1,
+        clock: vservo_schemas::messages::Clock::Lockstep,
+        services: ["sim", "vision", "fusion", "control", "supervisor", "record"]
+            .map(String::from)
+            .to_vec(),
+        recording: None,
+        worker: None,
+    })
+    .unwrap();
+    spec["scenario"]["distractors"] = 4_000_000_000u64.into();
+    let mut escape = spec.clone();
+    escape["id"] = "hostile2".into();
+    escape["scenario"]["distractors"] = 0.into();
+    escape["services"] = json!(["record"]);
+    escape["recording"] = outside.display().to_string().into();
+    for (key, spec) in [
+        ("vservo/hostile1/task", &spec),
+        ("vservo/hostile2/task", &escape),
+    ] {
+        rt.block_on(put_bytes(
+            &session,
+            key,
+            serde_json::to_vec(spec).unwrap(),
+            vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON,
+        ))
+        .unwrap();
+    }
     let mut injections = 0;
     let deadline = Instant::now() + Duration::from_secs(120);
     while injections < 3 && Instant::now() < deadline {
@@ -184,6 +225,10 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
     );
     let mut r = wait_task(&up, &id, Duration::from_secs(120));
     assert!(up.alive(), "vservo up died: {}", up.log());
+    assert!(
+        !outside.exists(),
+        "a peer's spec wrote outside the recordings folder"
+    );
     r["recording"] = serde_json::Value::Null;
     assert!(
         up.log().contains("dropped a malformed message"),

@@ -184,6 +184,47 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
         let v: Value = r.body_mut().read_json().unwrap();
         assert!(v["error"]["message"].is_string(), "{method} {path}: {v}");
     }
+    // What a hostile page can send: a cross-site POST (with and without a
+    // JSON type; `fetch` with a Blob body sends none) and a DNS-rebound Host.
+    let authority = up.url("").trim_start_matches("http://").to_string();
+    for (request, want, code) in [
+        (
+            format!(
+                "POST /api/v1/tasks HTTP/1.1\r\nHost: {authority}\r\nOrigin: http://evil.example\r\nContent-Type: application/json\r\nContent-Length: 2\r\nConnection: close\r\n\r\n{{}}"
+            ),
+            403,
+            "forbidden_origin",
+        ),
+        (
+            format!(
+                "POST /api/v1/tasks HTTP/1.1\r\nHost: {authority}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+            ),
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            format!(
+                "DELETE /api/v1/tasks/x HTTP/1.1\r\nHost: {authority}\r\nOrigin: null\r\nConnection: close\r\n\r\n"
+            ),
+            403,
+            "forbidden_origin",
+        ),
+        (
+            "GET /api/v1/tasks HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n"
+                .to_string(),
+            403,
+            "forbidden_host",
+        ),
+    ] {
+        use std::io::{Read, Write};
+        let mut tcp = std::net::TcpStream::connect(&authority).unwrap();
+        tcp.write_all(request.as_bytes()).unwrap();
+        let mut answer = String::new();
+        tcp.read_to_string(&mut answer).unwrap();
+        let status: u16 = answer.split(' ').nth(1).unwrap().parse().unwrap();
+        assert_eq!(status, want, "{request}\n{answer}");
+        assert!(answer.contains(code), "{answer}");
+    }
     // Nothing was started, and the server is still up.
     let (status, list) = get(&up.url("/api/v1/tasks"));
     assert_eq!((status, list), (200, json!([])));

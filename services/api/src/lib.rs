@@ -305,10 +305,11 @@ fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result
             ApiError::bad_request(format!("could not read the request body: {e}"))
         }
     })?;
-    if let Some(ct) = headers.get(header::CONTENT_TYPE)
-        && !ct
-            .to_str()
-            .is_ok_and(|c| c.trim_start().starts_with("application/json"))
+    // A missing type is refused too: a cross-site fetch with a Blob body sends none.
+    if !headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|ct| ct.to_str().ok())
+        .is_some_and(|c| c.trim_start().starts_with("application/json"))
     {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -338,6 +339,7 @@ fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result
         (status = 400, body = ErrorBody, description = "not JSON, a wrong field or type"),
         (status = 401, body = ErrorBody, description = "a token is required"),
         (status = 413, body = ErrorBody, description = "the body is too large"),
+        (status = 403, body = ErrorBody, description = "a page of another site (its Origin), or a Host that is not loopback on a server without a token"),
         (status = 415, body = ErrorBody, description = "not sent as JSON"),
         (status = 422, body = ErrorBody, description = "the scenario is invalid"),
         (status = 429, body = ErrorBody, description = "the queue is full; retry later"),
@@ -537,7 +539,9 @@ async fn show(
 #[utoipa::path(delete, path = "/api/v1/tasks/{id}", params(TaskPath),
     responses(
         (status = 202, body = TaskResult, description = "the cancel is sent"),
-        (status = 400, body = ErrorBody), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody, description = "a page of another site (its Origin)"),
+        (status = 404, body = ErrorBody),
         (status = 409, body = ErrorBody, description = "the task has already ended"),
         (status = 503, body = ErrorBody, description = "Zenoh could not take the cancel"),
     ),
@@ -816,6 +820,9 @@ async fn authorise(State(api): State<Api>, request: Request, next: Next) -> Resp
         *request.method(),
         Method::POST | Method::DELETE | Method::PUT | Method::PATCH
     );
+    if let Err(e) = same_site(&api, request.headers(), mutating) {
+        return e.into_response();
+    }
     if let (true, Some(token)) = (mutating, api.token.as_deref()) {
         let given = request
             .headers()
@@ -839,6 +846,57 @@ async fn authorise(State(api): State<Api>, request: Request, next: Next) -> Resp
         }
     }
     next.run(request).await
+}
+
+/// A web page the user visits is an untrusted peer of a loopback API: its
+/// requests must not start or cancel tasks (an `Origin` other than this
+/// server's), and a DNS-rebound name must not read it (a server without a
+/// token answers only to a loopback `Host`).
+fn same_site(api: &Api, headers: &HeaderMap, mutating: bool) -> Result<(), ApiError> {
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    if let (None, Some(host)) = (&api.token, host)
+        && !loopback_host(host)
+    {
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            "forbidden_host",
+            format!(
+                "this server answers only to a loopback Host (localhost, 127.0.0.1, [::1]), \
+                 not {host}; serve beyond loopback with --token-file"
+            ),
+        ));
+    }
+    if let Some(origin) = headers.get(header::ORIGIN).filter(|_| mutating) {
+        let authority = origin
+            .to_str()
+            .ok()
+            .and_then(|o| o.split_once("://"))
+            .map(|(_, a)| a);
+        if authority.is_none() || authority != host {
+            return Err(ApiError::new(
+                StatusCode::FORBIDDEN,
+                "forbidden_origin",
+                format!(
+                    "a request from the page {} may not change this server's tasks; \
+                     only its own pages (and clients that send no Origin) may",
+                    origin.to_str().unwrap_or("(unreadable)")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `localhost`, `127.x.x.x` or `[::1]`, with or without a port.
+fn loopback_host(host: &str) -> bool {
+    let name = match host.strip_prefix('[') {
+        Some(v6) => v6.split(']').next().unwrap_or(""),
+        None => host.rsplit_once(':').map_or(host, |(name, _)| name),
+    };
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
 }
 
 /// Compares in time independent of where the inputs differ.

@@ -320,7 +320,7 @@ where
     use vservo_schemas::keys::{ALL_TASKS, TaskKeys};
     use vservo_schemas::messages::{Fault, TaskSpec};
     let mut inbox = Inbox::subscribe(&session, &[ALL_TASKS.to_string()]).await?;
-    let mut seen = std::collections::HashSet::new();
+    let mut seen = Seen::default();
     while let Some(msg) = inbox.rx.recv().await {
         let spec: TaskSpec = match msg.decode() {
             Ok(spec) => spec,
@@ -331,14 +331,22 @@ where
         };
         if !spec.services.iter().any(|s| s == service)
             || !placement.takes(&spec)
-            || !seen.insert(spec.id.clone())
+            || !seen.insert(&spec.id)
         {
             continue;
         }
         let (session, id) = (session.clone(), spec.id.clone());
-        let task = run(session.clone(), spec);
+        let task = tokio::spawn(run(session.clone(), spec));
         tokio::spawn(async move {
-            if let Err(e) = task.await {
+            // A panic in the task's logic ends that task alone, as a Fault.
+            let outcome = task.await.unwrap_or_else(|e| match e.try_into_panic() {
+                Ok(panic) => Err(anyhow::anyhow!(
+                    "the {service} service panicked: {}",
+                    panic_message(&*panic)
+                )),
+                Err(e) => Err(anyhow::anyhow!("the {service} service's task ended: {e}")),
+            });
+            if let Err(e) = outcome {
                 tracing::error!(service, task = %id, "{e:#}");
                 let fault = Fault {
                     service: service.to_string(),
@@ -349,4 +357,55 @@ where
         });
     }
     Ok(())
+}
+
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> &str {
+    panic
+        .downcast_ref::<&str>()
+        .copied()
+        .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+        .unwrap_or("a panic without a message")
+}
+
+/// The task ids a service has taken, the oldest forgotten past `SEEN`: a
+/// task is announced once, and repeats arrive within moments of it.
+#[derive(Default)]
+struct Seen {
+    ids: std::collections::HashSet<String>,
+    order: std::collections::VecDeque<String>,
+}
+
+const SEEN: usize = 4096;
+
+impl Seen {
+    fn insert(&mut self, id: &str) -> bool {
+        if self.ids.contains(id) {
+            return false;
+        }
+        if self.order.len() == SEEN
+            && let Some(old) = self.order.pop_front()
+        {
+            self.ids.remove(&old);
+        }
+        self.ids.insert(id.to_string());
+        self.order.push_back(id.to_string());
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seen_ids_are_bounded_and_repeats_refused() {
+        let mut seen = Seen::default();
+        assert!(seen.insert("a"));
+        assert!(!seen.insert("a"));
+        for i in 0..SEEN {
+            seen.insert(&i.to_string());
+        }
+        assert_eq!(seen.ids.len(), SEEN);
+        assert!(seen.insert("a"), "the oldest id is forgotten");
+    }
 }

@@ -920,17 +920,18 @@ fn run_embedded(
         clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,
         services,
     };
+    // The services refuse a spec that fails its check; say why here instead.
+    vservo_schemas::check::Check::check(&spec).context("--record")?;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     let result = runtime.block_on(async {
         let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
         let shared = vservo_bus::Placement::Shared;
-        let _services = stack::spawn(
-            &session,
-            &spec.services,
-            std::path::Path::new("."),
-            &shared,
-            &shared,
-        );
+        // The recorder writes only inside its folder: the one --record names.
+        let folder = record
+            .and_then(|p| p.parent())
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
         let result = vservo_supervisor::follow(&session, &spec, |_| {}).await?;

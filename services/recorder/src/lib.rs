@@ -608,13 +608,35 @@ fn led_annotations(m: &LedMeasurement) -> ImageAnnotations {
     }
 }
 
-/// Where a task's recording goes: the path its spec asks for, else
-/// `<dir>/<task_id>.mcap`.
+/// Where a task's recording goes: the path its spec asks for if that lies
+/// inside `dir`, else `<dir>/<task_id>.mcap`. A spec comes from any peer, so
+/// it never names a file outside the recorder's folder.
 pub fn path_of(spec: &TaskSpec, dir: &Path) -> PathBuf {
-    spec.recording
-        .as_ref()
-        .map(PathBuf::from)
-        .unwrap_or_else(|| dir.join(format!("{}.mcap", spec.id)))
+    let default = dir.join(format!("{}.mcap", spec.id));
+    let Some(asked) = spec.recording.as_deref() else {
+        return default;
+    };
+    match inside(Path::new(asked), dir) {
+        Some(path) => path,
+        None => {
+            tracing::warn!(task = %spec.id, asked, "the recording asked for lies outside {}; writing {}", dir.display(), default.display());
+            default
+        }
+    }
+}
+
+/// `path` under `dir`, if it names a file there: compared lexically, with no
+/// `..`, `.` or root past `dir`, ending `.mcap`.
+fn inside(path: &Path, dir: &Path) -> Option<PathBuf> {
+    let (path, base) = (
+        std::path::absolute(path).ok()?,
+        std::path::absolute(dir).ok()?,
+    );
+    let rest = path.strip_prefix(&base).ok()?;
+    let plain = rest
+        .components()
+        .all(|c| matches!(c, std::path::Component::Normal(_)));
+    (plain && rest.extension().is_some_and(|e| e == "mcap")).then(|| dir.join(rest))
 }
 
 pub async fn serve(session: Session, dir: PathBuf, placement: vservo_bus::Placement) -> Result<()> {
@@ -756,4 +778,51 @@ pub fn read(path: &Path) -> Result<Read> {
         messages,
         truncated,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(recording: Option<&str>) -> TaskSpec {
+        TaskSpec {
+            id: "t1".into(),
+            controller: vservo_schemas::messages::Controller::Hybrid,
+            scenario: vservo_schemas::Preset::Table1.scenario(),
+            seed: 1,
+            clock: vservo_schemas::messages::Clock::Lockstep,
+            services: vec![NAME.into()],
+            recording: recording.map(String::from),
+            worker: None,
+        }
+    }
+
+    #[test]
+    fn a_spec_never_names_a_file_outside_the_folder() {
+        let dir = Path::new("/srv/recordings");
+        let default = dir.join("t1.mcap");
+        for hostile in [
+            "/tmp/evil/x.mcap",
+            "/srv/recordings/../x.mcap",
+            "/srv/recordings/./../../etc/x.mcap",
+            "/srv/recordings-other/x.mcap",
+            "/srv/recordings/x.sh",
+            "x.mcap",
+            "",
+        ] {
+            assert_eq!(path_of(&spec(Some(hostile)), dir), default, "{hostile}");
+        }
+        assert_eq!(path_of(&spec(None), dir), default);
+        assert_eq!(
+            path_of(&spec(Some("/srv/recordings/s1-hybrid.attempt0.mcap")), dir),
+            dir.join("s1-hybrid.attempt0.mcap")
+        );
+        let here = std::env::current_dir().unwrap();
+        assert_eq!(
+            path_of(&spec(Some("recordings/a.mcap")), Path::new("recordings")),
+            Path::new("recordings").join("a.mcap"),
+            "relative paths are read from {}",
+            here.display()
+        );
+    }
 }

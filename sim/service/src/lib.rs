@@ -247,6 +247,14 @@ impl Commands {
     }
 }
 
+/// Freshness by content (realtime): a screw answers a frame of the last
+/// `WATCHDOG` of sim time, and none later, so a replayed screw stops the arm
+/// as surely as a missing one.
+fn answers_recent_frame(screw_t: f64, now: f64) -> bool {
+    const EPS: f64 = 1e-9;
+    screw_t <= now + EPS && now - screw_t <= WATCHDOG.as_secs_f64() + EPS
+}
+
 /// What held the arm back over a frame, in words; None when nothing did.
 fn held_back(report: &vservo_sim::MotionReport) -> Option<String> {
     if !report.saturated() {
@@ -339,10 +347,10 @@ async fn run_loop(
                         Ok(query) = captures.recv_async() => sim.capture(&query, false).await,
                     }
                 }
-                let fresh = commands
-                    .screw
-                    .as_ref()
-                    .filter(|(s, at)| at.elapsed() <= WATCHDOG && !s.stale);
+                let now = sim.world.t;
+                let fresh = commands.screw.as_ref().filter(|(s, at)| {
+                    at.elapsed() <= WATCHDOG && !s.stale && answers_recent_frame(s.t, now)
+                });
                 arm_stopped = fresh.is_none();
                 fresh.map(|(s, _)| s.e_screw)
             }
@@ -367,5 +375,25 @@ async fn run_loop(
             .zip(&sim.world.q)
             .map(|(a, b)| (b - a).abs() / FRAME_DT_S)
             .fold(0.0, f64::max);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replayed_or_future_screw_is_not_fresh() {
+        let now = 2.0;
+        assert!(answers_recent_frame(now, now));
+        assert!(answers_recent_frame(now - 2.0 * FRAME_DT_S, now));
+        assert!(
+            !answers_recent_frame(now - 3.0 * FRAME_DT_S, now),
+            "a replay"
+        );
+        assert!(
+            !answers_recent_frame(now + FRAME_DT_S, now),
+            "from the future"
+        );
     }
 }

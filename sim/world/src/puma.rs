@@ -112,10 +112,13 @@ impl Puma560 {
             let (j, now) = self.jacobian(&q);
             let err = pose_error(b_h_e, &now);
             if err.norm() < 1e-12 {
-                // Revolute joints: take the turn that lies within the limits.
+                // Revolute joints: take the turn nearest the middle of the
+                // limits. Joint 6 spans 532°, and a wrist wound near one
+                // limit could not turn the way the servo needs.
                 for (qi, link) in q.iter_mut().zip(&self.links) {
                     let tau = std::f64::consts::TAU;
-                    *qi -= tau * ((*qi - link.qlim[0]) / tau).floor();
+                    let mid = 0.5 * (link.qlim[0] + link.qlim[1]);
+                    *qi -= tau * ((*qi - mid) / tau).round();
                 }
                 if let Some(i) =
                     (0..6).find(|&i| q[i] < self.links[i].qlim[0] || q[i] > self.links[i].qlim[1])
@@ -283,6 +286,25 @@ mod tests {
                 (d - j.column(i)).norm() < 1e-6,
                 "column {i}: {d} vs {}",
                 j.column(i)
+            );
+        }
+    }
+
+    #[test]
+    fn inverse_leaves_the_wrist_room_to_turn_both_ways() {
+        let arm = Puma560::nominal();
+        for q6 in [-4.5, -3.5, 1.7, 3.0, 4.5] {
+            let q = [0.2, 0.9, -2.6, 0.3, 0.6, q6];
+            let back = arm.inverse(&arm.fk(&q), &q).unwrap();
+            assert!(
+                back[5].abs() <= std::f64::consts::PI + 1e-9,
+                "{q6}: {}",
+                back[5]
+            );
+            let turns = (back[5] - q6) / std::f64::consts::TAU;
+            assert!(
+                (turns - turns.round()).abs() < 1e-9,
+                "the same pose: {turns}"
             );
         }
     }

@@ -1,0 +1,412 @@
+//! What a decoded message must satisfy before a service sees it: every peer
+//! is untrusted, and serde checks only the shape. Bounds are far beyond what
+//! vservo itself sends, so they refuse only the absurd: sizes that would
+//! exhaust memory, ids that would name files, values no geometry has.
+
+use crate::keys::valid_task_id;
+use crate::messages::*;
+
+/// The first field of a message that failed its check.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{field}` {message}")]
+pub struct Invalid {
+    pub field: String,
+    pub message: String,
+}
+
+/// Largest magnitude of a position (m), a velocity or an angle that a
+/// message may carry.
+const MAX_VALUE: f64 = 1e6;
+/// Largest text a message may carry (bytes).
+const MAX_TEXT: usize = 16 * 1024;
+/// Most service names a task may list.
+const MAX_SERVICES: usize = 16;
+/// Largest covariance an estimate may carry: the widest filter's 26 × 26.
+const MAX_COVARIANCE: usize = 32 * 32;
+/// Largest image side (px).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// A message's own check; the default accepts what serde accepted.
+pub trait Check {
+    fn check(&self) -> Result<(), Invalid> {
+        Ok(())
+    }
+}
+
+fn fail(field: &str, message: impl Into<String>) -> Result<(), Invalid> {
+    Err(Invalid {
+        field: field.to_string(),
+        message: message.into(),
+    })
+}
+
+fn value(field: &str, x: f64) -> Result<(), Invalid> {
+    if x.is_finite() && x.abs() <= MAX_VALUE {
+        Ok(())
+    } else {
+        fail(
+            field,
+            format!("must be finite and within ±{MAX_VALUE}, got {x}"),
+        )
+    }
+}
+
+fn values(field: &str, xs: &[f64]) -> Result<(), Invalid> {
+    xs.iter()
+        .enumerate()
+        .try_for_each(|(i, &x)| value(&format!("{field}[{i}]"), x))
+}
+
+fn text(field: &str, s: &str) -> Result<(), Invalid> {
+    if s.len() > MAX_TEXT {
+        return fail(field, format!("is {} bytes, at most {MAX_TEXT}", s.len()));
+    }
+    Ok(())
+}
+
+fn opt_text(field: &str, s: &Option<String>) -> Result<(), Invalid> {
+    s.as_deref().map_or(Ok(()), |s| text(field, s))
+}
+
+fn id(field: &str, s: &str) -> Result<(), Invalid> {
+    if valid_task_id(s) {
+        Ok(())
+    } else {
+        fail(
+            field,
+            format!("must be 1 to 64 of [A-Za-z0-9_-], got {s:?}"),
+        )
+    }
+}
+
+fn names(field: &str, names: &[String]) -> Result<(), Invalid> {
+    if names.len() > MAX_SERVICES {
+        return fail(
+            field,
+            format!("lists {}, at most {MAX_SERVICES}", names.len()),
+        );
+    }
+    names
+        .iter()
+        .enumerate()
+        .try_for_each(|(i, n)| id(&format!("{field}[{i}]"), n))
+}
+
+fn time(field: &str, t: f64) -> Result<(), Invalid> {
+    if t.is_finite() && t >= 0.0 && t <= 1e9 {
+        Ok(())
+    } else {
+        fail(
+            field,
+            format!("must be a sim time from 0 to 1e9 s, got {t}"),
+        )
+    }
+}
+
+fn pose(field: &str, p: &Pose) -> Result<(), Invalid> {
+    let (v, q) = (&p.position, &p.orientation);
+    values(&format!("{field}.position"), &[v.x, v.y, v.z])?;
+    let n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+    if !(0.5..=2.0).contains(&n) {
+        return fail(
+            &format!("{field}.orientation"),
+            format!("must be a unit quaternion, got norm {n}"),
+        );
+    }
+    Ok(())
+}
+
+fn vec3(field: &str, v: &Vec3) -> Result<(), Invalid> {
+    values(field, &[v.x, v.y, v.z])
+}
+
+fn twist(field: &str, t: &Twist) -> Result<(), Invalid> {
+    values(&format!("{field}.omega"), &t.omega)?;
+    values(&format!("{field}.v"), &t.v)
+}
+
+impl Check for TaskSpec {
+    fn check(&self) -> Result<(), Invalid> {
+        id("id", &self.id)?;
+        self.scenario.validate().map_err(|e| match e {
+            crate::ScenarioError::Invalid { field, message } => Invalid {
+                field: format!("scenario.{field}"),
+                message,
+            },
+            other => Invalid {
+                field: "scenario".into(),
+                message: other.to_string(),
+            },
+        })?;
+        names("services", &self.services)?;
+        if let Some(r) = &self.recording {
+            text("recording", r)?;
+            if r.contains('\0') || !r.ends_with(".mcap") {
+                return fail(
+                    "recording",
+                    format!("must be a path ending .mcap, got {r:?}"),
+                );
+            }
+        }
+        self.worker.as_deref().map_or(Ok(()), |w| id("worker", w))
+    }
+}
+
+impl Check for Start {
+    fn check(&self) -> Result<(), Invalid> {
+        names("services", &self.services)
+    }
+}
+
+impl Check for Ready {
+    fn check(&self) -> Result<(), Invalid> {
+        id("service", &self.service)
+    }
+}
+
+impl Check for ImageHeader {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        for (field, side) in [("width", self.width), ("height", self.height)] {
+            if side == 0 || side > MAX_IMAGE_SIDE {
+                return fail(
+                    field,
+                    format!("must be 1 to {MAX_IMAGE_SIDE} px, got {side}"),
+                );
+            }
+        }
+        values("gaze", &self.gaze)
+    }
+}
+
+impl Check for KinematicPose {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        values("encoders_rad", &self.encoders_rad)?;
+        pose("b_h_e", &self.b_h_e)
+    }
+}
+
+impl Check for GroundTruth {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        pose("w_h_e", &self.w_h_e)?;
+        pose("w_h_g", &self.w_h_g)?;
+        pose("w_h_o", &self.w_h_o)?;
+        pose("b_h_w", &self.b_h_w)?;
+        for (field, v) in [
+            ("g3", &self.g3),
+            ("g5", &self.g5),
+            ("a", &self.a),
+            ("b", &self.b),
+        ] {
+            vec3(field, v)?;
+        }
+        values("joints_rad", &self.joints_rad)?;
+        value("max_joint_speed", self.max_joint_speed)?;
+        opt_text("saturation", &self.saturation)
+    }
+}
+
+impl Check for LedMeasurement {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        values("gaze", &self.gaze)?;
+        for (i, led) in self.leds.iter().enumerate() {
+            if let Some(px) = led {
+                values(&format!("leds[{i}]"), px)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Check for InitResult {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        values("gaze", &self.gaze)?;
+        if let Some(p) = &self.w_h_e {
+            pose("w_h_e", p)?;
+        }
+        text("message", &self.message)
+    }
+}
+
+impl Check for ObjectObservation {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        values("gaze", &self.gaze)?;
+        if let Some(a) = &self.a {
+            vec3("a", a)?;
+        }
+        if let Some(b) = &self.b {
+            vec3("b", b)?;
+        }
+        self.w_h_o.as_ref().map_or(Ok(()), |p| pose("w_h_o", p))
+    }
+}
+
+impl Check for Estimate {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        pose("w_h_e", &self.w_h_e)?;
+        twist("velocity", &self.velocity)?;
+        pose("b_h_w", &self.b_h_w)?;
+        if let Some(d) = self.verge_correction_rad {
+            value("verge_correction_rad", d)?;
+        }
+        if self.covariance.len() > MAX_COVARIANCE {
+            return fail(
+                "covariance",
+                format!(
+                    "has {} entries, at most {MAX_COVARIANCE}",
+                    self.covariance.len()
+                ),
+            );
+        }
+        // NIS is unbounded: a filter far off is what it measures.
+        text("gating", &self.gating)
+    }
+}
+
+impl Check for ControlScrew {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        twist("e_screw", &self.e_screw)?;
+        for (field, x) in [("error_m", self.error_m), ("error_rad", self.error_rad)] {
+            if let Some(x) = x {
+                value(field, x)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Check for HeadCommand {
+    fn check(&self) -> Result<(), Invalid> {
+        values("gaze", &self.gaze)
+    }
+}
+
+impl Check for CaptureRequest {
+    fn check(&self) -> Result<(), Invalid> {
+        self.gaze.as_ref().map_or(Ok(()), |g| values("gaze", g))
+    }
+}
+
+impl Check for Status {
+    fn check(&self) -> Result<(), Invalid> {
+        time("t", self.t)?;
+        text("gating", &self.gating)?;
+        opt_text("error", &self.error)?;
+        opt_text("unmeasured_reason", &self.unmeasured_reason)?;
+        opt_text("doubt", &self.doubt)
+    }
+}
+
+impl Check for TaskResult {
+    fn check(&self) -> Result<(), Invalid> {
+        id("id", &self.id)?;
+        time("sim_time_s", self.sim_time_s)?;
+        opt_text("recording", &self.recording)?;
+        opt_text("error", &self.error)?;
+        opt_text("unmeasured_reason", &self.unmeasured_reason)
+    }
+}
+
+impl Check for Fault {
+    fn check(&self) -> Result<(), Invalid> {
+        text("service", &self.service)?;
+        text("message", &self.message)
+    }
+}
+
+impl Check for Recorded {
+    fn check(&self) -> Result<(), Invalid> {
+        text("path", &self.path)
+    }
+}
+
+impl Check for FrameTransforms {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::decode;
+
+    fn spec() -> serde_json::Value {
+        serde_json::to_value(TaskSpec {
+            id: "t1".into(),
+            controller: Controller::Hybrid,
+            scenario: crate::Preset::Table1.scenario(),
+            seed: 1,
+            clock: Clock::Lockstep,
+            services: vec!["sim".into(), "vision".into()],
+            recording: None,
+            worker: None,
+        })
+        .unwrap()
+    }
+
+    fn refused(v: serde_json::Value) -> String {
+        let bytes = serde_json::to_vec(&v).unwrap();
+        decode::<TaskSpec>(&bytes).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_well_formed_spec_passes() {
+        let bytes = serde_json::to_vec(&spec()).unwrap();
+        decode::<TaskSpec>(&bytes).unwrap();
+    }
+
+    #[test]
+    fn a_spec_from_a_peer_is_validated_and_the_error_names_the_field() {
+        let mut v = spec();
+        v["scenario"]["distractors"] = 4_000_000_000u64.into();
+        assert!(refused(v).contains("scenario.distractors"));
+        let mut v = spec();
+        v["id"] = "../../etc/x".into();
+        assert!(refused(v).contains("`id`"));
+        let mut v = spec();
+        v["services"] = serde_json::json!(["sim/../x"]);
+        assert!(refused(v).contains("services[0]"));
+        let mut v = spec();
+        v["recording"] = "/tmp/x.sh".into();
+        assert!(refused(v).contains("`recording`"));
+        let mut v = spec();
+        v["worker"] = "".into();
+        assert!(refused(v).contains("`worker`"));
+        let mut v = spec();
+        v["scenario"] = serde_json::to_value(crate::Preset::Occlusion.scenario()).unwrap();
+        let occlusion = v["scenario"]["occlusions"][0].clone();
+        v["scenario"]["occlusions"] = serde_json::Value::Array(vec![occlusion; 65]);
+        assert!(refused(v).contains("scenario.occlusions"));
+    }
+
+    #[test]
+    fn absurd_values_in_messages_are_refused() {
+        let screw = ControlScrew {
+            frame: u64::MAX,
+            t: 1.0,
+            e_screw: Twist {
+                omega: [0.0; 3],
+                v: [1e300, 0.0, 0.0],
+            },
+            error_m: None,
+            error_rad: None,
+            converged: false,
+            stale: false,
+        };
+        let e = decode::<ControlScrew>(&serde_json::to_vec(&screw).unwrap()).unwrap_err();
+        assert!(e.to_string().contains("e_screw.v[0]"), "{e}");
+        let mut pose = KinematicPose {
+            frame: 1,
+            t: 0.0,
+            encoders_rad: [0.0; 6],
+            b_h_e: Pose::from(&nalgebra::Isometry3::identity()),
+        };
+        pose.b_h_e.orientation.w = 0.0;
+        let e = decode::<KinematicPose>(&serde_json::to_vec(&pose).unwrap()).unwrap_err();
+        assert!(e.to_string().contains("b_h_e.orientation"), "{e}");
+    }
+}
