@@ -21,6 +21,7 @@
 //! | `vservo/<id>/cancel` | `Ready` with the canceller's name |
 //! | `vservo/<id>/fault` | `Fault` |
 //! | `vservo/<id>/recorded` | `Recorded` (the recorder finished the file) |
+//! | `vservo/<id>/alive/supervisor` (liveliness token) | the supervisor runs the task |
 //! | `vservo/workers/<worker>` (liveliness token) | a worker stack is up |
 
 use crate::scenario::CameraSide;
@@ -118,6 +119,10 @@ impl TaskKeys {
     }
     pub fn fault(&self) -> String {
         self.key("fault")
+    }
+    /// The liveliness token a service holds while it runs the task.
+    pub fn alive(&self, service: &str) -> String {
+        self.key(&format!("alive/{service}"))
     }
     pub fn recorded(&self) -> String {
         self.key("recorded")

@@ -298,6 +298,52 @@ fn sigterm_finishes_the_recording_of_a_running_task() {
 
 /// The trials of an experiment's results.json, by name, without what
 /// depends on where and when they ran.
+#[test]
+fn killing_the_supervisor_fails_the_task_within_2_s_and_frees_its_slot() {
+    let _alone = common::exclusive();
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let up = Up::start(&[
+        "--services",
+        "sim,vision,fusion,control,record,api",
+        "--max-running",
+        "1",
+        "--listen",
+        &zenoh,
+        "--http",
+        "127.0.0.1:0",
+    ]);
+    let mut supervisor = Up::start(&["--services", "supervisor", "--connect", &zenoh]);
+    let id = post_task(&up, &json!({"seed": 3}));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
+        if v["frames"].as_u64().unwrap_or(0) >= 20 {
+            break;
+        }
+        assert_eq!(v["state"], "running", "{v}");
+        assert!(Instant::now() < deadline, "the task never reached frame 20");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    supervisor.child.kill().unwrap();
+    supervisor.child.wait().unwrap();
+    let killed = Instant::now();
+    let r = wait_task(&up, &id, Duration::from_secs(10));
+    let took = killed.elapsed();
+    eprintln!("ended {took:?} after the kill: {r}");
+    assert_eq!(r["state"], "failed", "{r}");
+    let why = r["error"].as_str().unwrap();
+    assert!(
+        why.contains("supervisor") && why.contains("stopped"),
+        "{why}"
+    );
+    assert!(took < Duration::from_secs(2), "{took:?}");
+    // With the supervisor back, the next task takes the one run slot.
+    let _back = Up::start(&["--services", "supervisor", "--connect", &zenoh]);
+    let next = post_task(&up, &json!({"seed": 3}));
+    let r = wait_task(&up, &next, Duration::from_secs(120));
+    assert_eq!(r["state"], "converged", "{r}");
+}
+
 fn trial_results(dir: &std::path::Path) -> std::collections::BTreeMap<String, serde_json::Value> {
     let text = std::fs::read_to_string(dir.join("results.json")).expect("results.json");
     let doc: serde_json::Value = serde_json::from_str(&text).unwrap();

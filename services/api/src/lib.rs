@@ -257,6 +257,8 @@ fn live(r: &mut TaskResult, s: &Status) {
     r.true_e_theta_rad = s.true_e_theta_rad;
     r.k1 = s.k1;
     r.error = s.error.clone();
+    r.measured_by = s.measured_by;
+    r.unmeasured_reason = s.unmeasured_reason.clone();
 }
 
 #[derive(Serialize, ToSchema)]

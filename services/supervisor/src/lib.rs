@@ -51,6 +51,8 @@ pub const AGREED_FRAMES: u64 = 250;
 /// gripper having risen clear of it and the head having searched round
 /// home, fails naming what is missing.
 pub const TARGETLESS_FRAMES: u32 = 400;
+/// How long a follower waits for a result after the supervisor's token went.
+pub const GONE_GRACE: Duration = Duration::from_millis(500);
 /// A realtime task fails when the estimates fall this many frames behind.
 pub const REALTIME_LAG_FRAMES: u64 = 12;
 
@@ -138,9 +140,42 @@ pub async fn follow(
 ) -> Result<TaskResult> {
     let keys = TaskKeys::new(&spec.id);
     let mut inbox = Inbox::subscribe(session, &[keys.status(), keys.result()]).await?;
+    // The supervisor's token goes when its process does: then no result
+    // will come, and the task must not hold its caller forever.
+    let (gone_tx, mut gone) = tokio::sync::mpsc::unbounded_channel();
+    let _watch = session
+        .liveliness()
+        .declare_subscriber(keys.alive(NAME))
+        .callback(move |sample| {
+            if sample.kind() == vservo_bus::zenoh::sample::SampleKind::Delete {
+                let _ = gone_tx.send(());
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("watching the supervisor of {}: {e}", spec.id))?;
     launch(session, spec, Duration::from_secs(20)).await?;
     loop {
-        let msg = inbox.rx.recv().await.context("the Zenoh session closed")?;
+        let msg = tokio::select! {
+            biased;
+            msg = inbox.rx.recv() => msg.context("the Zenoh session closed")?,
+            Some(()) = gone.recv() => {
+                // The token's removal may overtake the result it follows
+                // (declarations travel ahead of data): wait for that first.
+                let until = Instant::now() + GONE_GRACE;
+                while let Some(msg) = inbox.next(until.saturating_duration_since(Instant::now())).await {
+                    if msg.key == keys.result() {
+                        if let Ok(r) = msg.decode::<TaskResult>() {
+                            return Ok(r);
+                        }
+                    } else if let Ok(s) = msg.decode::<Status>() {
+                        on_status(&s);
+                    }
+                }
+                // The rest of the pipeline still runs the task: stop it.
+                let _ = cancel(session, &spec.id, "follow").await;
+                bail!("the {NAME} service stopped during the task (its liveliness token went away); the task was cancelled");
+            }
+        };
         if msg.key == keys.status() {
             match msg.decode::<Status>() {
                 Ok(s) => on_status(&s),
@@ -577,6 +612,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
+    // Held until the result is out; see `follow`.
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(NAME))
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.alive(NAME)))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
     let mut sup = Supervisor::new(spec);
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
