@@ -21,7 +21,7 @@
 //! | `vservo/<id>/cancel` | `Ready` with the canceller's name |
 //! | `vservo/<id>/fault` | `Fault` |
 //! | `vservo/<id>/recorded` | `Recorded` (the recorder finished the file) |
-//! | `vservo/<id>/alive/supervisor` (liveliness token) | the supervisor runs the task |
+//! | `vservo/<id>/alive/<service>` (liveliness token) | the service runs the task |
 //! | `vservo/workers/<worker>` (liveliness token) | a worker stack is up |
 
 use crate::scenario::CameraSide;
@@ -123,6 +123,12 @@ impl TaskKeys {
     /// The liveliness token a service holds while it runs the task.
     pub fn alive(&self, service: &str) -> String {
         self.key(&format!("alive/{service}"))
+    }
+    /// The service of an `alive/<service>` key of this task.
+    pub fn alive_service<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(self.prefix.as_str())?
+            .strip_prefix("/alive/")
+            .filter(|s| !s.is_empty() && !s.contains('/'))
     }
     pub fn recorded(&self) -> String {
         self.key("recorded")

@@ -95,6 +95,10 @@ fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
     assert_eq!(r["state"], "failed", "{r}");
     let why = r["error"].as_str().unwrap();
     assert!(why.contains("fusion") && why.contains("stopped"), "{why}");
+    // Realtime: sim time runs with the wall clock. Fusion's liveliness token
+    // goes with its process, and the task ends within 2 s of the kill.
+    let ended = r["sim_time_s"].as_f64().unwrap() - killed_at.unwrap();
+    assert!(ended < 2.0, "the task ended {ended:.2} s after the kill");
 }
 
 #[test]

@@ -166,6 +166,8 @@ impl Incoming {
 pub struct Inbox {
     pub rx: mpsc::UnboundedReceiver<Incoming>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// Weak, so that the channel still closes with the session.
+    tx: mpsc::WeakUnboundedSender<Incoming>,
 }
 
 impl Inbox {
@@ -188,8 +190,38 @@ impl Inbox {
         }
         Ok(Inbox {
             rx,
+            tx: tx.downgrade(),
             _subscribers: subscribers,
         })
+    }
+
+    /// `subscribe`, and the removal of every liveliness token on `alive`
+    /// (a service's process gone) as a sample with that token's key and no
+    /// payload.
+    pub async fn subscribe_watching(
+        session: &Session,
+        keys: &[String],
+        alive: &str,
+    ) -> Result<Inbox> {
+        let mut inbox = Self::subscribe(session, keys).await?;
+        let Some(tx) = inbox.tx.upgrade() else {
+            anyhow::bail!("the session closed while subscribing");
+        };
+        let watch = session
+            .liveliness()
+            .declare_subscriber(alive)
+            .callback(move |sample| {
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    let _ = tx.send(Incoming {
+                        key: sample.key_expr().as_str().to_string(),
+                        payload: Vec::new(),
+                    });
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("watching the liveliness tokens {alive}: {e}"))?;
+        inbox._subscribers.push(watch);
+        Ok(inbox)
     }
 
     /// The next sample that is not the task's own status or cancel; None
@@ -336,6 +368,19 @@ where
             continue;
         }
         let (session, id) = (session.clone(), spec.id.clone());
+        // Held while the service runs the task, and gone with its process:
+        // the supervisor fails a task whose service has died.
+        let alive = match session
+            .liveliness()
+            .declare_token(TaskKeys::new(&id).alive(service))
+            .await
+        {
+            Ok(token) => token,
+            Err(e) => {
+                tracing::error!(service, task = %id, "declaring its liveliness token: {e}");
+                continue;
+            }
+        };
         let task = tokio::spawn(run(session.clone(), spec));
         tokio::spawn(async move {
             // A panic in the task's logic ends that task alone, as a Fault.
@@ -354,6 +399,7 @@ where
                 };
                 let _ = put(&session, &TaskKeys::new(&id).fault(), &fault).await;
             }
+            drop(alive);
         });
     }
     Ok(())

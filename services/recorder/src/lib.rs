@@ -683,7 +683,12 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                     Ok(s) => {
                         idle = Duration::ZERO;
                         rec.write(&s)?;
-                        if s.key == result_key {
+                        // Only a real result ends the file: a peer's garbage
+                        // on the key must not cut the task's recording short.
+                        if s.key == result_key
+                            && codec::decode::<vservo_schemas::messages::TaskResult>(&s.payload)
+                                .is_ok()
+                        {
                             // A sample published before the result can reach
                             // this subscriber after it: take the stragglers.
                             let until = std::time::Instant::now() + 10 * DRAIN;

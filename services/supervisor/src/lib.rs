@@ -51,6 +51,9 @@ pub const AGREED_FRAMES: u64 = 250;
 /// gripper having risen clear of it and the head having searched round
 /// home, fails naming what is missing.
 pub const TARGETLESS_FRAMES: u32 = 400;
+/// How long the supervisor waits, after a service's token went, for a Fault
+/// naming the cause before it fails the task itself.
+pub const SERVICE_GONE_GRACE: Duration = Duration::from_secs(1);
 /// How long a follower waits for a result after the supervisor's token went.
 pub const GONE_GRACE: Duration = Duration::from_millis(500);
 /// A realtime task fails when the estimates fall this many frames behind.
@@ -597,7 +600,7 @@ fn take(
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let mut inbox = Inbox::subscribe(
+    let mut inbox = Inbox::subscribe_watching(
         &session,
         &[
             keys.truth(),
@@ -610,15 +613,13 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             keys.fault(),
             keys.cancel(),
         ],
+        &keys.alive("*"),
     )
     .await?;
-    // Held until the result is out; see `follow`.
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive(NAME))
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.alive(NAME)))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
+    // Services whose liveliness token went, and when: a Fault they sent
+    // first (it may arrive after the token's removal) names the cause.
+    let mut gone: Vec<(String, Instant)> = Vec::new();
     let mut sup = Supervisor::new(spec);
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
     let mut last_estimate = None;
@@ -627,7 +628,25 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let lockstep = sup.spec.clock == Clock::Lockstep;
     let end = loop {
         let msg = inbox.next(Duration::from_millis(250)).await;
+        if let Some((service, _)) = gone
+            .iter()
+            .find(|(_, at)| at.elapsed() >= SERVICE_GONE_GRACE)
+        {
+            break sup.ended(
+                TaskState::Failed,
+                Some(format!(
+                    "the {service} service stopped during the task (its liveliness token went away); the arm was stopped"
+                )),
+            );
+        }
         if let Some(msg) = &msg {
+            if let Some(service) = keys.alive_service(&msg.key) {
+                if service != NAME && sup.spec.services.iter().any(|s| s == service) {
+                    tracing::warn!(task = %sup.spec.id, service, "its liveliness token went away");
+                    gone.push((service.to_string(), Instant::now()));
+                }
+                continue;
+            }
             if msg.ends_task(&keys) {
                 break sup.ended(TaskState::Cancelled, Some("cancelled".into()));
             }
