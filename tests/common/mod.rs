@@ -195,12 +195,20 @@ pub fn run_embedded(args: &[&str]) -> Value {
         .arg("--json")
         .output()
         .expect("vservo run");
+    let code = out.status.code();
     assert!(
-        out.status.success(),
-        "vservo run {args:?}: {}",
+        matches!(code, Some(0 | 3)),
+        "vservo run {args:?}: {code:?} {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("one JSON document")
+    let result: Value = serde_json::from_slice(&out.stdout).expect("one JSON document");
+    // Exit 0 exactly when the task converged, 3 when it ended otherwise.
+    assert_eq!(
+        code == Some(0),
+        result["state"] == "converged",
+        "vservo run {args:?} exited {code:?} with {result}"
+    );
+    result
 }
 
 /// A result without its task id, for comparing runs.

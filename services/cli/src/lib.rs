@@ -232,9 +232,27 @@ enum KinCommand {
     },
 }
 
+/// `vservo run`'s exit code when its task ran but did not converge (the
+/// result, printed as usual, says why); 1 is an error, 2 a bad argument.
+pub const EXIT_NOT_CONVERGED: u8 = 3;
+
+/// A task that ran to a result other than `converged`.
+#[derive(Debug)]
+struct NotConverged;
+
+impl std::fmt::Display for NotConverged {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the task did not converge")
+    }
+}
+
+impl std::error::Error for NotConverged {}
+
 /// Runs the command line; errors become one line on stderr and a non-zero exit.
 pub fn main() -> ExitCode {
+    // RUST_LOG as every Rust tool reads it; VSERVO_LOG, more specific, wins.
     let filter = tracing_subscriber::EnvFilter::try_from_env("VSERVO_LOG")
+        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -243,6 +261,7 @@ pub fn main() -> ExitCode {
         .init();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<NotConverged>() => ExitCode::from(EXIT_NOT_CONVERGED),
         Err(e) => {
             eprintln!("vservo: {e:#}");
             ExitCode::FAILURE
@@ -970,6 +989,9 @@ fn run_embedded(
                 .map(|e| format!("; {e}"))
                 .unwrap_or_default()
         );
+    }
+    if result.state != vservo_schemas::messages::TaskState::Converged {
+        return Err(NotConverged.into());
     }
     Ok(())
 }
