@@ -21,7 +21,7 @@ const MAX_VALUE: f64 = 1e6;
 const MAX_TEXT: usize = 16 * 1024;
 /// Most service names a task may list.
 const MAX_SERVICES: usize = 16;
-/// Largest covariance an estimate may carry: the widest filter's 26 × 26.
+/// Largest covariance an estimate may carry, with room above the filter's 20 × 20.
 const MAX_COVARIANCE: usize = 32 * 32;
 /// Largest image side (px).
 pub const MAX_IMAGE_SIDE: u32 = 8192;
@@ -252,8 +252,13 @@ impl Check for Estimate {
         pose("w_h_e", &self.w_h_e)?;
         twist("velocity", &self.velocity)?;
         pose("b_h_w", &self.b_h_w)?;
-        if let Some(d) = self.verge_correction_rad {
-            value("verge_correction_rad", d)?;
+        for (field, x) in [
+            ("k1", self.k1),
+            ("verge_correction_rad", self.verge_correction_rad),
+        ] {
+            if let Some(x) = x {
+                value(field, x)?;
+            }
         }
         if self.covariance.len() > MAX_COVARIANCE {
             return fail(

@@ -106,8 +106,6 @@ pub fn decode_image(bytes: &[u8]) -> Result<(ImageHeader, &[u8]), DecodeError> {
     let header: ImageHeader =
         serde_json::from_slice(json).map_err(|e| bad(&format!("header: {e}")))?;
     header.check().map_err(|e| bad(&format!("header: {e}")))?;
-    // Both sides are at most MAX_IMAGE_SIDE, so the product cannot overflow.
-    debug_assert!(MAX_IMAGE_SIDE as usize * MAX_IMAGE_SIDE as usize * 3 < usize::MAX);
     let want = header.width as usize * header.height as usize * 3;
     if rgb.len() != want {
         return Err(DecodeError::Image(format!(
@@ -119,6 +117,9 @@ pub fn decode_image(bytes: &[u8]) -> Result<(ImageHeader, &[u8]), DecodeError> {
     }
     Ok((header, rgb))
 }
+
+// The header's check bounds both sides, so the size product cannot overflow.
+const _: () = assert!((MAX_IMAGE_SIDE as u64) * (MAX_IMAGE_SIDE as u64) * 3 < usize::MAX as u64);
 
 /// A little-endian u32 length and what follows it.
 fn split_length(bytes: &[u8]) -> Option<(usize, &[u8])> {

@@ -166,12 +166,25 @@ impl Incoming {
 pub struct Inbox {
     pub rx: mpsc::UnboundedReceiver<Incoming>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    /// Weak, so that the channel still closes with the session.
-    tx: mpsc::WeakUnboundedSender<Incoming>,
 }
 
 impl Inbox {
     pub async fn subscribe(session: &Session, keys: &[String]) -> Result<Inbox> {
+        Self::open(session, keys, None).await
+    }
+
+    /// `subscribe`, and the removal of every liveliness token on `alive`
+    /// (a service's process gone) as a sample with that token's key and no
+    /// payload.
+    pub async fn subscribe_watching(
+        session: &Session,
+        keys: &[String],
+        alive: &str,
+    ) -> Result<Inbox> {
+        Self::open(session, keys, Some(alive)).await
+    }
+
+    async fn open(session: &Session, keys: &[String], alive: Option<&str>) -> Result<Inbox> {
         let (tx, rx) = mpsc::unbounded_channel();
         let mut subscribers = Vec::new();
         for key in keys {
@@ -188,40 +201,26 @@ impl Inbox {
                 .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
             subscribers.push(sub);
         }
+        if let Some(alive) = alive {
+            let watch = session
+                .liveliness()
+                .declare_subscriber(alive)
+                .callback(move |sample| {
+                    if sample.kind() == zenoh::sample::SampleKind::Delete {
+                        let _ = tx.send(Incoming {
+                            key: sample.key_expr().as_str().to_string(),
+                            payload: Vec::new(),
+                        });
+                    }
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("watching the liveliness tokens {alive}: {e}"))?;
+            subscribers.push(watch);
+        }
         Ok(Inbox {
             rx,
-            tx: tx.downgrade(),
             _subscribers: subscribers,
         })
-    }
-
-    /// `subscribe`, and the removal of every liveliness token on `alive`
-    /// (a service's process gone) as a sample with that token's key and no
-    /// payload.
-    pub async fn subscribe_watching(
-        session: &Session,
-        keys: &[String],
-        alive: &str,
-    ) -> Result<Inbox> {
-        let mut inbox = Self::subscribe(session, keys).await?;
-        let Some(tx) = inbox.tx.upgrade() else {
-            anyhow::bail!("the session closed while subscribing");
-        };
-        let watch = session
-            .liveliness()
-            .declare_subscriber(alive)
-            .callback(move |sample| {
-                if sample.kind() == zenoh::sample::SampleKind::Delete {
-                    let _ = tx.send(Incoming {
-                        key: sample.key_expr().as_str().to_string(),
-                        payload: Vec::new(),
-                    });
-                }
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("watching the liveliness tokens {alive}: {e}"))?;
-        inbox._subscribers.push(watch);
-        Ok(inbox)
     }
 
     /// The next sample that is not the task's own status or cancel; None

@@ -233,7 +233,8 @@ enum KinCommand {
 }
 
 /// `vservo run`'s exit code when its task ran but did not converge (the
-/// result, printed as usual, says why); 1 is an error, 2 a bad argument.
+/// result, printed as usual, says why); 1 is an error, 2 a command line that
+/// does not parse.
 pub const EXIT_NOT_CONVERGED: u8 = 3;
 
 /// A task that ran to a result other than `converged`.

@@ -142,43 +142,36 @@ pub async fn follow(
     mut on_status: impl FnMut(&Status),
 ) -> Result<TaskResult> {
     let keys = TaskKeys::new(&spec.id);
-    let mut inbox = Inbox::subscribe(session, &[keys.status(), keys.result()]).await?;
     // The supervisor's token goes when its process does: then no result
     // will come, and the task must not hold its caller forever.
-    let (gone_tx, mut gone) = tokio::sync::mpsc::unbounded_channel();
-    let _watch = session
-        .liveliness()
-        .declare_subscriber(keys.alive(NAME))
-        .callback(move |sample| {
-            if sample.kind() == vservo_bus::zenoh::sample::SampleKind::Delete {
-                let _ = gone_tx.send(());
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("watching the supervisor of {}: {e}", spec.id))?;
+    let mut inbox =
+        Inbox::subscribe_watching(session, &[keys.status(), keys.result()], &keys.alive(NAME))
+            .await?;
     launch(session, spec, Duration::from_secs(20)).await?;
     loop {
-        let msg = tokio::select! {
-            biased;
-            msg = inbox.rx.recv() => msg.context("the Zenoh session closed")?,
-            Some(()) = gone.recv() => {
-                // The token's removal may overtake the result it follows
-                // (declarations travel ahead of data): wait for that first.
-                let until = Instant::now() + GONE_GRACE;
-                while let Some(msg) = inbox.next(until.saturating_duration_since(Instant::now())).await {
-                    if msg.key == keys.result() {
-                        if let Ok(r) = msg.decode::<TaskResult>() {
-                            return Ok(r);
-                        }
-                    } else if let Ok(s) = msg.decode::<Status>() {
-                        on_status(&s);
+        let msg = inbox.rx.recv().await.context("the Zenoh session closed")?;
+        if keys.alive_service(&msg.key).is_some() {
+            // The token's removal may overtake the result it follows
+            // (declarations travel ahead of data): wait for that first.
+            let until = Instant::now() + GONE_GRACE;
+            while let Some(msg) = inbox
+                .next(until.saturating_duration_since(Instant::now()))
+                .await
+            {
+                if msg.key == keys.result() {
+                    if let Ok(r) = msg.decode::<TaskResult>() {
+                        return Ok(r);
                     }
+                } else if let Ok(s) = msg.decode::<Status>() {
+                    on_status(&s);
                 }
-                // The rest of the pipeline still runs the task: stop it.
-                let _ = cancel(session, &spec.id, "follow").await;
-                bail!("the {NAME} service stopped during the task (its liveliness token went away); the task was cancelled");
             }
-        };
+            // The rest of the pipeline still runs the task: stop it.
+            let _ = cancel(session, &spec.id, "follow").await;
+            bail!(
+                "the {NAME} service stopped during the task (its liveliness token went away); the task was cancelled"
+            );
+        }
         if msg.key == keys.status() {
             match msg.decode::<Status>() {
                 Ok(s) => on_status(&s),

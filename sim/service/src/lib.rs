@@ -216,8 +216,8 @@ impl Commands {
         let bad = |e: &dyn std::fmt::Display| vservo_bus::dropped(&msg.key, e);
         if msg.key == keys.screw() {
             match msg.decode::<ControlScrew>() {
-                Ok(s) if finite_twist(&s.e_screw) => self.screw = Some((s, Instant::now())),
-                Ok(_) => bad(&"a screw with a non-finite component"),
+                // The codec's check has refused non-finite and absurd screws.
+                Ok(s) => self.screw = Some((s, Instant::now())),
                 Err(e) => bad(&e),
             }
         } else if msg.key == keys.head() {
@@ -275,10 +275,6 @@ fn held_back(report: &vservo_sim::MotionReport) -> Option<String> {
         ));
     }
     Some(what.join(", "))
-}
-
-fn finite_twist(t: &Twist) -> bool {
-    t.omega.iter().chain(&t.v).all(|v| v.is_finite())
 }
 
 async fn run_loop(
