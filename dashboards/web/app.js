@@ -13,6 +13,9 @@ let series = null;
 let plots = [];
 let redraw = false;
 let lastFrame = [null, null];
+// Per camera: whether a frame is being fetched, and the object URL shown.
+const loading = [false, false];
+const shown = [null, null];
 
 function plot(el, title, lines) {
   const opts = {
@@ -89,10 +92,21 @@ function el(name, attrs) {
   return e;
 }
 
+// Draws a frame whose image has already loaded and decoded (`href`, an
+// object URL) into the pane's one <image>, which is never removed: until
+// the next frame is ready, the last one stays on screen.
 function drawCamera(svg, cam, href) {
-  svg.replaceChildren();
   svg.setAttribute("viewBox", `0 0 ${cam.width} ${cam.height}`);
-  svg.appendChild(el("image", { href, x: 0, y: 0, width: cam.width, height: cam.height }));
+  let frame = svg.querySelector("image");
+  if (!frame) {
+    frame = svg.appendChild(el("image", { x: 0, y: 0 }));
+    svg.appendChild(el("g", { class: "overlay" }));
+  }
+  frame.setAttribute("width", cam.width);
+  frame.setAttribute("height", cam.height);
+  frame.setAttribute("href", href);
+  const g = svg.querySelector("g.overlay");
+  g.replaceChildren();
   // Pixel centres are at integers; SVG's origin is the first pixel's corner.
   const at = (p) => [p[0] + 0.5, p[1] + 0.5];
   const est = cam.estimated.filter(Boolean).map(at);
@@ -101,16 +115,16 @@ function drawCamera(svg, cam, href) {
   const cy = est.reduce((a, p) => a + p[1], 0) / est.length;
   est.sort((a, b) => Math.atan2(a[1] - cy, a[0] - cx) - Math.atan2(b[1] - cy, b[0] - cx));
   if (est.length > 1) {
-    svg.appendChild(el("polygon", { points: est.map((p) => p.join(",")).join(" "), class: "gripper", fill: "none", stroke: "#e22", "stroke-width": 1 }));
+    g.appendChild(el("polygon", { points: est.map((p) => p.join(",")).join(" "), class: "gripper", fill: "none", stroke: "#e22", "stroke-width": 1 }));
   }
-  est.forEach(([x, y]) => svg.appendChild(el("circle", { cx: x, cy: y, r: 2.5, fill: "#e22", class: "estimated" })));
+  est.forEach(([x, y]) => g.appendChild(el("circle", { cx: x, cy: y, r: 2.5, fill: "#e22", class: "estimated" })));
   cam.detected.forEach((p, i) => {
     if (!p) return;
     const [x, y] = at(p);
-    svg.appendChild(el("circle", { cx: x, cy: y, r: 5, fill: "none", stroke: "#1c2", "stroke-width": 1.5, class: "detected" }));
+    g.appendChild(el("circle", { cx: x, cy: y, r: 5, fill: "none", stroke: "#1c2", "stroke-width": 1.5, class: "detected" }));
     const label = el("text", { x: x + 6, y: y - 6, fill: "#1c2", "font-size": 10 });
     label.textContent = String(i + 1);
-    svg.appendChild(label);
+    g.appendChild(label);
   });
 }
 
@@ -120,11 +134,35 @@ async function refreshImages() {
   const res = await fetch(api(`/tasks/${id}/overlay`));
   if (!res.ok || id !== selected) return;
   const overlay = await res.json();
-  overlay.cameras.forEach((cam, k) => {
+  overlay.cameras.forEach(async (cam, k) => {
     const svg = $(cam.side === "left" ? "cam-left" : "cam-right");
-    if (lastFrame[k] === cam.frame) return;
-    lastFrame[k] = cam.frame;
-    drawCamera(svg, cam, api(`/tasks/${id}/images/${cam.side}?frame=${cam.frame}`));
+    if (lastFrame[k] === cam.frame || loading[k]) return;
+    loading[k] = true;
+    try {
+      const image = await fetch(api(`/tasks/${id}/images/${cam.side}?frame=${cam.frame}`));
+      if (!image.ok || id !== selected) return;
+      const url = URL.createObjectURL(await image.blob());
+      const probe = new Image();
+      probe.src = url;
+      try {
+        await probe.decode();
+      } catch {
+        URL.revokeObjectURL(url);
+        return;
+      }
+      if (id !== selected) {
+        URL.revokeObjectURL(url);
+        return;
+      }
+      lastFrame[k] = cam.frame;
+      drawCamera(svg, cam, url);
+      // The pane's <image> has the decoded pixels now; the old URL can go.
+      const old = shown[k];
+      shown[k] = url;
+      if (old) setTimeout(() => URL.revokeObjectURL(old), 1000);
+    } finally {
+      loading[k] = false;
+    }
   });
 }
 

@@ -174,6 +174,29 @@ pub fn wait_task(up: &Up, id: &str, timeout: Duration) -> Value {
     }
 }
 
+/// How to get what the tests need, for the one line a missing tool prints.
+pub const SETUP: &str = "run the tests with tests/run, which installs them into a venv of its own";
+
+/// A `python3` that has the `mcap` package, the independent reader the
+/// tests check recordings with; a missing one fails in one line.
+pub fn python() -> Command {
+    static READY: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    let ready = READY.get_or_init(|| {
+        let out = Command::new("python3")
+            .args(["-c", "import mcap"])
+            .output()
+            .map_err(|e| format!("python3 does not run ({e})"))?;
+        out.status
+            .success()
+            .then_some(())
+            .ok_or_else(|| "python3 has no `mcap` package".to_string())
+    });
+    if let Err(why) = ready {
+        panic!("{why}: {SETUP} (or pip install mcap==1.6.0 into a venv on PATH)");
+    }
+    Command::new("python3")
+}
+
 /// Runs `vservo ARGS`; returns (success, stdout, stderr).
 pub fn vservo(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(VSERVO)

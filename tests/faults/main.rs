@@ -283,7 +283,7 @@ fn sigterm_finishes_the_recording_of_a_running_task() {
     assert!(!err.contains("warning"), "{err}");
     let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(doc["tasks"][0]["frames"].as_u64().unwrap() >= 15, "{doc}");
-    let summary = std::process::Command::new("python3")
+    let summary = crate::common::python()
         .args([
             "-c",
             "import sys; from mcap.reader import make_reader; \

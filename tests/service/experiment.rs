@@ -73,7 +73,7 @@ fn table1_orders_the_controllers_as_the_paper_did() {
     let recording = out.join("recordings/hybrid-s1.mcap");
     let script = "import sys\nfrom mcap.reader import make_reader\nr = make_reader(open(sys.argv[1], 'rb'))\n\
                   s = r.get_summary()\nprint(len(s.channels), [m.name for m in r.iter_metadata()])";
-    let py = std::process::Command::new("python3")
+    let py = crate::common::python()
         .args(["-c", script, recording.to_str().unwrap()])
         .output()
         .unwrap();

@@ -234,7 +234,7 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
     let path = dir.join("table1.mcap");
     let r = run_embedded(&["--seed", "2", "--record", path.to_str().unwrap()]);
     assert_eq!(r["recording"], path.to_str().unwrap());
-    let out = std::process::Command::new("python3")
+    let out = crate::common::python()
         .args(["-c", READ_BACK, path.to_str().unwrap()])
         .output()
         .expect("python3 runs");

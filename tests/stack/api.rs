@@ -51,7 +51,7 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps({"messages": summary.statistics.message_count,
                   "task_id": meta["vservo.task"]["task_id"]}))
 "#;
-    let out = std::process::Command::new("python3")
+    let out = crate::common::python()
         .args(["-c", script, path.to_str().unwrap()])
         .output()
         .unwrap();
@@ -300,7 +300,12 @@ fn schemathesis_finds_no_server_error_and_no_answer_off_the_openapi_schema() {
         ])
         .env("NO_COLOR", "1")
         .output()
-        .expect("schemathesis runs (pip install schemathesis)");
+        .unwrap_or_else(|e| {
+            panic!(
+                "schemathesis does not run ({e}): {} (or pip install schemathesis==4.32.5 into a venv on PATH)",
+                crate::common::SETUP
+            )
+        });
     let report = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -323,7 +328,7 @@ fn the_readme_python_client_runs_against_a_live_server() {
         .unwrap();
     let up = Up::local(&[]);
     let code = code.replace("http://127.0.0.1:8080", &up.url(""));
-    let out = std::process::Command::new("python3")
+    let out = crate::common::python()
         .current_dir(&up.dir)
         .args(["-c", &code])
         .output()

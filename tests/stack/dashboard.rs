@@ -25,7 +25,12 @@ impl Browser {
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .expect("chromedriver runs (apt-get install chromium chromium-driver)");
+            .unwrap_or_else(|e| {
+                panic!(
+                    "chromedriver does not run ({e}): {} (or apt-get install chromium chromium-driver)",
+                    crate::common::SETUP
+                )
+            });
         let agent = http();
         let root = format!("http://127.0.0.1:{port}");
         let deadline = Instant::now() + Duration::from_secs(20);
@@ -114,6 +119,15 @@ fn the_dashboard_starts_a_task_from_its_form_and_plots_it_live() {
     let up = Up::local(&[]);
     let browser = Browser::start();
     browser.call("POST", "/url", json!({"url": up.url("/")}));
+    // A slow link: each image takes longer to arrive than the page's 300 ms
+    // refresh, as on a loaded machine or a remote robot. A page that clears
+    // a pane before its next image has loaded then never shows one.
+    browser.call(
+        "POST",
+        "/chromium/network_conditions",
+        json!({"network_conditions": {"offline": false, "latency": 450,
+               "download_throughput": 4_000_000, "upload_throughput": 1_000_000}}),
+    );
     let seed = browser.element("#seed");
     browser.call("POST", &format!("/element/{seed}/clear"), json!({}));
     browser.call(
@@ -185,6 +199,40 @@ fn the_dashboard_starts_a_task_from_its_form_and_plots_it_live() {
     let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
     std::fs::write(&path, &png).unwrap();
     eprintln!("dashboard screenshot: {}", path.display());
-    let image = image::load_from_memory(&png).unwrap();
+    let image = image::load_from_memory(&png).unwrap().to_rgb8();
     assert!(image.width() >= 1000, "{}", image.width());
+    // The camera panes show the rendered scene behind the overlays, not a
+    // black box: the backdrop's greys and the table's green, few pixels dark.
+    let rects = browser.script(
+        "const r = window.devicePixelRatio; return ['cam-left', 'cam-right'].map(id => { \
+         const b = document.getElementById(id).getBoundingClientRect(); \
+         return [b.left * r, b.top * r, b.width * r, b.height * r]; });",
+    );
+    for (side, rect) in ["left", "right"].iter().zip(rects.as_array().unwrap()) {
+        let [x, y, w, h] = [0, 1, 2, 3].map(|i| rect[i].as_f64().unwrap().round() as u32);
+        assert!(w > 100 && h > 80, "{side} pane is {w}x{h}");
+        // Inside the pane, clear of its border.
+        let (x1, y1) = (
+            (x + w - 4).min(image.width()),
+            (y + h - 4).min(image.height()),
+        );
+        let (mut dark, mut sum, mut n) = (0u64, 0u64, 0u64);
+        for py in y + 4..y1 {
+            for px in x + 4..x1 {
+                let p = image.get_pixel(px, py).0;
+                let brightest = p.iter().copied().max().unwrap();
+                dark += u64::from(brightest < 25);
+                sum += p.iter().map(|&v| u64::from(v)).sum::<u64>();
+                n += 3;
+            }
+        }
+        let (dark_share, mean) = (dark as f64 / (n / 3) as f64, sum as f64 / n as f64);
+        assert!(
+            dark_share < 0.2 && mean > 40.0,
+            "the {side} camera pane is dark ({:.0} % of its pixels, mean {mean:.0}): \
+             its image did not show; see {}",
+            dark_share * 100.0,
+            path.display()
+        );
+    }
 }

@@ -260,7 +260,7 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps(frames))
 "#;
     let frames: Value = loop {
-        let out = std::process::Command::new("python3")
+        let out = crate::common::python()
             .args(["-c", script, path.to_str().unwrap()])
             .output()
             .unwrap();
