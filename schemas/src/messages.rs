@@ -113,19 +113,21 @@ pub struct Twist {
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, utoipa::ToSchema,
 )]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Controller {
+    /// The paper's hybrid PBVS: vision and kinematics fused, the hand-eye
+    /// transform and the scale K1 estimated online.
     Hybrid,
     /// The hybrid controller that also estimates the verge correction δν.
     HybridVerge,
+    /// Endpoint closed loop: the gripper seen by the cameras alone.
     Ecl,
+    /// Endpoint open loop: the gripper from the kinematics alone.
     Eol,
 }
 
 impl Controller {
-    /// Every controller's name, for help and error messages.
-    pub const NAMES: &'static str = "hybrid, hybrid-verge, ecl, eol";
-
     pub fn name(self) -> &'static str {
         match self {
             Controller::Hybrid => "hybrid",
@@ -139,6 +141,7 @@ impl Controller {
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema, utoipa::ToSchema,
 )]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
     /// The sim advances a frame only when the last frame's screw and status

@@ -249,3 +249,44 @@ fn bench_record_reports_the_write_rate() {
     );
     assert!(doc["input_mb_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn completions_cover_the_commands_and_the_named_values() {
+    for shell in ["bash", "zsh", "fish"] {
+        let (ok, script, err) = crate::vservo(&["completions", shell]);
+        assert!(ok, "{shell}: {err}");
+        for word in ["experiment", "campaign", "hybrid-verge", "lockstep"] {
+            assert!(script.contains(word), "{shell} completions lack {word}");
+        }
+    }
+    let (ok, _, err) = crate::vservo(&["completions", "cmd"]);
+    assert!(!ok && err.contains("possible values: bash"), "{err}");
+}
+
+#[test]
+fn the_controller_and_clock_are_checked_and_listed_by_the_command_line() {
+    let (ok, help, _) = crate::vservo(&["run", "--help"]);
+    assert!(ok);
+    for value in ["hybrid-verge", "ecl", "eol", "lockstep", "realtime"] {
+        assert!(help.contains(value), "run --help lacks {value}");
+    }
+    let (ok, _, err) = crate::vservo(&["run", "--clock", "fast"]);
+    assert!(
+        !ok && err.contains("possible values: lockstep, realtime"),
+        "{err}"
+    );
+}
+
+#[test]
+fn up_reads_its_flags_from_the_environment() {
+    // A public address without a token file is refused before anything
+    // starts: the refusal names the address the environment gave.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(["up", "--services", "api"])
+        .env("VSERVO_HTTP", "0.0.0.0:1")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("on 0.0.0.0:1 without --token-file"), "{err}");
+}

@@ -115,7 +115,7 @@ fn the_command_line_names_a_bad_argument() {
         (&["experiment", "fig11"][..], "fig11"),
         (
             &["experiment", "verge", "--controller", "pid"],
-            "unknown controller `pid`",
+            "invalid value 'pid' for '--controller",
         ),
         (&["experiment", "verge", "--at", "abc"], "abc"),
         (&["experiment", "verge", "--local", "0"], "no workers"),

@@ -17,17 +17,18 @@ pub use zenoh;
 /// multicast scouting off unless asked for.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ZenohArgs {
-    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447.
-    #[arg(long = "listen")]
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; the
+    /// environment variable takes a comma-separated list).
+    #[arg(long = "listen", env = "VSERVO_LISTEN", value_delimiter = ',')]
     pub listen: Vec<String>,
     /// Endpoints to connect to (other processes, or a zenohd router).
-    #[arg(long = "connect")]
+    #[arg(long = "connect", env = "VSERVO_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
     /// A Zenoh config file (JSON5) for anything else; the flags above override it.
-    #[arg(long = "zenoh-config")]
+    #[arg(long = "zenoh-config", env = "VSERVO_ZENOH_CONFIG")]
     pub zenoh_config: Option<std::path::PathBuf>,
     /// Find peers by UDP multicast scouting (off by default).
-    #[arg(long)]
+    #[arg(long, env = "VSERVO_MULTICAST_SCOUTING")]
     pub multicast_scouting: bool,
 }
 

@@ -7,10 +7,12 @@ use anyhow::{Context, Result};
 
 mod analyze;
 mod bench_loop;
+mod completions;
 pub mod experiment;
 mod replay;
 pub mod stack;
 use clap::{Parser, Subcommand};
+use vservo_schemas::messages::{Clock, Controller};
 use vservo_schemas::{CameraSide, Preset, Scenario};
 use vservo_sim::{LED_COUNT, Renderer, World};
 use vservo_vision::{Detector, Matcher, Roi};
@@ -31,17 +33,16 @@ enum Command {
     /// Run one servo task on the embedded stack (every service in this
     /// process, talking over Zenoh) and print its result.
     Run {
-        /// hybrid, hybrid-verge, ecl or eol.
-        #[arg(long, default_value = "hybrid")]
-        controller: String,
+        #[arg(long, value_enum, default_value_t = Controller::Hybrid)]
+        controller: Controller,
         /// A preset (table1, occlusion) or a scenario .json file.
         #[arg(long, default_value = "table1")]
         scenario: String,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// lockstep (deterministic) or realtime (25 Hz wall clock).
-        #[arg(long, default_value = "lockstep")]
-        clock: String,
+        #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+        clock: Clock,
         /// Record the task to this MCAP file.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -56,19 +57,20 @@ enum Command {
         /// Services to run here: sim, vision, fusion, control, supervisor, record, api.
         #[arg(
             long,
+            env = "VSERVO_SERVICES",
             default_value = "sim,vision,fusion,control,supervisor,record,api"
         )]
         services: String,
         /// Where task recordings go.
-        #[arg(long, default_value = "recordings")]
+        #[arg(long, env = "VSERVO_RECORDINGS", default_value = "recordings")]
         recordings: PathBuf,
         /// The name this stack announces as a worker (when --services holds
         /// the whole pipeline); default: <host>-<pid>.
-        #[arg(long)]
+        #[arg(long, env = "VSERVO_WORKER")]
         worker: Option<String>,
         /// Serve every task's messages live to Foxglove over its WebSocket
         /// protocol at this host:port (e.g. 127.0.0.1:8765; port 0 picks one).
-        #[arg(long)]
+        #[arg(long, env = "VSERVO_FOXGLOVE")]
         foxglove: Option<String>,
         #[command(flatten)]
         zenoh: vservo_bus::ZenohArgs,
@@ -92,9 +94,9 @@ enum Command {
     Replay {
         /// A recording (.mcap) written by vservo.
         file: PathBuf,
-        /// hybrid, hybrid-verge, ecl or eol (default: the recorded one).
-        #[arg(long)]
-        controller: Option<String>,
+        /// The controller to replay as (default: the recorded one).
+        #[arg(long, value_enum)]
+        controller: Option<Controller>,
         /// Write the replayed estimates to this MCAP file.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -121,8 +123,8 @@ enum Command {
         seed: Option<u64>,
         /// Run only these controllers (repeatable; default: the experiment's,
         /// hybrid-verge and hybrid for campaign).
-        #[arg(long = "controller")]
-        controllers: Vec<String>,
+        #[arg(long = "controller", value_enum)]
+        controllers: Vec<Controller>,
         /// Run the sweep (baseline, verge) at these values only (repeatable).
         #[arg(long = "at", allow_negative_numbers = true)]
         values: Vec<f64>,
@@ -154,6 +156,11 @@ enum Command {
         /// Predicted LEDs: {"leds": [{"id": 1..6, "x", "y"}, ...]}.
         #[arg(long)]
         predict: Option<PathBuf>,
+    },
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions {
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
     },
     /// Time one hot path on this machine.
     Bench {
@@ -236,6 +243,8 @@ enum KinCommand {
 /// result, printed as usual, says why); 1 is an error, 2 a command line that
 /// does not parse.
 pub const EXIT_NOT_CONVERGED: u8 = 3;
+/// The exit code of a command line that does not parse (clap's).
+pub const EXIT_USAGE: u8 = 2;
 
 /// A task that ran to a result other than `converged`.
 #[derive(Debug)]
@@ -260,7 +269,16 @@ pub fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    match run(Cli::parse()) {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // --help and --version print to stdout and exit 0.
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            eprintln!("vservo: {}", one_line(&e));
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.is::<NotConverged>() => ExitCode::from(EXIT_NOT_CONVERGED),
         Err(e) => {
@@ -268,6 +286,19 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// A command-line error as one line: what was wrong and the values allowed,
+/// without clap's usage block.
+fn one_line(e: &clap::Error) -> String {
+    e.render()
+        .to_string()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more"))
+        .map(|l| l.strip_prefix("error: ").unwrap_or(l))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -298,18 +329,7 @@ fn run(cli: Cli) -> Result<()> {
             controller,
             out,
             json,
-        } => {
-            let controller = controller
-                .map(|c| {
-                    parse_name::<vservo_schemas::messages::Controller>(
-                        "controller",
-                        &c,
-                        vservo_schemas::messages::Controller::NAMES,
-                    )
-                })
-                .transpose()?;
-            replay::run(&file, controller, out.as_deref(), json)?
-        }
+        } => replay::run(&file, controller, out.as_deref(), json)?,
         Command::Experiment {
             experiment,
             trials,
@@ -322,16 +342,6 @@ fn run(cli: Cli) -> Result<()> {
             local,
             zenoh,
         } => {
-            let controllers = controllers
-                .iter()
-                .map(|c| {
-                    parse_name::<vservo_schemas::messages::Controller>(
-                        "controller",
-                        c,
-                        vservo_schemas::messages::Controller::NAMES,
-                    )
-                })
-                .collect::<Result<Vec<_>>>()?;
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             experiment::run(experiment::Options {
                 experiment,
@@ -369,6 +379,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::json!({ "T": rows }));
         }
         Command::Detect { image, predict } => detect(&image, predict.as_deref())?,
+        Command::Completions { shell } => completions::run(shell),
         Command::Run {
             controller,
             scenario,
@@ -376,14 +387,7 @@ fn run(cli: Cli) -> Result<()> {
             clock,
             record,
             json,
-        } => run_embedded(
-            &controller,
-            &scenario,
-            seed,
-            &clock,
-            record.as_deref(),
-            json,
-        )?,
+        } => run_embedded(controller, &scenario, seed, clock, record.as_deref(), json)?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
         } => bench_detect(iters, json)?,
@@ -719,17 +723,17 @@ fn bench_record(iters: usize, json: bool) -> Result<()> {
 #[derive(clap::Args, Debug)]
 struct HttpArgs {
     /// Address of the HTTP API.
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    #[arg(long, env = "VSERVO_HTTP", default_value = "127.0.0.1:8080")]
     http: String,
     /// Tasks that run at once; more wait in the queue.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..))]
+    #[arg(long, env = "VSERVO_MAX_RUNNING", default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..))]
     max_running: u16,
     /// Tasks that may wait; past that a new task is answered 429.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, env = "VSERVO_QUEUE", default_value_t = 64)]
     queue: u16,
     /// A file holding the bearer token that POST and DELETE must carry;
     /// required when --http binds beyond loopback.
-    #[arg(long)]
+    #[arg(long, env = "VSERVO_TOKEN_FILE")]
     token_file: Option<PathBuf>,
 }
 
@@ -911,21 +915,15 @@ async fn until_stopped(running: Vec<tokio::task::JoinHandle<Result<()>>>) -> Res
     }
 }
 
-/// Parses a name against a serde enum's snake/kebab-case names.
-fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str, names: &str) -> Result<T> {
-    serde_json::from_value(serde_json::Value::String(name.to_string()))
-        .map_err(|_| anyhow::anyhow!("unknown {what} `{name}`; use one of {names}"))
-}
-
 fn run_embedded(
-    controller: &str,
+    controller: Controller,
     scenario: &str,
     seed: u64,
-    clock: &str,
+    clock: Clock,
     record: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
-    use vservo_schemas::messages::{Clock, Controller, Recorded, TaskSpec};
+    use vservo_schemas::messages::{Recorded, TaskSpec};
     let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
     if record.is_some() {
         services.push(vservo_recorder::NAME.into());
@@ -934,10 +932,10 @@ fn run_embedded(
         recording: record.map(|p| p.display().to_string()),
         worker: None,
         id: vservo_schemas::keys::new_task_id(),
-        controller: parse_name::<Controller>("controller", controller, Controller::NAMES)?,
+        controller,
         scenario: Scenario::load(scenario)?,
         seed,
-        clock: parse_name::<Clock>("clock", clock, "lockstep, realtime")?,
+        clock,
         services,
     };
     // The services refuse a spec that fails its check; say why here instead.
