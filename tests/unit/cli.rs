@@ -290,3 +290,38 @@ fn up_reads_its_flags_from_the_environment() {
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("on 0.0.0.0:1 without --token-file"), "{err}");
 }
+
+/// Runs `vservo ARGS` with stderr on a pseudo-terminal (Python's pty);
+/// returns everything the terminal showed.
+fn on_a_terminal(args: &[&str]) -> String {
+    let script = "import os, pty, sys\n\
+        pid, fd = pty.fork()\n\
+        if pid == 0:\n    os.execv(sys.argv[1], sys.argv[1:])\n\
+        out = b''\n\
+        while True:\n    try:\n        d = os.read(fd, 4096)\n    except OSError:\n        break\n    if not d:\n        break\n    out += d\n\
+        sys.stdout.buffer.write(out)\n";
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, env!("CARGO_BIN_EXE_vservo")])
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn run_shows_a_progress_line_on_a_terminal_and_nowhere_else() {
+    let shown = on_a_terminal(&["run", "--seed", "1"]);
+    let lines = shown.matches("LEDs 6/6").count();
+    assert!(
+        lines > 10,
+        "the progress line was drawn {lines} times: {shown}"
+    );
+    assert!(shown.contains("Converged after"), "{shown}");
+    // Piped, stderr carries no progress.
+    let (ok, out, err) = crate::vservo(&["run", "--seed", "1"]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("Converged after") && !err.contains("LEDs"),
+        "{err}"
+    );
+}

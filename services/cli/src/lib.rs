@@ -915,6 +915,35 @@ async fn until_stopped(running: Vec<tokio::task::JoinHandle<Result<()>>>) -> Res
     }
 }
 
+/// A progress line over the task's sim time, on stderr when it is a
+/// terminal (so nothing is drawn into logs, pipes or tests).
+fn progress_line(spec: &vservo_schemas::messages::TaskSpec) -> Option<indicatif::ProgressBar> {
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new((spec.scenario.max_time_s * 100.0) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:24} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    Some(bar)
+}
+
+/// One status as the progress line shows it.
+fn status_line(s: &vservo_schemas::messages::Status) -> String {
+    let or_dash = |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
+    format!(
+        "t {:.2} s  e_T {} mm  e_theta {} rad  LEDs {}/{}  {}",
+        s.t,
+        or_dash(s.e_t_mm, 2),
+        or_dash(s.e_theta_rad, 4),
+        s.visible[0],
+        s.visible[1],
+        s.gating
+    )
+}
+
 fn run_embedded(
     controller: Controller,
     scenario: &str,
@@ -952,7 +981,18 @@ fn run_embedded(
         let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
-        let result = vservo_supervisor::follow(&session, &spec, |_| {}).await?;
+        let progress = progress_line(&spec);
+        let result = vservo_supervisor::follow(&session, &spec, |s| {
+            if let Some(bar) = &progress {
+                bar.set_position((s.t * 100.0) as u64);
+                bar.set_message(status_line(s));
+            }
+        })
+        .await;
+        if let Some(bar) = progress {
+            bar.finish_and_clear();
+        }
+        let result = result?;
         // The file is complete once the recorder says so.
         while spec.recording.is_some() {
             let msg = recorded
@@ -970,7 +1010,7 @@ fn run_embedded(
         println!("{}", serde_json::to_string(&result)?);
     } else {
         let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
-        eprintln!(
+        println!(
             "{} {}: {:?} after {:.2} s ({} frames); e_T {} mm, e_theta {} rad (true {} mm, {} rad); K1 {}{}",
             result.controller.name(),
             result.id,
