@@ -270,7 +270,7 @@ impl Check for Estimate {
             );
         }
         // NIS is unbounded: a filter far off is what it measures.
-        text("gating", &self.gating)
+        Ok(())
     }
 }
 
@@ -302,7 +302,6 @@ impl Check for CaptureRequest {
 impl Check for Status {
     fn check(&self) -> Result<(), Invalid> {
         time("t", self.t)?;
-        text("gating", &self.gating)?;
         opt_text("error", &self.error)?;
         opt_text("unmeasured_reason", &self.unmeasured_reason)?;
         opt_text("doubt", &self.doubt)

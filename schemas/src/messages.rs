@@ -340,6 +340,39 @@ pub struct ObjectObservation {
     pub gaze: [f64; 2],
 }
 
+/// The observability level of one filter update (section IV-C).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Gating {
+    /// Both cameras see >= 3 LEDs: every state.
+    Stereo,
+    /// Exactly one camera sees >= 3: pose and hand-eye, not scale.
+    Monocular,
+    /// No camera sees 3: the pose follows the kinematics; hand-eye and scale hold.
+    Kinematic,
+    /// Nothing to update with; the prediction stands.
+    None,
+}
+
+impl Gating {
+    pub fn name(self) -> &'static str {
+        match self {
+            Gating::Stereo => "stereo",
+            Gating::Monocular => "monocular",
+            Gating::Kinematic => "kinematic",
+            Gating::None => "none",
+        }
+    }
+}
+
+impl std::fmt::Display for Gating {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// `vservo/<task>/fusion/estimate`: the end-effector estimate of one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -361,8 +394,8 @@ pub struct Estimate {
     /// `vservo_fusion::state` (position, rotation, hand-eye position and
     /// rotation, K1, δν, velocity, angular velocity); empty for EOL.
     pub covariance: Vec<f64>,
-    /// `stereo`, `monocular`, `kinematic` or `none` (`kinematic` for EOL).
-    pub gating: String,
+    /// `kinematic` for EOL.
+    pub gating: Gating,
     pub leds_used: [usize; 2],
     pub iterations: u32,
     pub nis: f64,
@@ -418,7 +451,7 @@ pub struct Status {
     pub k1: Option<f64>,
     /// Associated LEDs, left and right.
     pub visible: [usize; 2],
-    pub gating: String,
+    pub gating: Gating,
     pub error: Option<String>,
     /// How `e_t_mm` and `e_theta_rad` were measured; null when they are.
     #[serde(default)]

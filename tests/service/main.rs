@@ -11,7 +11,7 @@ use common::{Up, free_port, post_task, run_embedded, wait_task, without_id, zeno
 use serde_json::Value;
 use vservo_bus::Inbox;
 use vservo_schemas::keys::task_of;
-use vservo_schemas::messages::Status;
+use vservo_schemas::messages::{Gating, Status};
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"))
@@ -131,7 +131,7 @@ fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
     // and the controller keeps closing the gap.
     let blind: Vec<&Status> = statuses
         .iter()
-        .filter(|s| s.gating == "kinematic")
+        .filter(|s| s.gating == Gating::Kinematic)
         .collect();
     assert!(
         blind.len() >= 15,
@@ -152,7 +152,7 @@ fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
     // From 6 s the left image is occluded: one camera at most, K1 frozen.
     let after: Vec<&Status> = statuses.iter().filter(|s| s.t > 6.2).collect();
     assert!(
-        after.iter().all(|s| s.gating != "stereo"),
+        after.iter().all(|s| s.gating != Gating::Stereo),
         "stereo after 6 s"
     );
     let k1: Vec<f64> = after.iter().filter_map(|s| s.k1).collect();

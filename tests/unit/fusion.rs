@@ -672,7 +672,7 @@ fn estimate_of(frame: u64, filter: &Filter, report: &vservo_fusion::UpdateReport
         k1: Some(x.k1),
         verge_correction_rad: Some(x.verge),
         covariance: Vec::new(),
-        gating: report.gating.name().into(),
+        gating: report.gating,
         leds_used: report.leds_used,
         iterations: report.iterations,
         nis: report.nis,

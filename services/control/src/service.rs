@@ -75,7 +75,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             continue;
         }
         if let Some(e) = current {
-            unmeasured = if e.gating == "none" {
+            unmeasured = if e.gating == Gating::None {
                 unmeasured + 1
             } else {
                 0

@@ -290,30 +290,7 @@ impl StereoGeometry {
     }
 }
 
-/// The observability level of one update (section IV-C).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Gating {
-    /// Both cameras see >= 3 LEDs: every state.
-    Stereo,
-    /// Exactly one camera sees >= 3: pose and hand-eye, not scale.
-    Monocular,
-    /// No camera sees 3: the pose follows the kinematics; hand-eye and scale hold.
-    Kinematic,
-    /// Nothing to update with; the prediction stands.
-    None,
-}
-
-impl Gating {
-    pub fn name(self) -> &'static str {
-        match self {
-            Gating::Stereo => "stereo",
-            Gating::Monocular => "monocular",
-            Gating::Kinematic => "kinematic",
-            Gating::None => "none",
-        }
-    }
-}
+pub use vservo_schemas::messages::Gating;
 
 /// What one update did.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -7,7 +7,7 @@
 use std::collections::VecDeque;
 
 use vservo_fusion::chi_square_band;
-use vservo_schemas::messages::{Controller, Estimate};
+use vservo_schemas::messages::{Controller, Estimate, Gating};
 
 /// Frames over which the innovations are judged.
 pub const NIS_WINDOW: usize = 25;
@@ -76,12 +76,12 @@ impl Checks {
                 self.nis.pop_front();
             }
         }
-        match e.gating.as_str() {
-            "stereo" => {
+        match e.gating {
+            Gating::Stereo => {
                 self.stereo_frames += 1;
                 self.vision_frame = Some(e.frame);
             }
-            "monocular" => self.vision_frame = Some(e.frame),
+            Gating::Monocular => self.vision_frame = Some(e.frame),
             _ => {}
         }
     }
@@ -145,7 +145,7 @@ mod tests {
     use super::*;
     use vservo_schemas::messages::{Pose, Twist};
 
-    fn estimate(frame: u64, gating: &str, nis: f64, dof: usize) -> Estimate {
+    fn estimate(frame: u64, gating: Gating, nis: f64, dof: usize) -> Estimate {
         Estimate {
             frame,
             t: frame as f64 * 0.04,
@@ -156,7 +156,7 @@ mod tests {
             k1: Some(1.0),
             verge_correction_rad: None,
             covariance: Vec::new(),
-            gating: gating.into(),
+            gating,
             leds_used: [6, 6],
             iterations: 1,
             nis,
@@ -168,11 +168,11 @@ mod tests {
     fn a_claim_on_kinematics_alone_is_doubted_until_the_cameras_calibrate() {
         let mut c = Checks::new(Controller::Hybrid);
         for f in 0..100 {
-            c.observe(&estimate(f, "kinematic", 5.0, 6));
+            c.observe(&estimate(f, Gating::Kinematic, 5.0, 6));
         }
         assert!(c.doubt(100, None).unwrap().contains("uncalibrated"));
         for f in 100..100 + CALIBRATING_FRAMES as u64 {
-            c.observe(&estimate(f, "stereo", 30.0, 30));
+            c.observe(&estimate(f, Gating::Stereo, 30.0, 30));
         }
         assert_eq!(c.doubt(125, Some((0.001, 0.005))), None);
         let mut eol = Checks::new(Controller::Eol);
@@ -187,14 +187,14 @@ mod tests {
         c.initialised(true, 0);
         // 2.5 times the innovation variance the filter expects.
         for f in 0..NIS_WINDOW as u64 {
-            c.observe(&estimate(f, "stereo", 75.0, 30));
+            c.observe(&estimate(f, Gating::Stereo, 75.0, 30));
         }
         assert!(c.doubt(25, None).unwrap().contains("χ² band"));
         // A consistent filter passes, whatever its mild excursions.
         for f in 25..50 {
             c.observe(&estimate(
                 f,
-                "stereo",
+                Gating::Stereo,
                 if f % 7 == 0 { 60.0 } else { 31.0 },
                 30,
             ));

@@ -424,7 +424,7 @@ impl Supervisor {
             true_e_theta_rad: Some(true_theta),
             k1: estimate.k1,
             visible,
-            gating: estimate.gating.clone(),
+            gating: estimate.gating,
             error,
             measured_by: measured.map(|_| MeasuredBy::Stereo),
             unmeasured_reason: now.err(),
@@ -451,7 +451,7 @@ impl Supervisor {
     /// stereo measurement in the last `AGREED_FRAMES`, and the LEDs of a
     /// camera back it now.
     fn vouched(&self, estimate: &Estimate) -> bool {
-        estimate.gating == "monocular"
+        estimate.gating == Gating::Monocular
             && self.checks.settled()
             && self
                 .agreed_frame
@@ -496,7 +496,7 @@ impl Supervisor {
             true_e_theta_rad: None,
             k1: None,
             visible: [0; 2],
-            gating: "none".into(),
+            gating: Gating::None,
             error: None,
             measured_by: None,
             unmeasured_reason: Some("no frame was measured".into()),
@@ -687,7 +687,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             if status.state.is_final() {
                 break status;
             }
-            unmeasured = if status.gating == "none" {
+            unmeasured = if status.gating == Gating::None {
                 unmeasured + 1
             } else {
                 0
