@@ -346,3 +346,65 @@ fn the_readme_python_client_runs_against_a_live_server() {
     let id = tasks[0]["id"].as_str().unwrap();
     assert_eq!(read_mcap(&up.dir.join(format!("{id}.mcap")))["task_id"], id);
 }
+
+#[test]
+fn a_client_too_slow_with_its_headers_is_cut_off_and_one_too_slow_with_its_body_gets_408() {
+    use std::io::{Read, Write};
+    let up = Up::local(&["--header-timeout-s", "1", "--body-timeout-s", "1"]);
+    let addr = up.url("").trim_start_matches("http://").to_string();
+    // Headers begun and never finished.
+    let mut slow = std::net::TcpStream::connect(&addr).unwrap();
+    slow.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+        .unwrap();
+    slow.set_read_timeout(Some(Duration::from_secs(8))).unwrap();
+    let t0 = std::time::Instant::now();
+    let mut answer = Vec::new();
+    let _ = slow.read_to_end(&mut answer);
+    let waited = t0.elapsed();
+    assert!(
+        waited >= Duration::from_millis(900) && waited < Duration::from_secs(5),
+        "the connection lasted {waited:?}: {}",
+        String::from_utf8_lossy(&answer)
+    );
+    // A body promised and not sent.
+    let mut late = std::net::TcpStream::connect(&addr).unwrap();
+    late.write_all(
+        format!(
+            "POST /api/v1/tasks HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\n\
+             Content-Length: 100\r\n\r\n{{\"seed\""
+        )
+        .as_bytes(),
+    )
+    .unwrap();
+    late.set_read_timeout(Some(Duration::from_secs(8))).unwrap();
+    let mut answer = [0u8; 512];
+    let n = late.read(&mut answer).unwrap_or(0);
+    let answer = String::from_utf8_lossy(&answer[..n]);
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(answer.contains("body_timeout"), "{answer}");
+    // The server still answers everyone else, and no task started.
+    let (status, tasks) = crate::common::get(&up.url("/api/v1/tasks"));
+    assert_eq!(status, 200);
+    assert_eq!(tasks.as_array().map(Vec::len), Some(0), "{tasks}");
+}
+
+#[test]
+fn past_the_connection_limit_a_client_waits_for_a_slot_and_is_then_served() {
+    let up = Up::local(&["--max-connections", "2", "--header-timeout-s", "1"]);
+    let addr = up.url("").trim_start_matches("http://").to_string();
+    // Two clients that connect and say nothing hold both slots until the
+    // header timeout cuts them off.
+    let idle: Vec<_> = (0..2)
+        .map(|_| std::net::TcpStream::connect(&addr).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    let t0 = std::time::Instant::now();
+    let (status, _) = crate::common::get(&up.url("/api/v1/health"));
+    let waited = t0.elapsed();
+    assert_eq!(status, 200);
+    assert!(
+        waited >= Duration::from_millis(500) && waited < Duration::from_secs(5),
+        "served after {waited:?}"
+    );
+    drop(idle);
+}

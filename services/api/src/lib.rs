@@ -127,6 +127,12 @@ fn scenario_of(value: Option<Value>) -> Result<Scenario, ApiError> {
 pub struct Limits {
     pub running: usize,
     pub queued: usize,
+    /// Connections served at once; more wait in the kernel's backlog.
+    pub connections: usize,
+    /// A request's headers must arrive within this, and its body within
+    /// `body_timeout`; a client slower than that is answered 408 or cut off.
+    pub header_timeout: std::time::Duration,
+    pub body_timeout: std::time::Duration,
 }
 
 impl Default for Limits {
@@ -134,6 +140,9 @@ impl Default for Limits {
         Self {
             running: 4,
             queued: 64,
+            connections: 256,
+            header_timeout: std::time::Duration::from_secs(10),
+            body_timeout: std::time::Duration::from_secs(10),
         }
     }
 }
@@ -932,8 +941,41 @@ pub fn router(api: Api) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(api.clone(), authorise))
+        .layer(middleware::from_fn_with_state(
+            api.limits.body_timeout,
+            body_in_time,
+        ))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .with_state(api)
+}
+
+/// Reads a request's body whole within `timeout`, so that a client that
+/// sends its body slowly, or never, holds no handler: 408 when it is late,
+/// 413 past `BODY_LIMIT`.
+async fn body_in_time(
+    State(timeout): State<std::time::Duration>,
+    request: Request,
+    next: middleware::Next,
+) -> Response {
+    if request.method() == axum::http::Method::GET {
+        return next.run(request).await;
+    }
+    let (parts, body) = request.into_parts();
+    match tokio::time::timeout(timeout, axum::body::to_bytes(body, BODY_LIMIT)).await {
+        Ok(Ok(bytes)) => next.run(Request::from_parts(parts, bytes.into())).await,
+        Ok(Err(_)) => ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large",
+            format!("the request body is over {BODY_LIMIT} bytes, or was cut off"),
+        )
+        .into_response(),
+        Err(_) => ApiError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "body_timeout",
+            format!("the request body did not arrive within {timeout:?}"),
+        )
+        .into_response(),
+    }
 }
 
 /// Binds `addr` and serves the API until the process ends; returns the bound
@@ -946,10 +988,36 @@ pub async fn bind(
         .await
         .with_context(|| format!("binding the HTTP API to {addr} (is the port free?)"))?;
     let local = listener.local_addr()?;
+    let limits = api.limits;
+    let app = router(api);
     let server = tokio::spawn(async move {
-        axum::serve(listener, router(api))
-            .await
-            .context("the HTTP server stopped")
+        let open = Arc::new(Semaphore::new(limits.connections.max(1)));
+        loop {
+            // A connection slot first: past the limit, clients wait in the
+            // kernel's backlog rather than in this process.
+            let slot = open.clone().acquire_owned().await.expect("never closed");
+            let stream = match listener.accept().await {
+                Ok((stream, _)) => stream,
+                Err(e) => {
+                    // Out of file descriptors, say: wait and go on serving.
+                    tracing::warn!("accepting an HTTP connection: {e}");
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                    continue;
+                }
+            };
+            let service = hyper_util::service::TowerToHyperService::new(app.clone());
+            tokio::spawn(async move {
+                let _slot = slot;
+                let served = hyper::server::conn::http1::Builder::new()
+                    .timer(hyper_util::rt::TokioTimer::new())
+                    .header_read_timeout(limits.header_timeout)
+                    .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
+                    .await;
+                if let Err(e) = served {
+                    tracing::debug!("an HTTP connection ended: {e}");
+                }
+            });
+        }
     });
     Ok((local, server))
 }

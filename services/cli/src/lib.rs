@@ -731,10 +731,29 @@ struct HttpArgs {
     /// Tasks that may wait; past that a new task is answered 429.
     #[arg(long, env = "VSERVO_QUEUE", default_value_t = 64)]
     queue: u16,
+    /// HTTP connections served at once; more wait in the kernel's backlog.
+    #[arg(long, env = "VSERVO_MAX_CONNECTIONS", default_value_t = 256, value_parser = clap::value_parser!(u16).range(1..))]
+    max_connections: u16,
+    /// Seconds a client has to send a request's headers, and then its body;
+    /// a slower one is cut off (headers) or answered 408 (body).
+    #[arg(long, env = "VSERVO_HEADER_TIMEOUT_S", default_value_t = 10.0, value_parser = positive_seconds)]
+    header_timeout_s: f64,
+    #[arg(long, env = "VSERVO_BODY_TIMEOUT_S", default_value_t = 10.0, value_parser = positive_seconds)]
+    body_timeout_s: f64,
     /// A file holding the bearer token that POST and DELETE must carry;
     /// required when --http binds beyond loopback.
     #[arg(long, env = "VSERVO_TOKEN_FILE")]
     token_file: Option<PathBuf>,
+}
+
+/// A timeout in seconds: a number in (0, 3600].
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    (v > 0.0 && v <= 3600.0)
+        .then_some(v)
+        .ok_or_else(|| format!("{v} s is out of range: give more than 0 and at most 3600"))
 }
 
 impl HttpArgs {
@@ -844,6 +863,9 @@ fn up(
             let limits = vservo_api::Limits {
                 running: http.max_running.into(),
                 queued: http.queue.into(),
+                connections: http.max_connections.into(),
+                header_timeout: std::time::Duration::from_secs_f64(http.header_timeout_s),
+                body_timeout: std::time::Duration::from_secs_f64(http.body_timeout_s),
             };
             let api = vservo_api::Api::new(
                 session.clone(),
