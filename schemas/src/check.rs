@@ -79,17 +79,14 @@ fn id(field: &str, s: &str) -> Result<(), Invalid> {
     }
 }
 
-fn names(field: &str, names: &[String]) -> Result<(), Invalid> {
+fn names(field: &str, names: &[Service]) -> Result<(), Invalid> {
     if names.len() > MAX_SERVICES {
         return fail(
             field,
             format!("lists {}, at most {MAX_SERVICES}", names.len()),
         );
     }
-    names
-        .iter()
-        .enumerate()
-        .try_for_each(|(i, n)| id(&format!("{field}[{i}]"), n))
+    Ok(())
 }
 
 fn time(field: &str, t: f64) -> Result<(), Invalid> {
@@ -345,7 +342,7 @@ mod tests {
             scenario: crate::Preset::Table1.scenario(),
             seed: 1,
             clock: Clock::Lockstep,
-            services: vec!["sim".into(), "vision".into()],
+            services: vec![Service::Sim, Service::Vision],
             recording: None,
             worker: None,
         })

@@ -69,7 +69,7 @@ impl TaskKeys {
     pub fn task(&self) -> String {
         self.key("task")
     }
-    pub fn ready(&self, service: &str) -> String {
+    pub fn ready(&self, service: crate::messages::Service) -> String {
         self.key(&format!("ready/{service}"))
     }
     pub fn ready_all(&self) -> String {
@@ -121,14 +121,18 @@ impl TaskKeys {
         self.key("fault")
     }
     /// The liveliness token a service holds while it runs the task.
-    pub fn alive(&self, service: &str) -> String {
+    pub fn alive(&self, service: crate::messages::Service) -> String {
         self.key(&format!("alive/{service}"))
     }
+    /// Every service's liveliness token of this task.
+    pub fn alive_all(&self) -> String {
+        self.key("alive/*")
+    }
     /// The service of an `alive/<service>` key of this task.
-    pub fn alive_service<'k>(&self, key: &'k str) -> Option<&'k str> {
+    pub fn alive_service(&self, key: &str) -> Option<crate::messages::Service> {
         key.strip_prefix(self.prefix.as_str())?
             .strip_prefix("/alive/")
-            .filter(|s| !s.is_empty() && !s.contains('/'))
+            .and_then(crate::messages::Service::from_name)
     }
     pub fn recorded(&self) -> String {
         self.key("recorded")

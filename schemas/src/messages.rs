@@ -182,6 +182,81 @@ pub enum MeasuredBy {
     Stereo,
 }
 
+/// A vservo service, as `--services`, `TaskSpec.services` and the `ready/`
+/// and `alive/` keys name it.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    JsonSchema,
+    utoipa::ToSchema,
+)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Service {
+    /// The world: images, kinematic pose and ground truth; moves the arm.
+    Sim,
+    /// LED and marker measurements.
+    Vision,
+    /// The pose estimate.
+    Fusion,
+    /// The arm's screw and the head's gaze.
+    Control,
+    /// The task's life: start, status, result.
+    Supervisor,
+    /// The MCAP recorder.
+    Record,
+    /// The HTTP API and dashboard.
+    Api,
+}
+
+impl Service {
+    pub const ALL: [Service; 7] = [
+        Service::Sim,
+        Service::Vision,
+        Service::Fusion,
+        Service::Control,
+        Service::Supervisor,
+        Service::Record,
+        Service::Api,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Service::Sim => "sim",
+            Service::Vision => "vision",
+            Service::Fusion => "fusion",
+            Service::Control => "control",
+            Service::Supervisor => "supervisor",
+            Service::Record => "record",
+            Service::Api => "api",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Service> {
+        Service::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// `services` as `--services` takes them: `sim,vision,...`.
+    pub fn list(services: &[Service]) -> String {
+        let names: Vec<&str> = services.iter().map(|s| s.name()).collect();
+        names.join(",")
+    }
+}
+
+impl std::fmt::Display for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// `vservo/<task>/task`: announces a task to every service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -192,7 +267,7 @@ pub struct TaskSpec {
     pub seed: u64,
     pub clock: Clock,
     /// Services the sim waits for before the first frame.
-    pub services: Vec<String>,
+    pub services: Vec<Service>,
     /// Where the recorder writes this task's MCAP file (a path on the
     /// recorder's machine); null: `<recordings>/<id>.mcap`.
     #[serde(default)]
@@ -207,13 +282,14 @@ pub struct TaskSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Start {
-    pub services: Vec<String>,
+    pub services: Vec<Service>,
 }
 
 /// `vservo/<task>/ready/<service>`: a service has declared its subscribers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Ready {
+    /// A service's name; on the cancel key, whoever cancels.
     pub service: String,
 }
 

@@ -13,7 +13,7 @@ use vservo_bus::{Inbox, put_bytes};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec::decode;
 use vservo_schemas::keys::{TaskKeys, task_of};
-use vservo_schemas::messages::{Estimate, GroundTruth, Status};
+use vservo_schemas::messages::{Estimate, GroundTruth, Service, Status};
 
 #[test]
 fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
@@ -114,7 +114,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
     let k = TaskKeys::new(&id);
     let keys = [
         k.task(),
-        k.ready("sim"),
+        k.ready(Service::Sim),
         k.start(),
         k.image(CameraSide::Left),
         k.image(CameraSide::Right),
@@ -157,9 +157,14 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         scenario: vservo_schemas::Preset::Table1.scenario(),
         seed: 1,
         clock: vservo_schemas::messages::Clock::Lockstep,
-        services: ["sim", "vision", "fusion", "control", "supervisor", "record"]
-            .map(String::from)
-            .to_vec(),
+        services: vec![
+            Service::Sim,
+            Service::Vision,
+            Service::Fusion,
+            Service::Control,
+            Service::Supervisor,
+            Service::Record,
+        ],
         recording: None,
         worker: None,
     })

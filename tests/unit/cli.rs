@@ -201,7 +201,10 @@ fn run_and_up_refuse_bad_arguments_with_one_line_naming_them() {
             "/nonexistent/s.json",
         ),
         (&["up", "--services", "sim,moon"][..], "moon"),
-        (&["up", "--services", ","][..], "empty"),
+        (
+            &["up", "--services", ","][..],
+            "a value is required for '--services",
+        ),
         (
             &["up", "--zenoh-config", "/nonexistent/z.json5"][..],
             "/nonexistent/z.json5",

@@ -34,14 +34,16 @@ use tokio::sync::{Semaphore, broadcast};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 use vservo_bus::zenoh::Session;
 use vservo_schemas::keys::{TaskKeys, new_task_id, valid_task_id};
-use vservo_schemas::messages::{Clock, Controller, Status, TaskResult, TaskSpec, TaskState};
+use vservo_schemas::messages::{
+    Clock, Controller, Service, Status, TaskResult, TaskSpec, TaskState,
+};
 use vservo_schemas::scenario::CameraSide;
 use vservo_schemas::{Preset, Scenario, ScenarioError};
 
 pub use error::{ApiError, ErrorBody};
 use view::{Overlay, View};
 
-pub const NAME: &str = "api";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Api;
 /// Request bodies above this are refused with 413.
 pub const BODY_LIMIT: usize = 256 * 1024;
 /// Tasks whose stereo images and status history are kept.
@@ -178,7 +180,7 @@ pub struct Api {
     session: Session,
     tasks: Arc<Mutex<Tasks>>,
     /// The services of this process, for `health`.
-    local_services: Vec<String>,
+    local_services: Vec<Service>,
     /// Every task is recorded to `<recordings>/<id>.mcap`.
     recordings: PathBuf,
     limits: Limits,
@@ -190,7 +192,7 @@ pub struct Api {
 impl Api {
     pub fn new(
         session: Session,
-        local_services: Vec<String>,
+        local_services: Vec<Service>,
         recordings: PathBuf,
         limits: Limits,
         token: Option<String>,
@@ -276,7 +278,7 @@ pub struct Health {
     status: String,
     version: String,
     /// The services of this process.
-    services: Vec<String>,
+    services: Vec<Service>,
     /// Tasks this API has started.
     tasks: usize,
     /// Tasks queued or running.
@@ -365,8 +367,8 @@ async fn create(
     let request: TaskRequest = serde_path_to_error::deserialize(value)
         .map_err(|e| ApiError::bad_request(format!("`{}`: {}", e.path(), e.inner())))?;
     let id = new_task_id();
-    let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
-    services.push("record".into());
+    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
+    services.push(Service::Record);
     let spec = TaskSpec {
         recording: Some(
             api.recordings
@@ -576,7 +578,7 @@ async fn cancel(
         let r = known(&api, &id)?;
         return Ok((StatusCode::ACCEPTED, Json(r)));
     }
-    vservo_supervisor::cancel(&api.session, &id, NAME)
+    vservo_supervisor::cancel(&api.session, &id, NAME.name())
         .await
         .map_err(|e| {
             ApiError::new(

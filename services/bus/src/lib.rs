@@ -281,10 +281,10 @@ pub fn query_blocking<T: Message>(
 pub async fn ready(
     session: &Session,
     keys: &vservo_schemas::keys::TaskKeys,
-    service: &str,
+    service: vservo_schemas::messages::Service,
 ) -> Result<()> {
     let msg = vservo_schemas::messages::Ready {
-        service: service.to_string(),
+        service: service.name().to_string(),
     };
     put(session, &keys.ready(service), &msg).await
 }
@@ -341,7 +341,7 @@ pub async fn declare_worker(
 /// reports a `Fault`.
 pub async fn serve<F, Fut>(
     session: Session,
-    service: &'static str,
+    service: vservo_schemas::messages::Service,
     placement: Placement,
     run: F,
 ) -> Result<()>
@@ -361,10 +361,7 @@ where
                 continue;
             }
         };
-        if !spec.services.iter().any(|s| s == service)
-            || !placement.takes(&spec)
-            || !seen.insert(&spec.id)
-        {
+        if !spec.services.contains(&service) || !placement.takes(&spec) || !seen.insert(&spec.id) {
             continue;
         }
         let (session, id) = (session.clone(), spec.id.clone());
@@ -377,7 +374,7 @@ where
         {
             Ok(token) => token,
             Err(e) => {
-                tracing::error!(service, task = %id, "declaring its liveliness token: {e}");
+                tracing::error!(service = %service, task = %id, "declaring its liveliness token: {e}");
                 continue;
             }
         };
@@ -392,7 +389,7 @@ where
                 Err(e) => Err(anyhow::anyhow!("the {service} service's task ended: {e}")),
             });
             if let Err(e) = outcome {
-                tracing::error!(service, task = %id, "{e:#}");
+                tracing::error!(service = %service, task = %id, "{e:#}");
                 let fault = Fault {
                     service: service.to_string(),
                     message: format!("{e:#}"),

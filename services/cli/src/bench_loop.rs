@@ -15,7 +15,7 @@ use vservo_bus::zenoh::{self, Session};
 use vservo_bus::{ZenohArgs, open};
 use vservo_schemas::codec::{decode, decode_image};
 use vservo_schemas::keys::{TaskKeys, new_task_id};
-use vservo_schemas::messages::{Clock, ControlScrew, Controller, TaskSpec};
+use vservo_schemas::messages::{Clock, ControlScrew, Controller, Service, TaskSpec};
 use vservo_schemas::scenario::{IMAGE_HEIGHT, IMAGE_WIDTH};
 use vservo_schemas::{CameraSide, Preset, Scenario};
 
@@ -53,7 +53,12 @@ async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>,
     let _sim = tokio::spawn(vservo_sim_service::serve(a.clone(), Default::default()));
     let _rest = crate::stack::spawn(
         b,
-        &["vision", "fusion", "control", "supervisor"].map(String::from),
+        &[
+            Service::Vision,
+            Service::Fusion,
+            Service::Control,
+            Service::Supervisor,
+        ],
         std::path::Path::new("."),
         &Default::default(),
         &Default::default(),
@@ -70,7 +75,7 @@ async fn servo_loop(a: &Session, b: &Session, iters: usize) -> Result<(Vec<f64>,
             },
             seed: tasks as u64 + 1,
             clock: Clock::Lockstep,
-            services: vservo_supervisor::TASK_SERVICES.map(String::from).to_vec(),
+            services: vservo_supervisor::TASK_SERVICES.to_vec(),
             recording: None,
             worker: None,
         };

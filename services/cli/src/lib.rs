@@ -12,7 +12,7 @@ pub mod experiment;
 mod replay;
 pub mod stack;
 use clap::{Parser, Subcommand};
-use vservo_schemas::messages::{Clock, Controller};
+use vservo_schemas::messages::{Clock, Controller, Service};
 use vservo_schemas::{CameraSide, Preset, Scenario};
 use vservo_sim::{LED_COUNT, Renderer, World};
 use vservo_vision::{Detector, Matcher, Roi};
@@ -54,13 +54,15 @@ enum Command {
     Up {
         #[command(flatten)]
         http: HttpArgs,
-        /// Services to run here: sim, vision, fusion, control, supervisor, record, api.
+        /// Services to run here, comma-separated.
         #[arg(
             long,
             env = "VSERVO_SERVICES",
+            value_enum,
+            value_delimiter = ',',
             default_value = "sim,vision,fusion,control,supervisor,record,api"
         )]
-        services: String,
+        services: Vec<Service>,
         /// Where task recordings go.
         #[arg(long, env = "VSERVO_RECORDINGS", default_value = "recordings")]
         recordings: PathBuf,
@@ -804,13 +806,13 @@ fn default_worker_id() -> String {
 
 fn up(
     http: &HttpArgs,
-    services: &str,
+    services: &[Service],
     recordings: &std::path::Path,
     worker: Option<String>,
     foxglove: Option<&str>,
     mut zenoh: vservo_bus::ZenohArgs,
 ) -> Result<()> {
-    let names = stack::parse_services(services)?;
+    let names = stack::distinct(services);
     if let Some(id) = &worker {
         anyhow::ensure!(
             vservo_schemas::keys::valid_task_id(id),
@@ -819,7 +821,7 @@ fn up(
         anyhow::ensure!(
             stack::is_worker(&names),
             "--worker needs the whole pipeline in --services ({})",
-            vservo_supervisor::TASK_SERVICES.join(",")
+            vservo_schemas::messages::Service::list(&vservo_supervisor::TASK_SERVICES)
         );
     }
     if zenoh.listen.is_empty() && zenoh.connect.is_empty() && zenoh.zenoh_config.is_none() {
@@ -827,7 +829,7 @@ fn up(
     }
     std::fs::create_dir_all(recordings)
         .with_context(|| format!("creating the recordings folder {}", recordings.display()))?;
-    let token = match names.iter().any(|n| n == "api") {
+    let token = match names.contains(&Service::Api) {
         true => http.token()?,
         false => None,
     };
@@ -859,7 +861,7 @@ fn up(
             let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
             eprintln!("vservo up: Foxglove live view on ws://{host}:{port}");
         }
-        if names.iter().any(|n| n == "api") {
+        if names.contains(&Service::Api) {
             let limits = vservo_api::Limits {
                 running: http.max_running.into(),
                 queued: http.queue.into(),
@@ -886,7 +888,7 @@ fn up(
             .unwrap_or_default();
         eprintln!(
             "vservo up: running {}{role} (Zenoh {}); Ctrl-C stops",
-            names.join(","),
+            Service::list(&names),
             endpoints.join(" ")
         );
         let stopped = until_stopped(running).await;
@@ -975,9 +977,9 @@ fn run_embedded(
     json: bool,
 ) -> Result<()> {
     use vservo_schemas::messages::{Recorded, TaskSpec};
-    let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
+    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     if record.is_some() {
-        services.push(vservo_recorder::NAME.into());
+        services.push(vservo_recorder::NAME);
     }
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),

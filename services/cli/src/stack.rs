@@ -2,48 +2,29 @@
 //! service on one isolated Zenoh session; `vservo up` runs any subset on a
 //! session that reaches other processes and machines.
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use tokio::task::JoinHandle;
 use vservo_bus::Placement;
 use vservo_bus::zenoh::Session;
+use vservo_schemas::messages::Service;
 
-/// Every name `--services` accepts.
-pub const ALL: [&str; 7] = [
-    "sim",
-    "vision",
-    "fusion",
-    "control",
-    "supervisor",
-    "record",
-    "api",
-];
-
-/// Checks a comma-separated `--services` list.
-pub fn parse_services(list: &str) -> Result<Vec<String>> {
-    let mut names: Vec<String> = Vec::new();
-    for n in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        if !ALL.contains(&n) {
-            bail!(
-                "unknown service `{n}` in --services; the names are {}",
-                ALL.join(", ")
-            );
-        }
-        if !names.iter().any(|m| m == n) {
-            names.push(n.to_string());
+/// `services` with each named once, in the order given.
+pub fn distinct(services: &[Service]) -> Vec<Service> {
+    let mut names: Vec<Service> = Vec::with_capacity(services.len());
+    for s in services {
+        if !names.contains(s) {
+            names.push(*s);
         }
     }
-    if names.is_empty() {
-        bail!("--services is empty; give some of {}", ALL.join(", "));
-    }
-    Ok(names)
+    names
 }
 
 /// Whether `names` hold the whole pipeline, so that this stack can run a
 /// task alone: such a stack is a worker.
-pub fn is_worker(names: &[String]) -> bool {
+pub fn is_worker(names: &[Service]) -> bool {
     vservo_supervisor::TASK_SERVICES
         .iter()
-        .all(|t| names.iter().any(|n| n == t))
+        .all(|t| names.contains(t))
 }
 
 /// Starts the pipeline services among `names` on `session`, taking the
@@ -52,7 +33,7 @@ pub fn is_worker(names: &[String]) -> bool {
 /// the address).
 pub fn spawn(
     session: &Session,
-    names: &[String],
+    names: &[Service],
     recordings: &std::path::Path,
     placement: &Placement,
     recorder: &Placement,
@@ -61,18 +42,18 @@ pub fn spawn(
         .iter()
         .filter_map(|n| {
             let (s, p) = (session.clone(), placement.clone());
-            Some(match n.as_str() {
-                "sim" => tokio::spawn(vservo_sim_service::serve(s, p)),
-                "vision" => tokio::spawn(vservo_vision::service::serve(s, p)),
-                "fusion" => tokio::spawn(vservo_fusion::service::serve(s, p)),
-                "control" => tokio::spawn(vservo_control::service::serve(s, p)),
-                "supervisor" => tokio::spawn(vservo_supervisor::serve(s, p)),
-                "record" => tokio::spawn(vservo_recorder::serve(
+            Some(match n {
+                Service::Sim => tokio::spawn(vservo_sim_service::serve(s, p)),
+                Service::Vision => tokio::spawn(vservo_vision::service::serve(s, p)),
+                Service::Fusion => tokio::spawn(vservo_fusion::service::serve(s, p)),
+                Service::Control => tokio::spawn(vservo_control::service::serve(s, p)),
+                Service::Supervisor => tokio::spawn(vservo_supervisor::serve(s, p)),
+                Service::Record => tokio::spawn(vservo_recorder::serve(
                     s,
                     recordings.to_path_buf(),
                     recorder.clone(),
                 )),
-                _ => return None,
+                Service::Api => return None,
             })
         })
         .collect()

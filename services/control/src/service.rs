@@ -14,7 +14,7 @@ use crate::{
     Clearing, ControlConfig, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo,
 };
 
-pub const NAME: &str = "control";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Control;
 /// An estimate this many frames behind the images, or this many frames
 /// without any measurement behind it, is stale.
 const STALE_FRAMES: u64 = 3;

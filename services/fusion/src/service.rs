@@ -20,7 +20,7 @@ use vservo_vision::CameraView;
 use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
 use crate::{Eol, Filter, FilterConfig, Measurements, State, StereoGeometry, Variant};
 
-pub const NAME: &str = "fusion";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Fusion;
 
 pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
     vservo_bus::serve(session, NAME, placement, run_task).await

@@ -36,7 +36,7 @@ use vservo_schemas::scenario::CameraSide;
 
 pub mod live;
 
-pub const NAME: &str = "record";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Record;
 /// A task that sends nothing for this long has died; its file is finished.
 pub const IDLE: Duration = Duration::from_secs(60);
 

@@ -20,9 +20,15 @@ use vservo_vision::triangulate;
 pub mod checks;
 pub use checks::Checks;
 
-pub const NAME: &str = "supervisor";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Supervisor;
 /// The services every task needs, in pipeline order.
-pub const TASK_SERVICES: [&str; 5] = ["sim", "vision", "fusion", "control", "supervisor"];
+pub const TASK_SERVICES: [Service; 5] = [
+    Service::Sim,
+    Service::Vision,
+    Service::Fusion,
+    Service::Control,
+    Service::Supervisor,
+];
 /// Reconstructions averaged for e_T and e_θ, as in the paper.
 pub const AVERAGED_FRAMES: usize = 10;
 /// The LEDs both cameras triangulate must fit the scaled LED model within
@@ -94,11 +100,11 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
     World::new(&spec.scenario, spec.seed).context("the scenario cannot be built")?;
     let keys = TaskKeys::new(&spec.id);
     let mut inbox = Inbox::subscribe(session, &[keys.ready_all(), keys.fault()]).await?;
-    let mut waiting: HashSet<String> = spec.services.iter().cloned().collect();
+    let mut waiting: HashSet<Service> = spec.services.iter().copied().collect();
     let deadline = Instant::now() + timeout;
     while !waiting.is_empty() {
         if Instant::now() > deadline {
-            let mut missing: Vec<_> = waiting.into_iter().collect();
+            let mut missing: Vec<_> = waiting.into_iter().map(Service::name).collect();
             missing.sort();
             bail!(
                 "services not ready within {timeout:?}: {} (are they running and connected?)",
@@ -116,7 +122,9 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
                     bail!("{} could not start the task: {}", f.service, f.message);
                 }
             } else if let Ok(r) = msg.decode::<Ready>() {
-                waiting.remove(&r.service);
+                if let Some(s) = Service::from_name(&r.service) {
+                    waiting.remove(&s);
+                }
             }
         }
     }
@@ -606,7 +614,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             keys.fault(),
             keys.cancel(),
         ],
-        &keys.alive("*"),
+        &keys.alive_all(),
     )
     .await?;
     vservo_bus::ready(&session, &keys, NAME).await?;
@@ -634,8 +642,8 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         }
         if let Some(msg) = &msg {
             if let Some(service) = keys.alive_service(&msg.key) {
-                if service != NAME && sup.spec.services.iter().any(|s| s == service) {
-                    tracing::warn!(task = %sup.spec.id, service, "its liveliness token went away");
+                if service != NAME && sup.spec.services.contains(&service) {
+                    tracing::warn!(task = %sup.spec.id, service = %service, "its liveliness token went away");
                     gone.push((service.to_string(), Instant::now()));
                 }
                 continue;

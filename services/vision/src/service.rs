@@ -21,7 +21,7 @@ use crate::{
     project_led,
 };
 
-pub const NAME: &str = "vision";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Vision;
 /// Margin of the LED region of interest around the predictions (px).
 const ROI_MARGIN_PX: f64 = 30.0;
 

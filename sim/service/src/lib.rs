@@ -17,7 +17,7 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, LED_COUNT, Renderer, World};
 
-pub const NAME: &str = "sim";
+pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Sim;
 /// The arm stops when no fresh screw arrived within this time (realtime).
 pub const WATCHDOG: Duration = Duration::from_millis(100);
 /// Head joint limits (rad).

@@ -112,7 +112,7 @@ pub fn run(options: Options) -> Result<()> {
     anyhow::ensure!(
         options.local > 0 || remote,
         "no workers: give --local N, or --connect to worker stacks (vservo up --services {})",
-        vservo_supervisor::TASK_SERVICES.join(",")
+        vservo_schemas::messages::Service::list(&vservo_supervisor::TASK_SERVICES)
     );
     let recordings = options.out.join("recordings");
     std::fs::create_dir_all(&recordings)
@@ -150,7 +150,7 @@ async fn sweep(
     // This process records its own trials, wherever they run.
     crate::stack::spawn(
         session,
-        &["record".to_string()],
+        &[vservo_schemas::messages::Service::Record],
         recordings,
         &Placement::Shared,
         &Placement::Owned(format!("{prefix}-").into()),
@@ -158,7 +158,7 @@ async fn sweep(
     let (tx, mut events) = mpsc::unbounded_channel();
     for k in 0..options.local {
         let id = format!("{prefix}-local{k}");
-        let names = vservo_supervisor::TASK_SERVICES.map(String::from);
+        let names = vservo_supervisor::TASK_SERVICES;
         let placement = Placement::Worker(id.as_str().into());
         crate::stack::spawn(session, &names, recordings, &placement, &Placement::Shared);
         let _ = tx.send(WorkerEvent::Up(id));
@@ -209,7 +209,7 @@ async fn sweep(
             bail!(
                 "no worker for {NO_WORKER_PATIENCE:?} with {} trial(s) left: start worker stacks (vservo up --services {}) that this process reaches",
                 plan.left(),
-                vservo_supervisor::TASK_SERVICES.join(",")
+                vservo_schemas::messages::Service::list(&vservo_supervisor::TASK_SERVICES)
             );
         }
         tokio::select! {
@@ -402,9 +402,9 @@ impl Schedule {
 }
 
 fn spec_of(trial: &Trial, id: &str, worker: &str, file: Option<&Path>) -> TaskSpec {
-    let mut services = vservo_supervisor::TASK_SERVICES.map(String::from).to_vec();
+    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     if file.is_some() {
-        services.push(vservo_recorder::NAME.into());
+        services.push(vservo_recorder::NAME);
     }
     TaskSpec {
         id: id.to_string(),
