@@ -37,7 +37,7 @@ pub struct View {
 /// One camera's overlay: pixel positions (pixel centres at integers).
 #[derive(Serialize, ToSchema)]
 pub struct CameraOverlay {
-    pub side: String,
+    pub side: CameraSide,
     pub frame: u64,
     pub t: f64,
     pub width: u32,
@@ -166,7 +166,7 @@ impl View {
                     .and_then(|b| codec::decode::<LedMeasurement>(&b.to_bytes()).ok())
                     .map_or(vec![None; LED_COUNT], |m| m.leds.to_vec());
                 Some(CameraOverlay {
-                    side: side.name().into(),
+                    side,
                     frame: h.frame,
                     t: h.t,
                     width: h.width,
