@@ -175,7 +175,7 @@ pub fn wait_task(up: &Up, id: &str, timeout: Duration) -> Value {
 }
 
 /// How to get what the tests need, for the one line a missing tool prints.
-pub const SETUP: &str = "run the tests with tests/run, which installs them into a venv of its own";
+pub const SETUP: &str = "run the tests as the README says, tests/setup cargo test --workspace --locked, which installs them into a venv of its own";
 
 /// A `python3` that has the `mcap` package, the independent reader the
 /// tests check recordings with; a missing one fails in one line.

@@ -157,14 +157,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         scenario: vservo_schemas::Preset::Table1.scenario(),
         seed: 1,
         clock: vservo_schemas::messages::Clock::Lockstep,
-        services: vec![
-            Service::Sim,
-            Service::Vision,
-            Service::Fusion,
-            Service::Control,
-            Service::Supervisor,
-            Service::Record,
-        ],
+        services: [&vservo_supervisor::TASK_SERVICES[..], &[Service::Record]].concat(),
         recording: None,
         worker: None,
     })
