@@ -609,6 +609,7 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
         let mut stream = Stream::new(&scenario, 5, 0.3);
         let initial = stream.initial_state();
         let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
+        filter.tie_verge_at_first_stereo();
         let gating = run(&mut filter, &mut stream, 250, true);
         assert!(gating.iter().all(|g| *g == Gating::Stereo));
         let x = *filter.state();
@@ -638,6 +639,52 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
 }
 
 #[test]
+fn hybrid_verge_finds_the_verge_error_within_a_second_of_stereo_even_after_one_camera_was_blind() {
+    // The start is fitted with δν = 0 and one camera cannot tell δν: until
+    // the first stereo frame ties the pose, K1 and the hand-eye transform to
+    // δν, they are held as if δν were known to be 0, and δν then creeps (it
+    // did: 2 s of stereo went a third of the way). After a monocular spell
+    // K1 and the hand-eye are still held too firmly (K1 takes no part
+    // there), so that case gets a looser bound and no claim of consistency.
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.baseline_scale = 0.9;
+    scenario.camera_error.verge_offset_rad = 0.05;
+    for (blind_frames, within) in [(0, 0.002), (75, 0.008)] {
+        let mut stream = Stream::new(&scenario, 3, 0.3);
+        let initial = stream.initial_state();
+        let mut filter =
+            Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+        filter.tie_verge_at_first_stereo();
+        for _ in 0..blind_frames {
+            stream.move_arm();
+            filter.predict(FRAME_DT_S).unwrap();
+            let z = stream.measure([true, false]);
+            let report = filter.update(&stream.geometry(), &z).unwrap();
+            assert_eq!(report.gating, Gating::Monocular);
+        }
+        assert_eq!(filter.state().verge, 0.0, "one camera never moves δν");
+        let gating = run(&mut filter, &mut stream, 25, true);
+        assert!(gating.iter().all(|g| *g == Gating::Stereo));
+        let x = filter.state();
+        let sigma = filter.covariance()[(VERGE, VERGE)].sqrt();
+        eprintln!(
+            "{blind_frames} frames blind, then 1 s stereo: δν {:.4} ± {sigma:.4} rad, K1 {:.4}",
+            x.verge, x.k1
+        );
+        let error = (x.verge + 0.05).abs();
+        assert!(
+            error < within,
+            "δν {} after {blind_frames} frames blind",
+            x.verge
+        );
+        if blind_frames == 0 {
+            assert!(error < 3.0 * sigma, "δν {} ± {sigma}", x.verge);
+            assert!((x.k1 - 0.9).abs() < 0.01, "K1 {}", x.k1);
+        }
+    }
+}
+
+#[test]
 fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
     // Read as scaled, eq. 16 lets a constant hand-eye transform explain the
     // arm's metric motion in a reconstruction 1.4 times too large, so δν is
@@ -648,6 +695,7 @@ fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
     let mut stream = Stream::new(&scenario, 7, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+    filter.tie_verge_at_first_stereo();
     let gating = run(&mut filter, &mut stream, 250, true);
     assert!(gating.iter().all(|g| *g == Gating::Stereo));
     let x = filter.state();
@@ -686,6 +734,7 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     let mut stream = Stream::new(&scenario, 11, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+    filter.tie_verge_at_first_stereo();
     let mut checks = Checks::new(Controller::HybridVerge);
     checks.initialised(true, 0);
     let frame = std::cell::Cell::new(0);

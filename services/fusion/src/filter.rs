@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use vservo_sim::LED_COUNT;
 use vservo_vision::{CameraView, project_led_jacobian};
 
-use crate::model::{Reading, kinematic_residual};
+use crate::model::{Reading, kinematic_residual, predicted_kinematic_pose};
 use crate::state::{
     Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State, Tangent,
     VEL, VERGE, transition,
@@ -317,6 +317,9 @@ pub struct Filter {
     config: FilterConfig,
     state: State,
     covariance: Covariance,
+    /// hybrid-verge: whether the first stereo frame is to tie the estimate
+    /// to δν (`tie_verge_at_first_stereo`).
+    verge_tie_pending: bool,
 }
 
 /// Information of the measured states.
@@ -329,7 +332,8 @@ struct Frame<'a> {
     z: &'a Measurements,
     cams: [bool; 2],
     kinematic: bool,
-    active: [bool; DIM],
+    /// The states whose Jacobian columns count: the active and the considered.
+    modelled: [bool; DIM],
 }
 
 /// `m` with the frozen states decoupled (identity rows and columns), so that
@@ -348,6 +352,32 @@ struct Normal {
     lambda: Info,
     g: SVector<f64, MEASURED>,
     rr: f64,
+}
+
+/// The Schmidt-Kalman update's covariance, in Joseph form: P⁺ = (I − KH) P (I − KH)ᵀ
+/// + K R Kᵀ, with the gain K = E P₍·,m₎ P_mm⁻¹ A⁻¹ HᵀR⁻¹ whose rows E keeps
+/// only for the active states: A = P_mm⁻¹ + Λ and Λ = HᵀR⁻¹H over the
+/// measured states. A state out of E keeps its covariance exactly; with every
+/// state in E it is the optimal update, P − P₍·,m₎ (P_mm⁻¹ − P_mm⁻¹ A⁻¹ P_mm⁻¹) P₍m,·₎.
+fn schmidt_covariance(
+    p: &Covariance,
+    prior_info: &Info,
+    a: &nalgebra::Cholesky<f64, nalgebra::Const<MEASURED>>,
+    lambda: &Info,
+    active: &[bool; DIM],
+) -> Covariance {
+    let p_m = p.fixed_view::<DIM, MEASURED>(0, 0).into_owned();
+    let p_mm = p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned();
+    // Gᵀ = A⁻¹ P_mm⁻¹ P₍m,·₎, as A and P_mm⁻¹ are symmetric.
+    let mut g = a.solve(&(prior_info * p_m.transpose())).transpose();
+    for i in (0..DIM).filter(|&i| !active[i]) {
+        g.row_mut(i).fill(0.0);
+    }
+    let l = g * lambda;
+    let covariance = p - l * p_m.transpose() - p_m * l.transpose()
+        + l * p_mm * l.transpose()
+        + g * lambda * g.transpose();
+    (covariance + covariance.transpose()) * 0.5
 }
 
 impl Filter {
@@ -373,6 +403,7 @@ impl Filter {
             config,
             state,
             covariance: config.initial_covariance(),
+            verge_tie_pending: false,
         })
     }
 
@@ -392,6 +423,69 @@ impl Filter {
         &self.covariance
     }
 
+    /// hybrid-verge: the start holds δν at its value (a fit, or kinematics
+    /// that know nothing of it), so the first stereo frame ties the
+    /// estimate to δν (`tie_to_verge`). Not for a start whose δν error is
+    /// independent of the rest.
+    pub fn tie_verge_at_first_stereo(&mut self) {
+        self.verge_tie_pending = self.variant == Variant::HybridVerge;
+    }
+
+    /// Ties the estimate to δν. Until the first stereo frame nothing could
+    /// tell δν (the initialisation fits the pose
+    /// and K1 with δν = 0, one camera cannot see it), so the pose and K1
+    /// are what a fit with δν = 0 gives, and would move with δν as that
+    /// fit does: s = −(JᵀJ)⁻¹ Jᵀ j_ν over the LEDs' images at `geometry`,
+    /// the hand-eye transform with them to keep eq. 16. The covariance then
+    /// holds δν's variance along that direction: σ_ν² d dᵀ in place of δν's
+    /// own row and column. Held apart, the pose and K1 stay pinned to the
+    /// fit's, and δν, bound to them, creeps towards the truth for seconds.
+    fn tie_to_verge(&mut self, geometry: &StereoGeometry) -> Result<(), FusionError> {
+        let x = self.state;
+        let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
+        let w_p_e = x.w_h_e.translation.vector;
+        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
+        let mut jtn = SVector::<f64, 7>::zeros();
+        for (c, toe_in) in [1.0, -1.0].into_iter().enumerate() {
+            for e_g in &geometry.e_g {
+                let Some((_, jac)) =
+                    project_led_jacobian(&geometry.cameras[c], &w_r_e, &w_p_e, x.k1, e_g)
+                else {
+                    continue;
+                };
+                let jp = jac.fixed_columns::<7>(0);
+                let jn = jac.column(7) * toe_in;
+                jtj += jp.transpose() * jp;
+                jtn += jp.transpose() * jn;
+            }
+        }
+        let s = -jtj.cholesky().ok_or(FusionError::Covariance)?.solve(&jtn);
+        let reading = self.variant.reading(x.k1);
+        let b_h_e = predicted_kinematic_pose(&x.b_h_w, &x.w_h_e, reading);
+        let (_, h) = kinematic_residual(&x.b_h_w, &x.w_h_e, reading, &b_h_e);
+        let moved = h.fixed_columns::<6>(0) * s.fixed_rows::<6>(0) + h.column(12) * s[6];
+        let s_he = -h
+            .fixed_columns::<6>(6)
+            .into_owned()
+            .lu()
+            .solve(&moved)
+            .ok_or(FusionError::Covariance)?;
+        let mut d = Tangent::zeros();
+        d.fixed_rows_mut::<6>(POS).copy_from(&s.fixed_rows::<6>(0));
+        d.fixed_rows_mut::<6>(HAND_EYE_POS).copy_from(&s_he);
+        d[SCALE] = s[6];
+        d[VERGE] = 1.0;
+        let mut p = self.covariance;
+        p.row_mut(VERGE).fill(0.0);
+        p.column_mut(VERGE).fill(0.0);
+        p += d * d.transpose() * self.config.verge_sigma_rad.powi(2);
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(FusionError::Covariance);
+        }
+        self.covariance = p;
+        Ok(())
+    }
+
     /// Time update over `dt` seconds.
     pub fn predict(&mut self, dt: f64) -> Result<(), FusionError> {
         if !(dt.is_finite() && (0.0..=60.0).contains(&dt)) {
@@ -404,8 +498,12 @@ impl Filter {
         Ok(())
     }
 
-    /// The gating level and the states it lets take part.
-    fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM]) {
+    /// The gating level, the states it lets take part, and the states the
+    /// variant models at all: a modelled state the gating keeps out is
+    /// *considered* (Schmidt): it keeps its value and covariance, but its
+    /// uncertainty still widens the others', so a frame that cannot tell K1
+    /// or δν does not pin the pose as if they were known.
+    fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM], [bool; DIM]) {
         let n = z.visible();
         let cams = [n[0] >= MIN_LEDS, n[1] >= MIN_LEDS];
         let kinematic = self.variant.calibrates() && z.b_h_e.is_some();
@@ -416,13 +514,21 @@ impl Filter {
             _ => Gating::None,
         };
         let hybrid = self.variant.calibrates();
-        let mut active = [gating != Gating::None; DIM];
-        for a in &mut active[HAND_EYE_POS..SCALE] {
-            *a = hybrid && kinematic && matches!(gating, Gating::Stereo | Gating::Monocular);
+        let any = gating != Gating::None;
+        let mut modelled = [any; DIM];
+        for m in &mut modelled[HAND_EYE_POS..SCALE] {
+            *m = any && hybrid && kinematic;
         }
-        active[SCALE] = hybrid && gating == Gating::Stereo;
-        active[VERGE] = self.variant == Variant::HybridVerge && gating == Gating::Stereo;
-        (gating, cams, kinematic, active)
+        let stereo = gating == Gating::Stereo;
+        modelled[SCALE] = stereo && hybrid;
+        modelled[VERGE] = stereo && self.variant == Variant::HybridVerge;
+        let mut active = modelled;
+        for a in &mut active[HAND_EYE_POS..SCALE] {
+            *a &= matches!(gating, Gating::Stereo | Gating::Monocular);
+        }
+        active[SCALE] &= gating == Gating::Stereo;
+        active[VERGE] &= gating == Gating::Stereo;
+        (gating, cams, kinematic, active, modelled)
     }
 
     /// σ (rad) to which a frame's measurements alone, of information Λ, pin
@@ -443,15 +549,28 @@ impl Filter {
         geometry: &StereoGeometry,
         z: &Measurements,
     ) -> Result<UpdateReport, FusionError> {
+        let before = self.clone();
+        let report = self.update_from(geometry, z);
+        if report.is_err() {
+            *self = before;
+        }
+        report
+    }
+
+    fn update_from(
+        &mut self,
+        geometry: &StereoGeometry,
+        z: &Measurements,
+    ) -> Result<UpdateReport, FusionError> {
         z.validate()?;
         geometry.validate()?;
-        let (gating, cams, kinematic, active) = self.gate(z);
-        let mut frame = Frame {
+        let (gating, cams, kinematic, mut active, modelled) = self.gate(z);
+        let frame = Frame {
             geometry,
             z,
             cams,
             kinematic,
-            active,
+            modelled,
         };
         let mut report = UpdateReport {
             gating,
@@ -467,34 +586,36 @@ impl Filter {
         if gating == Gating::None {
             return Ok(report);
         }
+        if self.verge_tie_pending && gating == Gating::Stereo {
+            self.tie_to_verge(geometry)?;
+            self.verge_tie_pending = false;
+        }
         // The first linearisation, at the prior, also tells whether δν is
-        // observable; without it, its row and column simply drop out.
-        let mut first = self.linearise(&self.state, &frame, Some(&mut report));
-        if frame.active[VERGE]
-            && Self::verge_sigma(&first.lambda, &frame.active)
+        // observable; without it, δν is only considered.
+        let first = self.linearise(&self.state, &frame, Some(&mut report));
+        if active[VERGE]
+            && Self::verge_sigma(&first.lambda, &active)
                 .is_none_or(|s| s >= self.config.verge_observable_rad)
         {
-            frame.active[VERGE] = false;
-            first.lambda.row_mut(VERGE).fill(0.0);
-            first.lambda.column_mut(VERGE).fill(0.0);
-            first.g[VERGE] = 0.0;
+            active[VERGE] = false;
         }
-        let active = frame.active;
         report.active = active;
 
-        // Prior information of the active measured states; frozen ones are
-        // decoupled (identity rows), so their step is exactly zero.
+        // Prior information of the modelled measured states; the others are
+        // decoupled (identity rows), so they take no part.
         let p = &self.covariance;
         let masked = decoupled(
             p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
-            &active,
+            &modelled,
         );
         let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
 
+        // Each iteration solves for every modelled state and moves only the
+        // active ones: the Schmidt gain's rows are the optimal gain's.
         let prior = self.state;
         let mut x = prior;
         let mut delta = SVector::<f64, MEASURED>::zeros();
-        let mut info_chol = None;
+        let mut last = None;
         let mut first = Some(first);
         for j in 0..self.config.max_iterations {
             let normal = match first.take() {
@@ -503,33 +624,27 @@ impl Filter {
             };
             let a = prior_info + normal.lambda;
             let chol = a.cholesky().ok_or(FusionError::Covariance)?;
-            let next = chol.solve(&(normal.g + normal.lambda * delta));
-            let step = next - delta;
+            let solved = chol.solve(&(normal.g + normal.lambda * delta));
             if j == 0 {
-                // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g, and next = A⁻¹g.
-                report.nis = normal.rr - normal.g.dot(&next);
+                // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g, and solved = A⁻¹g.
+                report.nis = normal.rr - normal.g.dot(&solved);
             }
+            let mut next = solved;
+            for i in (0..MEASURED).filter(|&i| !active[i]) {
+                next[i] = 0.0;
+            }
+            let step = next - delta;
             delta = next;
-            x = prior.plus(&self.full_step(&delta, &prior_info));
+            x = prior.plus(&self.full_step(&delta, &solved, &prior_info));
             report.iterations = j + 1;
             let small = step.dot(&(a * step)) < self.config.step_tolerance;
-            info_chol = Some(chol);
+            last = Some((chol, normal.lambda));
             if small {
                 break;
             }
         }
-        // P⁺ = P − P₍·,m₎ T P₍m,·₎ with T = P_mm⁻¹ − P_mm⁻¹ A⁻¹ P_mm⁻¹ (zero on
-        // frozen rows); the frozen block keeps its covariance.
-        let chol = info_chol.ok_or(FusionError::Covariance)?;
-        let t = prior_info - prior_info * chol.solve(&prior_info);
-        let p_m = p.fixed_view::<DIM, MEASURED>(0, 0).into_owned();
-        let mut covariance = p - (p_m * t) * p_m.transpose();
-        for i in (0..MEASURED).filter(|&i| !active[i]) {
-            for k in (0..MEASURED).filter(|&k| !active[k]) {
-                covariance[(i, k)] = p[(i, k)];
-            }
-        }
-        let covariance = (covariance + covariance.transpose()) * 0.5;
+        let (chol, lambda) = last.ok_or(FusionError::Covariance)?;
+        let covariance = schmidt_covariance(p, &prior_info, &chol, &lambda, &active);
         if !x.is_finite() || !covariance.iter().all(|v| v.is_finite()) {
             return Err(FusionError::Covariance);
         }
@@ -538,15 +653,22 @@ impl Filter {
         Ok(report)
     }
 
-    /// The whole error-state step from the measured states' step.
-    fn full_step(&self, delta: &SVector<f64, MEASURED>, prior_info: &Info) -> Tangent {
+    /// The whole error-state step: `applied` on the measured states, and on
+    /// the velocity what the measured states' whole solution `solved`
+    /// implies through their correlation: δv = P_vm P_mm⁻¹ δm.
+    fn full_step(
+        &self,
+        applied: &SVector<f64, MEASURED>,
+        solved: &SVector<f64, MEASURED>,
+        prior_info: &Info,
+    ) -> Tangent {
         let p_vm = self
             .covariance
             .fixed_view::<{ DIM - MEASURED }, MEASURED>(MEASURED, 0);
         let mut d = Tangent::zeros();
-        d.fixed_rows_mut::<MEASURED>(0).copy_from(delta);
+        d.fixed_rows_mut::<MEASURED>(0).copy_from(applied);
         d.fixed_rows_mut::<{ DIM - MEASURED }>(MEASURED)
-            .copy_from(&(p_vm * (prior_info * delta)));
+            .copy_from(&(p_vm * (prior_info * solved)));
         d
     }
 
@@ -559,7 +681,7 @@ impl Filter {
             z,
             cams,
             kinematic,
-            active,
+            modelled,
         } = frame;
         let (cams, kinematic) = (*cams, *kinematic);
         let mut lambda = Info::zeros();
@@ -587,10 +709,10 @@ impl Filter {
                 else {
                     continue;
                 };
-                if !active[SCALE] {
+                if !modelled[SCALE] {
                     jac.column_mut(6).fill(0.0);
                 }
-                if active[VERGE] {
+                if modelled[VERGE] {
                     jac.column_mut(7).scale_mut(toe_in);
                 } else {
                     jac.column_mut(7).fill(0.0);
@@ -622,10 +744,10 @@ impl Filter {
         if let (true, Some(b_h_e)) = (kinematic, &z.b_h_e) {
             let reading = self.variant.reading(x.k1);
             let (r, mut h) = kinematic_residual(&x.b_h_w, &x.w_h_e, reading, b_h_e);
-            if !active[HAND_EYE_POS] {
+            if !modelled[HAND_EYE_POS] {
                 h.columns_mut(6, 6).fill(0.0);
             }
-            if !active[SCALE] {
+            if !modelled[SCALE] {
                 h.column_mut(12).fill(0.0);
             }
             let sigma = [
@@ -666,6 +788,67 @@ pub fn chi_square_band(dof: usize, coverage: f64) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A random symmetric positive definite n x n matrix.
+    fn spd<const N: usize>(seed: u64) -> SMatrix<f64, N, N> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let m = SMatrix::<f64, N, N>::from_fn(|_, _| rng.random_range(-1.0..1.0));
+        m * m.transpose() + SMatrix::<f64, N, N>::identity() * 0.1
+    }
+
+    #[test]
+    fn the_schmidt_update_is_the_optimal_one_with_every_state_active_and_keeps_the_considered() {
+        let p: Covariance = spd(1);
+        // Information of some 30 measurement rows over the measured states.
+        let h = {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+            SMatrix::<f64, 30, MEASURED>::from_fn(|_, _| rng.random_range(-1.0..1.0))
+        };
+        let lambda: Info = h.transpose() * h;
+        let p_mm = p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned();
+        let prior_info = p_mm.cholesky().unwrap().inverse();
+        let a = (prior_info + lambda).cholesky().unwrap();
+        let all = [true; DIM];
+        let optimal = {
+            let t = prior_info - prior_info * a.solve(&prior_info);
+            let p_m = p.fixed_view::<DIM, MEASURED>(0, 0).into_owned();
+            p - p_m * t * p_m.transpose()
+        };
+        let schmidt = schmidt_covariance(&p, &prior_info, &a, &lambda, &all);
+        assert!((schmidt - optimal).abs().max() < 1e-9 * optimal.abs().max());
+
+        // K1 and δν considered: their block is kept exactly, the pose's is
+        // the optimal one's; freezing them out instead, as if known, leaves
+        // the pose more certain than the measurements make it.
+        let mut active = all;
+        active[SCALE] = false;
+        active[VERGE] = false;
+        let considered = schmidt_covariance(&p, &prior_info, &a, &lambda, &active);
+        for i in [SCALE, VERGE] {
+            for k in [SCALE, VERGE] {
+                assert_eq!(considered[(i, k)], p[(i, k)]);
+            }
+        }
+        let excess = considered - optimal;
+        let eigen = excess.symmetric_eigen().eigenvalues;
+        assert!(eigen.min() > -1e-9, "{eigen}");
+        let pose = |p: &Covariance| p.fixed_view::<6, 6>(0, 0).into_owned();
+        assert!((pose(&considered) - pose(&optimal)).abs().max() < 1e-9);
+        let frozen_info = decoupled(p_mm, &active).cholesky().unwrap().inverse();
+        let frozen_lambda = decoupled(lambda, &active) - decoupled(Info::zeros(), &active);
+        let frozen_a = (frozen_info + frozen_lambda).cholesky().unwrap();
+        let frozen = schmidt_covariance(&p, &frozen_info, &frozen_a, &frozen_lambda, &active);
+        let trace = |p: &Covariance| pose(p).trace();
+        assert!(
+            trace(&frozen) < 0.9 * trace(&considered),
+            "{} {}",
+            trace(&frozen),
+            trace(&considered)
+        );
+        assert!(considered.cholesky().is_some());
+    }
 
     #[test]
     fn chi_square_band_matches_tables() {

@@ -119,7 +119,11 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
     };
     Ok(match variant {
         None => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
-        Some(v) => Estimator::Filter(Box::new(Filter::new(v, config, state)?)),
+        Some(v) => {
+            let mut filter = Filter::new(v, config, state)?;
+            filter.tie_verge_at_first_stereo();
+            Estimator::Filter(Box::new(filter))
+        }
     })
 }
 
