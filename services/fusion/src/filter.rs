@@ -376,8 +376,25 @@ fn schmidt_covariance(
     let l = g * lambda;
     let covariance = p - l * p_m.transpose() - p_m * l.transpose()
         + l * p_mm * l.transpose()
-        + g * lambda * g.transpose();
+        + l * g.transpose();
     (covariance + covariance.transpose()) * 0.5
+}
+
+/// The whole error-state step: `applied` on the measured states, and on the
+/// velocity what the measured states' whole solution `solved` implies
+/// through their correlation in `p`: δv = P_vm P_mm⁻¹ δm.
+fn full_step(
+    p: &Covariance,
+    applied: &SVector<f64, MEASURED>,
+    solved: &SVector<f64, MEASURED>,
+    prior_info: &Info,
+) -> Tangent {
+    let p_vm = p.fixed_view::<{ DIM - MEASURED }, MEASURED>(MEASURED, 0);
+    let mut d = Tangent::zeros();
+    d.fixed_rows_mut::<MEASURED>(0).copy_from(applied);
+    d.fixed_rows_mut::<{ DIM - MEASURED }>(MEASURED)
+        .copy_from(&(p_vm * (prior_info * solved)));
+    d
 }
 
 impl Filter {
@@ -425,13 +442,13 @@ impl Filter {
 
     /// hybrid-verge: the start holds δν at its value (a fit, or kinematics
     /// that know nothing of it), so the first stereo frame ties the
-    /// estimate to δν (`tie_to_verge`). Not for a start whose δν error is
+    /// estimate to δν (`tied_to_verge`). Not for a start whose δν error is
     /// independent of the rest.
     pub fn tie_verge_at_first_stereo(&mut self) {
         self.verge_tie_pending = self.variant == Variant::HybridVerge;
     }
 
-    /// Ties the estimate to δν. Until the first stereo frame nothing could
+    /// The covariance tied to δν. Until the first stereo frame nothing could
     /// tell δν (the initialisation fits the pose
     /// and K1 with δν = 0, one camera cannot see it), so the pose and K1
     /// are what a fit with δν = 0 gives, and would move with δν as that
@@ -440,7 +457,7 @@ impl Filter {
     /// holds δν's variance along that direction: σ_ν² d dᵀ in place of δν's
     /// own row and column. Held apart, the pose and K1 stay pinned to the
     /// fit's, and δν, bound to them, creeps towards the truth for seconds.
-    fn tie_to_verge(&mut self, geometry: &StereoGeometry) -> Result<(), FusionError> {
+    fn tied_to_verge(&self, geometry: &StereoGeometry) -> Result<Covariance, FusionError> {
         let x = self.state;
         let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
         let w_p_e = x.w_h_e.translation.vector;
@@ -482,8 +499,7 @@ impl Filter {
         if !p.iter().all(|v| v.is_finite()) {
             return Err(FusionError::Covariance);
         }
-        self.covariance = p;
-        Ok(())
+        Ok(p)
     }
 
     /// Time update over `dt` seconds.
@@ -498,11 +514,13 @@ impl Filter {
         Ok(())
     }
 
-    /// The gating level, the states it lets take part, and the states the
-    /// variant models at all: a modelled state the gating keeps out is
-    /// *considered* (Schmidt): it keeps its value and covariance, but its
-    /// uncertainty still widens the others', so a frame that cannot tell K1
-    /// or δν does not pin the pose as if they were known.
+    /// The gating level, the states it lets take part, and the states whose
+    /// Jacobian columns count. A modelled state kept out is *considered*
+    /// (Schmidt): it keeps its value and covariance, but its uncertainty
+    /// still widens the others'. So ᴮH_W is with no camera, and δν in a
+    /// stereo frame too weak to pin it (`update`). K1 and δν leave a
+    /// monocular frame: considered there, the pose slides along the one
+    /// camera's depth with K1.
     fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM], [bool; DIM]) {
         let n = z.visible();
         let cams = [n[0] >= MIN_LEDS, n[1] >= MIN_LEDS];
@@ -526,8 +544,6 @@ impl Filter {
         for a in &mut active[HAND_EYE_POS..SCALE] {
             *a &= matches!(gating, Gating::Stereo | Gating::Monocular);
         }
-        active[SCALE] &= gating == Gating::Stereo;
-        active[VERGE] &= gating == Gating::Stereo;
         (gating, cams, kinematic, active, modelled)
     }
 
@@ -545,19 +561,6 @@ impl Filter {
     /// Gauss-Newton iterations run on those (14x14) and the velocity follows
     /// through its correlation: δv = P_vm P_mm⁻¹ δm.
     pub fn update(
-        &mut self,
-        geometry: &StereoGeometry,
-        z: &Measurements,
-    ) -> Result<UpdateReport, FusionError> {
-        let before = self.clone();
-        let report = self.update_from(geometry, z);
-        if report.is_err() {
-            *self = before;
-        }
-        report
-    }
-
-    fn update_from(
         &mut self,
         geometry: &StereoGeometry,
         z: &Measurements,
@@ -586,10 +589,11 @@ impl Filter {
         if gating == Gating::None {
             return Ok(report);
         }
-        if self.verge_tie_pending && gating == Gating::Stereo {
-            self.tie_to_verge(geometry)?;
-            self.verge_tie_pending = false;
-        }
+        let tied = if self.verge_tie_pending && gating == Gating::Stereo {
+            Some(self.tied_to_verge(geometry)?)
+        } else {
+            None
+        };
         // The first linearisation, at the prior, also tells whether δν is
         // observable; without it, δν is only considered.
         let first = self.linearise(&self.state, &frame, Some(&mut report));
@@ -603,7 +607,7 @@ impl Filter {
 
         // Prior information of the modelled measured states; the others are
         // decoupled (identity rows), so they take no part.
-        let p = &self.covariance;
+        let p = tied.as_ref().unwrap_or(&self.covariance);
         let masked = decoupled(
             p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
             &modelled,
@@ -635,7 +639,7 @@ impl Filter {
             }
             let step = next - delta;
             delta = next;
-            x = prior.plus(&self.full_step(&delta, &solved, &prior_info));
+            x = prior.plus(&full_step(p, &delta, &solved, &prior_info));
             report.iterations = j + 1;
             let small = step.dot(&(a * step)) < self.config.step_tolerance;
             last = Some((chol, normal.lambda));
@@ -650,26 +654,8 @@ impl Filter {
         }
         self.state = x;
         self.covariance = covariance;
+        self.verge_tie_pending &= tied.is_none();
         Ok(report)
-    }
-
-    /// The whole error-state step: `applied` on the measured states, and on
-    /// the velocity what the measured states' whole solution `solved`
-    /// implies through their correlation: δv = P_vm P_mm⁻¹ δm.
-    fn full_step(
-        &self,
-        applied: &SVector<f64, MEASURED>,
-        solved: &SVector<f64, MEASURED>,
-        prior_info: &Info,
-    ) -> Tangent {
-        let p_vm = self
-            .covariance
-            .fixed_view::<{ DIM - MEASURED }, MEASURED>(MEASURED, 0);
-        let mut d = Tangent::zeros();
-        d.fixed_rows_mut::<MEASURED>(0).copy_from(applied);
-        d.fixed_rows_mut::<{ DIM - MEASURED }>(MEASURED)
-            .copy_from(&(p_vm * (prior_info * solved)));
-        d
     }
 
     /// HᵀR⁻¹H and HᵀR⁻¹r at `x` over the measured states, from the used
@@ -789,23 +775,19 @@ pub fn chi_square_band(dof: usize, coverage: f64) -> (f64, f64) {
 mod tests {
     use super::*;
 
-    /// A random symmetric positive definite n x n matrix.
-    fn spd<const N: usize>(seed: u64) -> SMatrix<f64, N, N> {
+    /// A matrix of uniform draws in (−1, 1).
+    fn random<const R: usize, const C: usize>(seed: u64) -> SMatrix<f64, R, C> {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let m = SMatrix::<f64, N, N>::from_fn(|_, _| rng.random_range(-1.0..1.0));
-        m * m.transpose() + SMatrix::<f64, N, N>::identity() * 0.1
+        SMatrix::from_fn(|_, _| rng.random_range(-1.0..1.0))
     }
 
     #[test]
     fn the_schmidt_update_is_the_optimal_one_with_every_state_active_and_keeps_the_considered() {
-        let p: Covariance = spd(1);
+        let m: Covariance = random(1);
+        let p = m * m.transpose() + Covariance::identity() * 0.1;
         // Information of some 30 measurement rows over the measured states.
-        let h = {
-            use rand::{Rng, SeedableRng};
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-            SMatrix::<f64, 30, MEASURED>::from_fn(|_, _| rng.random_range(-1.0..1.0))
-        };
+        let h: SMatrix<f64, 30, MEASURED> = random(2);
         let lambda: Info = h.transpose() * h;
         let p_mm = p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned();
         let prior_info = p_mm.cholesky().unwrap().inverse();
