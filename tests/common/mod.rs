@@ -4,18 +4,26 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
 pub const VSERVO: &str = env!("CARGO_BIN_EXE_vservo");
 
+/// Cores by the tests of one binary: see `exclusive` and `shared`.
+static CORES: RwLock<()> = RwLock::new(());
+
 /// Held by a test that runs a realtime task, and by one that keeps every
 /// core busy, so that the two never run at once.
-pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+pub fn exclusive() -> RwLockWriteGuard<'static, ()> {
+    CORES.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Held by a test that loads the cores but may run beside others like it:
+/// never beside an `exclusive` one.
+pub fn shared() -> RwLockReadGuard<'static, ()> {
+    CORES.read().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A port nobody listens on right now.

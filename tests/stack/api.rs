@@ -65,6 +65,7 @@ print(json.dumps({"messages": summary.statistics.message_count,
 
 #[test]
 fn ten_concurrent_tasks_each_get_their_own_result_with_live_events_and_a_recording() {
+    let _cores = crate::common::shared();
     let up = Up::local(&["--max-running", "10"]);
     // Five runs, each started twice, all at once: a mix-up between tasks
     // would show as a pair that differs, or differs from the embedded run.
@@ -271,6 +272,7 @@ fn the_api_refuses_to_serve_beyond_loopback_without_a_token() {
 
 #[test]
 fn schemathesis_finds_no_server_error_and_no_answer_off_the_openapi_schema() {
+    let _cores = crate::common::shared();
     let up = Up::local(&["--max-running", "2", "--queue", "2"]);
     let (status, doc) = get(&up.url("/api/v1/openapi.json"));
     assert_eq!(status, 200);

@@ -116,6 +116,7 @@ fn chromium() -> String {
 
 #[test]
 fn the_dashboard_starts_a_task_from_its_form_and_plots_it_live() {
+    let _cores = crate::common::shared();
     let up = Up::local(&[]);
     let browser = Browser::start();
     browser.call("POST", "/url", json!({"url": up.url("/")}));

@@ -13,6 +13,7 @@ use crate::common::{Up, post_task};
 
 #[test]
 fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
+    let _cores = crate::common::shared();
     let up = Up::local(&["--foxglove", "127.0.0.1:0"]);
     let url = up
         .log()

@@ -14,6 +14,7 @@ use serde_json::{Value, json};
 
 #[test]
 fn a_stack_split_over_two_processes_gives_the_embedded_result() {
+    let _cores = crate::common::shared();
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let _sensing = Up::start(&["--services", "sim,vision", "--listen", &zenoh]);
     let rest = Up::start(&[
@@ -232,6 +233,7 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
 
 #[test]
 fn a_realtime_task_at_25_hz_is_recorded_without_a_lost_frame() {
+    let _cores = crate::common::exclusive();
     let up = Up::local(&[]);
     let id = post_task(&up, &json!({"clock": "realtime", "seed": 6}));
     let r = wait_task(&up, &id, Duration::from_secs(60));
