@@ -90,12 +90,18 @@ fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
             channels[&format!("vservo/{id}/fusion/estimate")].1,
             "vservo.Estimate"
         );
-        // Live: the statuses follow one another, frame by frame.
+        // Live: the statuses follow one another in order. A realtime task
+        // drops a frame that completes after a newer one (the supervisor's
+        // rule), so on a loaded machine a gap or two is allowed, no more.
         let frames: Vec<u64> = statuses
             .iter()
             .map(|s| s["frame"].as_u64().unwrap())
             .collect();
-        assert!(frames.windows(2).all(|w| w[1] == w[0] + 1), "{frames:?}");
+        assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
+        assert!(
+            frames[frames.len() - 1] - frames[0] <= frames.len() as u64 + 1,
+            "{frames:?}"
+        );
         assert!(
             statuses.iter().all(|s| s["state"] == "running"),
             "{statuses:?}"
