@@ -21,7 +21,7 @@ const MAX_VALUE: f64 = 1e6;
 const MAX_TEXT: usize = 16 * 1024;
 /// Most service names a task may list.
 const MAX_SERVICES: usize = 16;
-/// Largest covariance an estimate may carry, with room above the filter's 20 × 20.
+/// Largest covariance an estimate may carry, with room above the filter's 21 × 21.
 const MAX_COVARIANCE: usize = 32 * 32;
 /// Largest image side (px).
 pub const MAX_IMAGE_SIDE: u32 = 8192;
@@ -252,10 +252,23 @@ impl Check for Estimate {
         for (field, x) in [
             ("k1", self.k1),
             ("verge_correction_rad", self.verge_correction_rad),
+            ("focal_correction", self.focal_correction),
         ] {
             if let Some(x) = x {
                 value(field, x)?;
             }
+        }
+        // K1 scales the LED model: at or below 0 there is no gripper.
+        if let Some(k) = self.k1
+            && k <= 0.0
+        {
+            return fail("k1", format!("must be positive, got {k}"));
+        }
+        // A focal length scaled by 1 + δf must stay a focal length.
+        if let Some(f) = self.focal_correction
+            && f.abs() >= 0.9
+        {
+            return fail("focal_correction", format!("must be within ±0.9, got {f}"));
         }
         if self.covariance.len() > MAX_COVARIANCE {
             return fail(
@@ -382,6 +395,55 @@ mod tests {
         let occlusion = v["scenario"]["occlusions"][0].clone();
         v["scenario"]["occlusions"] = serde_json::Value::Array(vec![occlusion; 65]);
         assert!(refused(v).contains("scenario.occlusions"));
+    }
+
+    #[test]
+    fn an_estimate_without_a_gripper_or_a_focal_length_is_refused() {
+        let identity = Pose::from(&nalgebra::Isometry3::identity());
+        let estimate = Estimate {
+            frame: 224,
+            t: 8.96,
+            controller: Controller::HybridVerge,
+            w_h_e: identity,
+            velocity: Twist::default(),
+            b_h_w: identity,
+            k1: Some(1.0),
+            verge_correction_rad: Some(0.0),
+            focal_correction: Some(0.0),
+            covariance: vec![],
+            gating: Gating::Stereo,
+            leds_used: [6, 6],
+            iterations: 1,
+            nis: 1.0,
+            dof: 24,
+        };
+        estimate.check().unwrap();
+        for (field, bad) in [
+            (
+                "k1",
+                Estimate {
+                    k1: Some(-0.02),
+                    ..estimate.clone()
+                },
+            ),
+            (
+                "k1",
+                Estimate {
+                    k1: Some(0.0),
+                    ..estimate.clone()
+                },
+            ),
+            (
+                "focal_correction",
+                Estimate {
+                    focal_correction: Some(-1.0),
+                    ..estimate.clone()
+                },
+            ),
+        ] {
+            let e = decode::<Estimate>(&serde_json::to_vec(&bad).unwrap()).unwrap_err();
+            assert!(e.to_string().contains(&format!("`{field}`")), "{e}");
+        }
     }
 
     #[test]

@@ -466,9 +466,14 @@ pub struct Estimate {
     /// null where the controller has none (all but `hybrid-verge`).
     #[serde(default)]
     pub verge_correction_rad: Option<f64>,
-    /// The 20x20 error-state covariance, row-major, in the order of
+    /// δf, the estimated relative correction of the calibrated focal
+    /// length: the cameras' focal length is f · (1 + δf); null where the
+    /// controller has none (all but `hybrid-verge`).
+    #[serde(default)]
+    pub focal_correction: Option<f64>,
+    /// The 21x21 error-state covariance, row-major, in the order of
     /// `vservo_fusion::state` (position, rotation, hand-eye position and
-    /// rotation, K1, δν, velocity, angular velocity); empty for EOL.
+    /// rotation, K1, δν, δf, velocity, angular velocity); empty for EOL.
     pub covariance: Vec<f64>,
     /// `kinematic` for EOL.
     pub gating: Gating,
@@ -476,6 +481,17 @@ pub struct Estimate {
     pub iterations: u32,
     pub nis: f64,
     pub dof: usize,
+}
+
+impl Estimate {
+    /// The camera calibration's correction this estimate believes, (δν,
+    /// δf); zero where the controller estimates none.
+    pub fn camera_correction(&self) -> (f64, f64) {
+        (
+            self.verge_correction_rad.unwrap_or(0.0),
+            self.focal_correction.unwrap_or(0.0),
+        )
+    }
 }
 
 /// `vservo/<task>/control/screw`: the tool screw for the arm, in E.

@@ -212,7 +212,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
             .unwrap();
         let reply = replies.recv().expect("a reply from fusion");
         let e: Estimate = decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
-        assert_eq!(e.covariance.len(), 20 * 20);
+        assert_eq!(e.covariance.len(), 21 * 21);
         assert!(
             e.frame + 1 >= s.frame,
             "estimate {} at status {}",

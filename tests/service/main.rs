@@ -577,3 +577,16 @@ fn a_target_turned_towards_the_head_is_reached_in_position_and_angle() {
     assert_eq!(r["state"], "converged", "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.03, "{r}");
 }
+
+#[test]
+fn a_focal_length_error_that_k1_cannot_absorb_is_estimated_and_the_grasp_is_true() {
+    // Campaign scene 22: focal x1.020, baseline x1.20, verge +0.054 rad,
+    // the left image occluded from 3 to 8 s. A focal error stretches depth
+    // alone, so K1 could not absorb it: the plain δν filter converged
+    // 2.90 mm and 0.019 rad truly off while the cameras measured 0.76 mm.
+    let r = campaign_scene("focal-error.json", 2137866651);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}

@@ -9,7 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use vservo_fusion::model::{
     Reading, kinematic_residual, pose_from_kinematics, predicted_kinematic_pose,
 };
-use vservo_fusion::state::{DIM, HAND_EYE_POS, SCALE, VERGE};
+use vservo_fusion::state::{DIM, FOCAL, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
     Variant, chi_square_band, synthetic,
@@ -87,18 +87,20 @@ fn led_jacobian_matches_finite_differences() {
             let (uv, jac) = project_led_jacobian(&view, &w_r_e, &w_p_e, k1, &e_g[i]).unwrap();
             let direct = project_led(&cam, &c_h_w, &w_h_e, k1, &e_g[i]).unwrap();
             assert!((uv - direct).norm() < 1e-9);
-            for j in 0..8 {
-                let mut d = [0.0; 8];
+            for j in 0..9 {
+                let mut d = [0.0; 9];
                 d[j] = eps;
                 let moved = Isometry3::from_parts(
                     (w_p_e + Vector3::new(d[0], d[1], d[2])).into(),
                     vservo_geometry::so3::exp(&Vector3::new(d[3], d[4], d[5])) * w_h_e.rotation,
                 );
                 // The turned camera, as the rig would build it.
-                let turned = vservo_sim::Camera {
+                let mut turned = vservo_sim::Camera {
                     c_h_cam: cam.c_h_cam * Isometry3::rotation(Vector3::y() * d[7]),
                     ..cam
                 };
+                turned.intrinsics.fx *= 1.0 + d[8];
+                turned.intrinsics.fy *= 1.0 + d[8];
                 let fd =
                     (project_led(&turned, &c_h_w, &moved, k1 + d[6], &e_g[i]).unwrap() - uv) / eps;
                 let err = (fd - jac.column(j)).norm() / (1.0 + jac.column(j).norm());
@@ -281,6 +283,7 @@ fn hand_eye_converges_while_both_cameras_see_the_gripper() {
         b_h_w: prior,
         k1: 1.0,
         verge: 0.0,
+        focal: 0.0,
     };
     let config = FilterConfig {
         initial_sigma: [0.05, 0.05, 0.05, 0.1, 0.05, 0.05, 0.05],
@@ -320,11 +323,11 @@ fn phase(
     blind: [bool; 2],
     frames: usize,
 ) -> (State, f64, f64) {
-    // The plain hybrid filter never moves δν.
+    // The plain hybrid filter never moves δν or δf.
     let (expected, frozen): (Gating, &[usize]) = match blind {
-        [false, false] => (Gating::Stereo, &[VERGE]),
-        [true, true] => (Gating::Kinematic, &[6, 7, 8, 9, 10, 11, 12, VERGE]),
-        _ => (Gating::Monocular, &[SCALE, VERGE]),
+        [false, false] => (Gating::Stereo, &[VERGE, FOCAL]),
+        [true, true] => (Gating::Kinematic, &[6, 7, 8, 9, 10, 11, 12, VERGE, FOCAL]),
+        _ => (Gating::Monocular, &[SCALE, VERGE, FOCAL]),
     };
     let before = *filter.state();
     let mut worst_mm = 0.0f64;
@@ -344,7 +347,7 @@ fn phase(
             }
         }
         let (x, p) = (filter.state(), predicted.state());
-        assert_eq!(x.verge, 0.0);
+        assert_eq!((x.verge, x.focal), (0.0, 0.0));
         if frozen.contains(&SCALE) {
             assert_eq!(x.k1, p.k1, "K1 is frozen");
         }
@@ -432,12 +435,13 @@ fn nis_and_nees_are_consistent_over_long_runs() {
             b_h_w: stream.world.b_h_w,
             k1: 1.05,
             verge: 0.0,
+            focal: 0.0,
         };
         let start = truth.plus(&sample(&p0, &mut rng));
         let mut filter = Filter::new(Variant::HybridVerge, config, start).unwrap();
         for _ in 0..frames {
             truth = truth.predicted(FRAME_DT_S).plus(&sample(&q, &mut rng));
-            let cams = rig.verged_by(truth.verge).cameras();
+            let cams = rig.corrected_by((truth.verge, truth.focal)).cameras();
             let mut z = Measurements::default();
             for c in 0..2 {
                 for i in 0..LED_COUNT {
@@ -609,7 +613,7 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
         let mut stream = Stream::new(&scenario, 5, 0.3);
         let initial = stream.initial_state();
         let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
-        filter.tie_verge_at_first_stereo();
+        filter.tie_camera_at_first_stereo();
         let gating = run(&mut filter, &mut stream, 250, true);
         assert!(gating.iter().all(|g| *g == Gating::Stereo));
         let x = *filter.state();
@@ -654,7 +658,7 @@ fn hybrid_verge_finds_the_verge_error_within_a_second_of_stereo_even_after_one_c
         let initial = stream.initial_state();
         let mut filter =
             Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-        filter.tie_verge_at_first_stereo();
+        filter.tie_camera_at_first_stereo();
         for _ in 0..blind_frames {
             stream.move_arm();
             filter.predict(FRAME_DT_S).unwrap();
@@ -668,8 +672,8 @@ fn hybrid_verge_finds_the_verge_error_within_a_second_of_stereo_even_after_one_c
         let x = filter.state();
         let sigma = filter.covariance()[(VERGE, VERGE)].sqrt();
         eprintln!(
-            "{blind_frames} frames blind, then 1 s stereo: δν {:.4} ± {sigma:.4} rad, K1 {:.4}",
-            x.verge, x.k1
+            "{blind_frames} frames blind, then 1 s stereo: δν {:.4} ± {sigma:.4} rad, K1 {:.4}, δf {:.4}",
+            x.verge, x.k1, x.focal
         );
         let error = (x.verge + 0.05).abs();
         assert!(
@@ -679,7 +683,10 @@ fn hybrid_verge_finds_the_verge_error_within_a_second_of_stereo_even_after_one_c
         );
         if blind_frames == 0 {
             assert!(error < 3.0 * sigma, "δν {} ± {sigma}", x.verge);
-            assert!((x.k1 - 0.9).abs() < 0.01, "K1 {}", x.k1);
+            // δf, free beside K1, trades a little with it in the first second.
+            let sigma_f = filter.covariance()[(FOCAL, FOCAL)].sqrt();
+            assert!(x.focal.abs() < 3.0 * sigma_f, "δf {} ± {sigma_f}", x.focal);
+            assert!((x.k1 - 0.9).abs() < 0.015, "K1 {}", x.k1);
         }
     }
 }
@@ -695,7 +702,7 @@ fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
     let mut stream = Stream::new(&scenario, 7, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-    filter.tie_verge_at_first_stereo();
+    filter.tie_camera_at_first_stereo();
     let gating = run(&mut filter, &mut stream, 250, true);
     assert!(gating.iter().all(|g| *g == Gating::Stereo));
     let x = filter.state();
@@ -705,6 +712,57 @@ fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
     );
     assert!((x.verge + 0.05).abs() < 0.005, "δν {}", x.verge);
     assert!((x.k1 - 1.4).abs() < 0.03, "K1 {}", x.k1);
+}
+
+#[test]
+fn hybrid_verge_finds_a_focal_length_error_that_k1_cannot_absorb() {
+    // A focal error stretches depth alone (eq. 8's K2), so no scale of the
+    // LED model explains it; δf, in every stereo frame, does, and K1 is
+    // left with the baseline error. Table I's joint offsets bend the
+    // kinematic pose in a way no constant ᴮH_W explains, and δf takes a
+    // little of that (+0.005 after 40 s); with exact kinematics it is
+    // consistent.
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.baseline_scale = 1.2;
+    scenario.camera_error.verge_offset_rad = 0.03;
+    scenario.camera_error.focal_scale = 1.03;
+    // The calibrated focal length is 1.03 times the true one.
+    let want = 1.0 / 1.03 - 1.0;
+    for exact_kinematics in [false, true] {
+        if exact_kinematics {
+            scenario.kinematic_error = Default::default();
+            scenario.hand_eye_error = Default::default();
+        }
+        let mut stream = Stream::new(&scenario, 7, 0.3);
+        let initial = stream.initial_state();
+        let mut filter =
+            Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+        filter.tie_camera_at_first_stereo();
+        let gating = run(&mut filter, &mut stream, 500, true);
+        assert!(gating.iter().all(|g| *g == Gating::Stereo));
+        let x = filter.state();
+        let sigma = filter.covariance()[(FOCAL, FOCAL)].sqrt();
+        eprintln!(
+            "focal x1.03, exact kinematics {exact_kinematics}: δf {:.4} ± {sigma:.4} (want {want:.4}), δν {:.4}, K1 {:.4}",
+            x.focal, x.verge, x.k1
+        );
+        let error = (x.focal - want).abs();
+        // Four fifths of the focal error found, and the rest within 3σ
+        // where nothing else is unmodelled.
+        assert!(error < 0.2 * want.abs(), "δf {}", x.focal);
+        if exact_kinematics {
+            assert!(error < 3.0 * sigma, "δf {} ± {sigma}", x.focal);
+        }
+        assert!((x.verge + 0.03).abs() < 0.003, "δν {}", x.verge);
+        assert!((x.k1 - 1.2).abs() < 0.015, "K1 {}", x.k1);
+    }
+
+    // The paper's hybrid has no δf.
+    let mut stream = Stream::new(&scenario, 7, 0.3);
+    let initial = stream.initial_state();
+    let mut hybrid = Filter::new(Variant::Hybrid, FilterConfig::default(), initial).unwrap();
+    run(&mut hybrid, &mut stream, 25, true);
+    assert_eq!(hybrid.state().focal, 0.0);
 }
 
 /// The supervisor's view of one update: what `Checks` reads of an estimate.
@@ -719,6 +777,7 @@ fn estimate_of(frame: u64, filter: &Filter, report: &vservo_fusion::UpdateReport
         b_h_w: Pose::from(&x.b_h_w),
         k1: Some(x.k1),
         verge_correction_rad: Some(x.verge),
+        focal_correction: Some(x.focal),
         covariance: Vec::new(),
         gating: report.gating,
         leds_used: report.leds_used,
@@ -734,7 +793,7 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     let mut stream = Stream::new(&scenario, 11, 0.3);
     let initial = stream.initial_state();
     let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-    filter.tie_verge_at_first_stereo();
+    filter.tie_camera_at_first_stereo();
     let mut checks = Checks::new(Controller::HybridVerge);
     checks.initialised(true, 0);
     let frame = std::cell::Cell::new(0);
@@ -789,4 +848,42 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     );
     assert_eq!(checks.inconsistency(), None);
     assert!(error < 0.002, "pose error {error} m after recovery");
+}
+
+#[test]
+fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
+    // Seed 20261215's s0099 (its scenario, the synthetic LEDs): a verge error
+    // of −0.065 rad with the baseline ×1.46 puts the δν = δf = 0 fit twice
+    // as deep as the truth, with K1 2.87. The ties make the first stereo
+    // frame's linearised step huge: without the halving of steps that raise
+    // the MAP cost, K1 went through 0 and ended at −1.09 (the full stack
+    // stalled, its estimates refused). Damped, K1 comes to within 5 % in
+    // 10 s, but δν to only half the verge error, and δf, its frames out of
+    // their NIS band, never takes part: a valley held, not yet left.
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/service/scenes/far-fit.json"
+    );
+    let scenario: vservo_schemas::Scenario =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut stream = Stream::new(&scenario, 11, 0.3);
+    let initial = stream.initial_state();
+    assert!(initial.k1 > 2.5, "the fit is far off: K1 {}", initial.k1);
+    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
+    filter.tie_camera_at_first_stereo();
+    let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
+    for _ in 0..250 {
+        run(&mut filter, &mut stream, 1, true);
+        worst_focal = worst_focal.max(filter.state().focal.abs());
+        lowest_k1 = lowest_k1.min(filter.state().k1);
+    }
+    let x = filter.state();
+    eprintln!(
+        "fitted K1 {:.3}; after 10 s: K1 {:.4} (lowest {lowest_k1:.4}), δν {:.4}, δf {:.4}, worst |δf| {worst_focal:.4}",
+        initial.k1, x.k1, x.verge, x.focal
+    );
+    assert!(lowest_k1 > 1.0, "K1 fell to {lowest_k1}");
+    assert!(worst_focal < 0.1, "δf reached {worst_focal}");
+    assert!((x.k1 - 1.457).abs() < 0.1, "K1 {}", x.k1);
+    assert!(x.verge > 0.02 && x.verge < 0.08, "δν {}", x.verge);
 }

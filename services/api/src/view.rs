@@ -134,8 +134,8 @@ impl View {
             .as_ref()
             .and_then(|b| codec::decode::<Estimate>(&b.to_bytes()).ok())
             .and_then(|e| {
-                let verge = e.verge_correction_rad.unwrap_or(0.0);
-                Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0), verge))
+                let correction = e.camera_correction();
+                Some((e.w_h_e.isometry()?, e.k1.unwrap_or(1.0), correction))
             });
         let cameras = [CameraSide::Left, CameraSide::Right]
             .into_iter()
@@ -150,11 +150,11 @@ impl View {
                 .w_h_c()
                 .inverse();
                 let estimated = match estimate {
-                    Some((w_h_e, k1, verge)) => self
+                    Some((w_h_e, k1, correction)) => self
                         .e_g
                         .iter()
                         .map(|g| {
-                            let camera = self.rig.verged_by(verge).camera(side);
+                            let camera = self.rig.corrected_by(correction).camera(side);
                             vservo_vision::model::project_led(&camera, &c_h_w, &w_h_e, k1, g)
                                 .map(|p| [p.x, p.y])
                         })

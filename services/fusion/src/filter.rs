@@ -1,6 +1,6 @@
 //! The iterated EKF of section IV-C, in information form: each Gauss-Newton
 //! iteration solves (P⁻¹ + HᵀR⁻¹H) δ = HᵀR⁻¹(r + H δ_j), which only needs
-//! the 14 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
+//! the 15 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
 //! states take part; the others keep their value and covariance.
 
 use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
@@ -10,8 +10,8 @@ use vservo_vision::{CameraView, project_led_jacobian};
 
 use crate::model::{Reading, kinematic_residual, predicted_kinematic_pose};
 use crate::state::{
-    Covariance, DIM, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State, Tangent,
-    VEL, VERGE, transition,
+    Covariance, DIM, FOCAL, HAND_EYE_POS, HAND_EYE_ROT, MEASURED, OMEGA, POS, ROT, SCALE, State,
+    Tangent, VEL, VERGE, transition,
 };
 
 /// Rows of the full measurement vector: LED i of camera c at 4i + 2c (u, v),
@@ -22,8 +22,8 @@ const KINEMATIC_ROW: usize = 4 * LED_COUNT;
 pub const MIN_LEDS: usize = 3;
 
 /// Which estimator: the paper's hybrid filter; the hybrid filter that also
-/// estimates the verge correction δν; or the ECL baseline (vision only, no
-/// scale, no hand-eye, no kinematics).
+/// estimates the verge and focal-length corrections δν and δf; or the ECL
+/// baseline (vision only, no scale, no hand-eye, no kinematics).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum Variant {
@@ -75,6 +75,14 @@ pub struct FilterConfig {
     pub verge_sigma_rad: f64,
     pub verge_walk_rad: f64,
     pub verge_observable_rad: f64,
+    /// `hybrid-verge`: initial σ of δf, the relative focal-length
+    /// correction (a calibrated focal length good to some 2 %: wider, the
+    /// first frames traded δν for δf, seed 1's s0050 −0.087 for +0.006),
+    /// and its random walk (1/√s). No single frame pins δf below some 0.03,
+    /// but the frames of a motion do, so δf takes part in every stereo
+    /// frame the estimate explains.
+    pub focal_sigma: f64,
+    pub focal_walk: f64,
     /// Gauss-Newton iterations stop when the step's Mahalanobis length² falls
     /// below `step_tolerance`, or after `max_iterations`.
     pub max_iterations: u32,
@@ -96,6 +104,8 @@ impl Default for FilterConfig {
             verge_sigma_rad: 0.1,
             verge_walk_rad: 1e-3,
             verge_observable_rad: 0.05,
+            focal_sigma: 0.02,
+            focal_walk: 1e-4,
             max_iterations: 5,
             step_tolerance: 1e-4,
         }
@@ -112,6 +122,7 @@ impl FilterConfig {
             ("step_tolerance", self.step_tolerance),
             ("verge_sigma_rad", self.verge_sigma_rad),
             ("verge_observable_rad", self.verge_observable_rad),
+            ("focal_sigma", self.focal_sigma),
         ];
         let non_negative = [
             ("acceleration_sigma", self.acceleration_sigma),
@@ -123,6 +134,7 @@ impl FilterConfig {
             ("hand_eye_walk_rad", self.hand_eye_walk_rad),
             ("scale_walk", self.scale_walk),
             ("verge_walk_rad", self.verge_walk_rad),
+            ("focal_walk", self.focal_walk),
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -170,6 +182,7 @@ impl FilterConfig {
         }
         p[(SCALE, SCALE)] = s[6] * s[6];
         p[(VERGE, VERGE)] = self.verge_sigma_rad.powi(2);
+        p[(FOCAL, FOCAL)] = self.focal_sigma.powi(2);
         p
     }
 
@@ -190,6 +203,7 @@ impl FilterConfig {
         }
         if variant == Variant::HybridVerge {
             q[(VERGE, VERGE)] = self.verge_walk_rad.powi(2) * dt;
+            q[(FOCAL, FOCAL)] = self.focal_walk.powi(2) * dt;
         }
         if variant.calibrates() {
             for k in 0..3 {
@@ -317,9 +331,9 @@ pub struct Filter {
     config: FilterConfig,
     state: State,
     covariance: Covariance,
-    /// hybrid-verge: whether the first stereo frame is to tie the estimate
-    /// to δν (`tie_verge_at_first_stereo`).
-    verge_tie_pending: bool,
+    /// hybrid-verge: whether the first frame δν, δf enters is to tie the
+    /// estimate to it (`tie_camera_at_first_stereo`).
+    tie_pending: [bool; 2],
 }
 
 /// Information of the measured states.
@@ -408,6 +422,7 @@ impl Filter {
         }
         if variant != Variant::HybridVerge {
             state.verge = 0.0;
+            state.focal = 0.0;
         }
         if !state.is_finite() {
             return Err(FusionError::NonFinite {
@@ -420,7 +435,7 @@ impl Filter {
             config,
             state,
             covariance: config.initial_covariance(),
-            verge_tie_pending: false,
+            tie_pending: [false; 2],
         })
     }
 
@@ -440,43 +455,57 @@ impl Filter {
         &self.covariance
     }
 
-    /// hybrid-verge: the start holds δν at its value (a fit, or kinematics
-    /// that know nothing of it), so the first stereo frame ties the
-    /// estimate to δν (`tied_to_verge`). Not for a start whose δν error is
-    /// independent of the rest.
-    pub fn tie_verge_at_first_stereo(&mut self) {
-        self.verge_tie_pending = self.variant == Variant::HybridVerge;
+    /// hybrid-verge: the start holds δν and δf at their values (a fit, or
+    /// kinematics that know nothing of them), so the first frame each
+    /// enters ties the estimate to it (`tied_to`). Not for a start whose
+    /// camera errors are independent of the rest.
+    pub fn tie_camera_at_first_stereo(&mut self) {
+        self.tie_pending = [self.variant == Variant::HybridVerge; 2];
     }
 
-    /// The covariance tied to δν. Until the first stereo frame nothing could
-    /// tell δν (the initialisation fits the pose
-    /// and K1 with δν = 0, one camera cannot see it), so the pose and K1
-    /// are what a fit with δν = 0 gives, and would move with δν as that
-    /// fit does: s = −(JᵀJ)⁻¹ Jᵀ j_ν over the LEDs' images at `geometry`,
-    /// the hand-eye transform with them to keep eq. 16. The covariance then
-    /// holds δν's variance along that direction: σ_ν² d dᵀ in place of δν's
-    /// own row and column. Held apart, the pose and K1 stay pinned to the
-    /// fit's, and δν, bound to them, creeps towards the truth for seconds.
-    fn tied_to_verge(&self, geometry: &StereoGeometry) -> Result<Covariance, FusionError> {
+    /// `p` tied to the camera correction `state` (δν or δf). Until the
+    /// first frame it enters nothing told it (the initialisation fits the
+    /// pose and K1 at the calibrated cameras, one camera cannot see them),
+    /// so the pose and K1 are what a fit at its current value gives, and
+    /// would move with it as that fit does: s = −(JᵀJ)⁻¹ Jᵀ j over the LEDs'
+    /// images at `geometry`, the hand-eye transform with them to keep eq.
+    /// 16. The covariance then holds its variance along that direction,
+    /// σ² d dᵀ, in place of its own row and column. Held apart, the pose and
+    /// K1 stay pinned to the fit's, and δν, bound to them, crept towards the
+    /// truth for seconds.
+    fn tied_to(
+        &self,
+        p: &Covariance,
+        geometry: &StereoGeometry,
+        state: usize,
+    ) -> Result<Covariance, FusionError> {
         let x = self.state;
         let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
         let w_p_e = x.w_h_e.translation.vector;
+        let sigma = match state {
+            VERGE => self.config.verge_sigma_rad,
+            _ => self.config.focal_sigma,
+        };
         let mut jtj = SMatrix::<f64, 7, 7>::zeros();
-        let mut jtn = SVector::<f64, 7>::zeros();
+        let mut jtc = SVector::<f64, 7>::zeros();
         for (c, toe_in) in [1.0, -1.0].into_iter().enumerate() {
+            let view = geometry.cameras[c]
+                .turned(toe_in * x.verge)
+                .focused(1.0 + x.focal);
             for e_g in &geometry.e_g {
-                let Some((_, jac)) =
-                    project_led_jacobian(&geometry.cameras[c], &w_r_e, &w_p_e, x.k1, e_g)
-                else {
+                let Some((_, jac)) = project_led_jacobian(&view, &w_r_e, &w_p_e, x.k1, e_g) else {
                     continue;
                 };
                 let jp = jac.fixed_columns::<7>(0);
-                let jn = jac.column(7) * toe_in;
+                let jc = match state {
+                    VERGE => jac.column(7) * toe_in,
+                    _ => jac.column(8) / (1.0 + x.focal),
+                };
                 jtj += jp.transpose() * jp;
-                jtn += jp.transpose() * jn;
+                jtc += jp.transpose() * jc;
             }
         }
-        let s = -jtj.cholesky().ok_or(FusionError::Covariance)?.solve(&jtn);
+        let s = -jtj.cholesky().ok_or(FusionError::Covariance)?.solve(&jtc);
         let reading = self.variant.reading(x.k1);
         let b_h_e = predicted_kinematic_pose(&x.b_h_w, &x.w_h_e, reading);
         let (_, h) = kinematic_residual(&x.b_h_w, &x.w_h_e, reading, &b_h_e);
@@ -491,11 +520,11 @@ impl Filter {
         d.fixed_rows_mut::<6>(POS).copy_from(&s.fixed_rows::<6>(0));
         d.fixed_rows_mut::<6>(HAND_EYE_POS).copy_from(&s_he);
         d[SCALE] = s[6];
-        d[VERGE] = 1.0;
-        let mut p = self.covariance;
-        p.row_mut(VERGE).fill(0.0);
-        p.column_mut(VERGE).fill(0.0);
-        p += d * d.transpose() * self.config.verge_sigma_rad.powi(2);
+        d[state] = 1.0;
+        let mut p = *p;
+        p.row_mut(state).fill(0.0);
+        p.column_mut(state).fill(0.0);
+        p += d * d.transpose() * sigma.powi(2);
         if !p.iter().all(|v| v.is_finite()) {
             return Err(FusionError::Covariance);
         }
@@ -518,8 +547,8 @@ impl Filter {
     /// Jacobian columns count. A modelled state kept out is *considered*
     /// (Schmidt): it keeps its value and covariance, but its uncertainty
     /// still widens the others'. So ᴮH_W is with no camera, and δν in a
-    /// stereo frame too weak to pin it (`update`). K1 and δν leave a
-    /// monocular frame: considered there, the pose slides along the one
+    /// stereo frame too weak to pin it (`update`). K1, δν and δf leave
+    /// a monocular frame: considered there, the pose slides along the one
     /// camera's depth with K1.
     fn gate(&self, z: &Measurements) -> (Gating, [bool; 2], bool, [bool; DIM], [bool; DIM]) {
         let n = z.visible();
@@ -540,6 +569,7 @@ impl Filter {
         let stereo = gating == Gating::Stereo;
         modelled[SCALE] = stereo && hybrid;
         modelled[VERGE] = stereo && self.variant == Variant::HybridVerge;
+        modelled[FOCAL] = modelled[VERGE];
         let mut active = modelled;
         for a in &mut active[HAND_EYE_POS..SCALE] {
             *a &= matches!(gating, Gating::Stereo | Gating::Monocular);
@@ -558,7 +588,7 @@ impl Filter {
     /// Measurement update with one frame. On error nothing changes.
     ///
     /// The measurements see only the first `MEASURED` states, so the
-    /// Gauss-Newton iterations run on those (14x14) and the velocity follows
+    /// Gauss-Newton iterations run on those (15x15) and the velocity follows
     /// through its correlation: δv = P_vm P_mm⁻¹ δm.
     pub fn update(
         &mut self,
@@ -589,14 +619,31 @@ impl Filter {
         if gating == Gating::None {
             return Ok(report);
         }
-        let tied = if self.verge_tie_pending && gating == Gating::Stereo {
-            Some(self.tied_to_verge(geometry)?)
-        } else {
-            None
-        };
-        // The first linearisation, at the prior, also tells whether δν is
-        // observable; without it, δν is only considered.
-        let first = self.linearise(&self.state, &frame, Some(&mut report));
+        let mut tied = None;
+        if self.tie_pending[0] && modelled[VERGE] {
+            tied = Some(self.tied_to(&self.covariance, geometry, VERGE)?);
+        }
+        let (mut prior_info, mut first) = self.at_prior(
+            tied.as_ref().unwrap_or(&self.covariance),
+            &frame,
+            &mut report,
+        )?;
+        // δf is a fine correction that depth, K1 and δν can all mimic: in a
+        // frame the estimate does not explain (NIS beyond its 99 % quantile:
+        // a start still settling, a wrong association) it would take up the
+        // misfit and stay in that valley (seed 1's s0037 went to +0.73 and
+        // stayed near +0.35), so such a frame only considers δf: it holds,
+        // and its uncertainty still widens the others'. Its tie waits for
+        // the first frame it takes part in.
+        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, 0.98).1 {
+            active[FOCAL] = false;
+        } else if modelled[FOCAL] && self.tie_pending[1] {
+            let p = self.tied_to(tied.as_ref().unwrap_or(&self.covariance), geometry, FOCAL)?;
+            (prior_info, first) = self.at_prior(&p, &frame, &mut report)?;
+            tied = Some(p);
+        }
+        let p = tied.as_ref().unwrap_or(&self.covariance);
+        // Without δν observable in this frame, δν is only considered.
         if active[VERGE]
             && Self::verge_sigma(&first.lambda, &active)
                 .is_none_or(|s| s >= self.config.verge_observable_rad)
@@ -605,46 +652,56 @@ impl Filter {
         }
         report.active = active;
 
-        // Prior information of the modelled measured states; the others are
-        // decoupled (identity rows), so they take no part.
-        let p = tied.as_ref().unwrap_or(&self.covariance);
-        let masked = decoupled(
-            p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
-            &modelled,
-        );
-        let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
-
         // Each iteration solves for every modelled state and moves only the
-        // active ones: the Schmidt gain's rows are the optimal gain's.
+        // active ones: the Schmidt gain's rows are the optimal gain's. A
+        // step that raises the MAP cost δᵀP⁻¹δ + rᵀR⁻¹r is halved until it
+        // lowers it: a start fitted far off along a tie can make one
+        // linearised step leave the valley (seed 20261215's s0099: K1 from
+        // 2.9 to 0, δf to −1.5, with the images matching at the prior).
         let prior = self.state;
         let mut x = prior;
         let mut delta = SVector::<f64, MEASURED>::zeros();
+        let mut solved_at = delta;
+        let mut normal = first;
+        let mut cost = normal.rr;
         let mut last = None;
-        let mut first = Some(first);
         for j in 0..self.config.max_iterations {
-            let normal = match first.take() {
-                Some(normal) => normal,
-                None => self.linearise(&x, &frame, None),
-            };
             let a = prior_info + normal.lambda;
             let chol = a.cholesky().ok_or(FusionError::Covariance)?;
             let solved = chol.solve(&(normal.g + normal.lambda * delta));
-            if j == 0 {
-                // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g, and solved = A⁻¹g.
-                report.nis = normal.rr - normal.g.dot(&solved);
-            }
             let mut next = solved;
             for i in (0..MEASURED).filter(|&i| !active[i]) {
                 next[i] = 0.0;
             }
-            let step = next - delta;
-            delta = next;
-            x = prior.plus(&full_step(p, &delta, &solved, &prior_info));
             report.iterations = j + 1;
+            let step = next - delta;
             let small = step.dot(&(a * step)) < self.config.step_tolerance;
             last = Some((chol, normal.lambda));
-            if small {
+            let mut t = 1.0;
+            let accepted = loop {
+                let d = delta + step * t;
+                let s = solved_at + (solved - solved_at) * t;
+                let moved = prior.plus(&full_step(p, &d, &s, &prior_info));
+                if small {
+                    break Some((d, s, moved, None));
+                }
+                let at = self.linearise(&moved, &frame, None);
+                let c = d.dot(&(prior_info * d)) + at.rr;
+                if c <= cost {
+                    break Some((d, s, moved, Some((at, c))));
+                }
+                t *= 0.5;
+                if t < 1e-3 {
+                    break None;
+                }
+            };
+            let Some((d, s, moved, at)) = accepted else {
                 break;
+            };
+            (delta, solved_at, x) = (d, s, moved);
+            match at {
+                Some((at, c)) => (normal, cost) = (at, c),
+                None => break,
             }
         }
         let (chol, lambda) = last.ok_or(FusionError::Covariance)?;
@@ -654,8 +711,37 @@ impl Filter {
         }
         self.state = x;
         self.covariance = covariance;
-        self.verge_tie_pending &= tied.is_none();
+        self.tie_pending[0] &= !frame.modelled[VERGE];
+        self.tie_pending[1] &= !active[FOCAL];
         Ok(report)
+    }
+
+    /// The prior information of the modelled measured states (the others
+    /// decoupled, identity rows, so they take no part) and the first
+    /// linearisation, at the prior, which fills the report's innovation and
+    /// NIS afresh.
+    fn at_prior(
+        &self,
+        p: &Covariance,
+        frame: &Frame,
+        report: &mut UpdateReport,
+    ) -> Result<(Info, Normal), FusionError> {
+        let masked = decoupled(
+            p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
+            &frame.modelled,
+        );
+        let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
+        report.leds_used = [0; 2];
+        report.dof = 0;
+        report.innovation.fill(0.0);
+        report.used = [false; MEASUREMENT_ROWS];
+        let first = self.linearise(&self.state, frame, Some(report));
+        let a = (prior_info + first.lambda)
+            .cholesky()
+            .ok_or(FusionError::Covariance)?;
+        // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g.
+        report.nis = first.rr - first.g.dot(&a.solve(&first.g));
+        Ok((prior_info, first))
     }
 
     /// HᵀR⁻¹H and HᵀR⁻¹r at `x` over the measured states, from the used
@@ -677,16 +763,16 @@ impl Filter {
         let w_p_e = x.w_h_e.translation.vector;
         let w_px = 1.0 / self.config.pixel_sigma_px.powi(2);
 
-        // LEDs depend on (δp, δθ, δK1, δν): accumulate an 8x8 block.
-        let mut led_info = SMatrix::<f64, 8, 8>::zeros();
-        let mut led_g = SVector::<f64, 8>::zeros();
+        // LEDs depend on (δp, δθ, δK1, δν, δf): accumulate a 9x9 block.
+        let mut led_info = SMatrix::<f64, 9, 9>::zeros();
+        let mut led_g = SVector::<f64, 9>::zeros();
         for c in (0..2).filter(|&c| cams[c]) {
             // δν turns the left camera in by +δν and the right by −δν, as
             // `StereoRig::camera` turns them by ν.
             let toe_in = [1.0, -1.0][c];
-            let view = match x.verge {
-                0.0 => geometry.cameras[c],
-                v => geometry.cameras[c].turned(toe_in * v),
+            let view = match (x.verge, x.focal) {
+                (0.0, 0.0) => geometry.cameras[c],
+                (v, f) => geometry.cameras[c].turned(toe_in * v).focused(1.0 + f),
             };
             for (i, uv) in z.leds[c].iter().enumerate() {
                 let Some(uv) = uv else { continue };
@@ -703,6 +789,12 @@ impl Filter {
                 } else {
                     jac.column_mut(7).fill(0.0);
                 }
+                if modelled[FOCAL] {
+                    // d/dδf at f (1 + δf) is (u − c) / (1 + δf).
+                    jac.column_mut(8).unscale_mut(1.0 + x.focal);
+                } else {
+                    jac.column_mut(8).fill(0.0);
+                }
                 let r = uv - pred;
                 led_info += jac.transpose() * jac * w_px;
                 led_g += jac.transpose() * r * w_px;
@@ -717,7 +809,17 @@ impl Filter {
                 }
             }
         }
-        let led_idx = [POS, POS + 1, POS + 2, ROT, ROT + 1, ROT + 2, SCALE, VERGE];
+        let led_idx = [
+            POS,
+            POS + 1,
+            POS + 2,
+            ROT,
+            ROT + 1,
+            ROT + 2,
+            SCALE,
+            VERGE,
+            FOCAL,
+        ];
         for (a, &ia) in led_idx.iter().enumerate() {
             g[ia] += led_g[a];
             for (b, &ib) in led_idx.iter().enumerate() {

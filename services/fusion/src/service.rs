@@ -10,6 +10,7 @@ use nalgebra::{Isometry3, Point2};
 use vservo_bus::zenoh::{Session, Wait};
 use vservo_bus::{Inbox, Incoming, dropped, put};
 use vservo_schemas::CameraSide;
+use vservo_schemas::check::Check;
 use vservo_schemas::codec::{Message, encode};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
@@ -96,6 +97,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
                 b_h_w: hand_eye_from(&w_h_e, b_h_e, reading(k1)),
                 k1,
                 verge: 0.0,
+                focal: 0.0,
             };
             (state, FilterConfig::default())
         }
@@ -113,6 +115,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
                 b_h_w: prior,
                 k1: 1.0,
                 verge: 0.0,
+                focal: 0.0,
             };
             (state, config)
         }
@@ -121,7 +124,7 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
         None => Estimator::Eol(Eol { b_h_w: state.b_h_w }),
         Some(v) => {
             let mut filter = Filter::new(v, config, state)?;
-            filter.tie_verge_at_first_stereo();
+            filter.tie_camera_at_first_stereo();
             Estimator::Filter(Box::new(filter))
         }
     })
@@ -162,6 +165,7 @@ fn estimate_of(
             b_h_w: Pose::from(&eol.b_h_w),
             k1: None,
             verge_correction_rad: None,
+            focal_correction: None,
             covariance: Vec::new(),
             gating: Gating::Kinematic,
             leds_used: [0; 2],
@@ -187,6 +191,7 @@ fn estimate_of(
                 b_h_w: Pose::from(&x.b_h_w),
                 k1: filter.variant().calibrates().then_some(x.k1),
                 verge_correction_rad: (filter.variant() == Variant::HybridVerge).then_some(x.verge),
+                focal_correction: (filter.variant() == Variant::HybridVerge).then_some(x.focal),
                 covariance: filter.covariance().transpose().iter().copied().collect(),
                 gating: report.gating,
                 leds_used: report.leds_used,
@@ -239,6 +244,14 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             return Ok(());
         };
         if let Some(estimate) = fusion.take(&msg)? {
+            // An estimate every reader would refuse ends the task here, with
+            // its reason, rather than stalling it.
+            estimate.check().map_err(|e| {
+                anyhow::anyhow!(
+                    "the estimate of frame {} is out of range, so the filter cannot go on: {e}",
+                    estimate.frame
+                )
+            })?;
             *latest.lock().expect("estimate lock") = Some(encode(&estimate));
             put(&session, &keys.estimate(), &estimate).await?;
         }

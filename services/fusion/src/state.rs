@@ -1,4 +1,4 @@
-//! The filter state x = (ᵂp_E, ᵂṙ_E, ᴮp_W, K1, δν) and its error-state calculus.
+//! The filter state x = (ᵂp_E, ᵂṙ_E, ᴮp_W, K1, δν, δf) and its error-state calculus.
 //! Orientations are kept as rotations; their errors are rotation vectors
 //! applied on the left (R = exp(δθ) R̂), so the filter has no singularity.
 
@@ -6,9 +6,9 @@ use nalgebra::{Isometry3, Point3, SMatrix, SVector, Translation3, Vector3};
 use vservo_geometry::{Screw, so3};
 
 /// Dimension of the error state.
-pub const DIM: usize = 20;
+pub const DIM: usize = 21;
 /// Where each block starts in the error state. The states the measurements
-/// touch come first (pose, hand-eye, K1, verge correction); the velocity,
+/// touch come first (pose, hand-eye, K1, verge and focal corrections); the velocity,
 /// which no measurement sees directly, last.
 pub const POS: usize = 0;
 pub const ROT: usize = 3;
@@ -16,10 +16,11 @@ pub const HAND_EYE_POS: usize = 6;
 pub const HAND_EYE_ROT: usize = 9;
 pub const SCALE: usize = 12;
 pub const VERGE: usize = 13;
+pub const FOCAL: usize = 14;
 /// The number of measured states.
-pub const MEASURED: usize = 14;
-pub const VEL: usize = 14;
-pub const OMEGA: usize = 17;
+pub const MEASURED: usize = 15;
+pub const VEL: usize = 15;
+pub const OMEGA: usize = 18;
 
 pub type Tangent = SVector<f64, DIM>;
 pub type Covariance = SMatrix<f64, DIM, DIM>;
@@ -37,6 +38,9 @@ pub struct State {
     /// δν, added to the calibrated verge of each camera (`hybrid-verge`;
     /// zero and frozen otherwise).
     pub verge: f64,
+    /// δf: the calibrated focal length of both cameras is f · (1 + δf)
+    /// (`hybrid-verge`; zero and frozen otherwise).
+    pub focal: f64,
 }
 
 fn moved(h: &Isometry3<f64>, dp: Vector3<f64>, dtheta: Vector3<f64>) -> Isometry3<f64> {
@@ -59,6 +63,7 @@ impl State {
             b_h_w: moved(&self.b_h_w, v3(HAND_EYE_POS), v3(HAND_EYE_ROT)),
             k1: self.k1 + d[SCALE],
             verge: self.verge + d[VERGE],
+            focal: self.focal + d[FOCAL],
         }
     }
 
@@ -86,6 +91,7 @@ impl State {
         );
         d[SCALE] = self.k1 - y.k1;
         d[VERGE] = self.verge - y.verge;
+        d[FOCAL] = self.focal - y.focal;
         d
     }
 
@@ -119,6 +125,7 @@ impl State {
                 .all(|v| v.is_finite())
             && self.k1.is_finite()
             && self.verge.is_finite()
+            && self.focal.is_finite()
     }
 }
 
@@ -146,6 +153,7 @@ mod tests {
             b_h_w: Isometry3::new(Vector3::new(0.2, -0.9, 0.1), Vector3::new(1.2, 0.1, -0.4)),
             k1: 1.1,
             verge: -0.02,
+            focal: 0.01,
         }
     }
 

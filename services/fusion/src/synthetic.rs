@@ -78,5 +78,6 @@ pub fn initial_state(world: &World, z: &Measurements) -> Option<State> {
         b_h_w: z.b_h_e? * fit.w_h_e.inverse(),
         k1: fit.k1,
         verge: 0.0,
+        focal: 0.0,
     })
 }

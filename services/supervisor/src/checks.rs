@@ -155,6 +155,7 @@ mod tests {
             b_h_w: Pose::from(&nalgebra::Isometry3::identity()),
             k1: Some(1.0),
             verge_correction_rad: None,
+            focal_correction: None,
             covariance: Vec::new(),
             gating,
             leds_used: [6, 6],

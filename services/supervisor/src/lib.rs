@@ -223,9 +223,9 @@ impl Pending {
                 self.leds.iter().all(Option::is_some),
                 "LED measurements from vision",
             ),
-            (self.object.is_some(), "the object from vision"),
-            (self.estimate.is_some(), "an estimate from fusion"),
-            (self.screw.is_some(), "a screw from control"),
+            (self.object.is_some(), "object from vision"),
+            (self.estimate.is_some(), "estimate from fusion"),
+            (self.screw.is_some(), "screw from control"),
         ] {
             if !have {
                 m.push(what);
@@ -347,9 +347,10 @@ impl Supervisor {
     fn status(&mut self, p: &Pending) -> Status {
         let truth = p.truth.as_ref().expect("complete");
         let estimate = p.estimate.as_ref().expect("complete");
-        if let Some(delta) = estimate.verge_correction_rad.filter(|d| d.is_finite()) {
-            self.cams = self.rig.verged_by(delta).cameras();
-        }
+        self.cams = self
+            .rig
+            .corrected_by(estimate.camera_correction())
+            .cameras();
         let now = self.reconstruct(p);
         if let Ok(points) = &now {
             self.agreement(estimate, points);

@@ -49,12 +49,26 @@ impl CameraView {
             intrinsics: self.intrinsics,
         }
     }
+
+    /// The same camera with its focal length scaled by `scale` (the principal
+    /// point stays), as `StereoRig::corrected_by` scales it.
+    pub fn focused(&self, scale: f64) -> Self {
+        let mut intrinsics = self.intrinsics;
+        intrinsics.fx *= scale;
+        intrinsics.fy *= scale;
+        Self {
+            intrinsics,
+            ..*self
+        }
+    }
 }
 
 /// Eq. 15 and its Jacobian: the image of LED i for the pose (ᵂR_E, ᵂp_E) and
-/// scale `k1`, with the 2x8 derivative with respect to (δp, δθ, δK1, δturn),
-/// where the pose error acts on the left in W: ᵂH_E = (exp(δθ) ᵂR̂_E, ᵂp̂_E + δp),
-/// and δturn turns the camera in about its own y axis (`CameraView::turned`).
+/// scale `k1`, with the 2x9 derivative with respect to (δp, δθ, δK1, δturn,
+/// δf), where the pose error acts on the left in W: ᵂH_E = (exp(δθ) ᵂR̂_E,
+/// ᵂp̂_E + δp), δturn turns the camera in about its own y axis
+/// (`CameraView::turned`), and δf scales its focal length by 1 + δf
+/// (`CameraView::focused`).
 /// None when the LED would be behind the camera.
 pub fn project_led_jacobian(
     view: &CameraView,
@@ -62,7 +76,7 @@ pub fn project_led_jacobian(
     w_p_e: &Vector3<f64>,
     k1: f64,
     e_g: &Point3<f64>,
-) -> Option<(Point2<f64>, SMatrix<f64, 2, 8>)> {
+) -> Option<(Point2<f64>, SMatrix<f64, 2, 9>)> {
     let w_g = w_r_e * e_g.coords;
     let c = view.cam_r_w * (w_g * k1 + w_p_e) + view.cam_t_w;
     let uv = view.intrinsics.project(&Point3::from(c))?;
@@ -76,7 +90,7 @@ pub fn project_led_jacobian(
         -k.fy * c.y * iz * iz,
     );
     let d_p = d_proj * view.cam_r_w;
-    let mut jac = SMatrix::<f64, 2, 8>::zeros();
+    let mut jac = SMatrix::<f64, 2, 9>::zeros();
     jac.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_p);
     jac.fixed_view_mut::<2, 3>(0, 3)
         .copy_from(&(-d_p * skew(&(w_g * k1))));
@@ -84,6 +98,7 @@ pub fn project_led_jacobian(
     // d/dδ of Ry(−δ) c is c × y.
     jac.fixed_view_mut::<2, 1>(0, 7)
         .copy_from(&(d_proj * c.cross(&Vector3::y())));
+    jac.set_column(8, &(uv - Point2::new(k.cx, k.cy)));
     Some((uv, jac))
 }
 

@@ -454,10 +454,8 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 Ok(e) => match e.w_h_e.isometry() {
                     Some(w_h_e) => {
                         // The LEDs and the target are seen through the
-                        // verge the estimator believes.
-                        if let Some(delta) = e.verge_correction_rad.filter(|d| d.is_finite()) {
-                            vision.cams = rig.verged_by(delta).cameras();
-                        }
+                        // verge and focal length the estimator believes.
+                        vision.cams = rig.corrected_by(e.camera_correction()).cameras();
                         prediction = Some(Prediction {
                             frame: Some(e.frame),
                             t: e.t,

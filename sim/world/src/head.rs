@@ -100,10 +100,12 @@ impl StereoRig {
         }
     }
 
-    /// This rig with its verge angle corrected by `delta` (an estimated δν).
-    pub fn verged_by(&self, delta: f64) -> Self {
+    /// This rig corrected by an estimate's (δν, δf): its verge angle by
+    /// δν, its focal length by the factor 1 + δf.
+    pub fn corrected_by(&self, (verge, focal): (f64, f64)) -> Self {
         Self {
-            verge: self.verge + delta,
+            verge: self.verge + verge,
+            focal_px: self.focal_px * (1.0 + focal),
             ..*self
         }
     }
