@@ -58,6 +58,15 @@ impl Stream {
         let z = self.measure([false; 2]);
         synthetic::initial_state(&self.world, &z).expect("the gripper is in view")
     }
+
+    /// A `variant` filter from this stream's fit, tied to it as the fusion
+    /// service ties one.
+    fn tied_filter(&mut self, variant: Variant) -> Filter {
+        let initial = self.initial_state();
+        let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
+        filter.tie_camera_at_first_stereo();
+        filter
+    }
 }
 
 fn position_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
@@ -611,9 +620,7 @@ fn hybrid_verge_finds_the_verge_error_and_holds_it_when_one_camera_is_blind() {
     let mut k1 = Vec::new();
     for variant in [Variant::Hybrid, Variant::HybridVerge] {
         let mut stream = Stream::new(&scenario, 5, 0.3);
-        let initial = stream.initial_state();
-        let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
-        filter.tie_camera_at_first_stereo();
+        let mut filter = stream.tied_filter(variant);
         let gating = run(&mut filter, &mut stream, 250, true);
         assert!(gating.iter().all(|g| *g == Gating::Stereo));
         let x = *filter.state();
@@ -655,10 +662,7 @@ fn hybrid_verge_finds_the_verge_error_within_a_second_of_stereo_even_after_one_c
     scenario.camera_error.verge_offset_rad = 0.05;
     for (blind_frames, within) in [(0, 0.002), (75, 0.008)] {
         let mut stream = Stream::new(&scenario, 3, 0.3);
-        let initial = stream.initial_state();
-        let mut filter =
-            Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-        filter.tie_camera_at_first_stereo();
+        let mut filter = stream.tied_filter(Variant::HybridVerge);
         for _ in 0..blind_frames {
             stream.move_arm();
             filter.predict(FRAME_DT_S).unwrap();
@@ -700,9 +704,7 @@ fn hybrid_verge_tells_a_baseline_error_from_a_verge_error_on_a_moving_arm() {
     scenario.camera_error.baseline_scale = 1.4;
     scenario.camera_error.verge_offset_rad = 0.05;
     let mut stream = Stream::new(&scenario, 7, 0.3);
-    let initial = stream.initial_state();
-    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-    filter.tie_camera_at_first_stereo();
+    let mut filter = stream.tied_filter(Variant::HybridVerge);
     let gating = run(&mut filter, &mut stream, 250, true);
     assert!(gating.iter().all(|g| *g == Gating::Stereo));
     let x = filter.state();
@@ -734,10 +736,7 @@ fn hybrid_verge_finds_a_focal_length_error_that_k1_cannot_absorb() {
             scenario.hand_eye_error = Default::default();
         }
         let mut stream = Stream::new(&scenario, 7, 0.3);
-        let initial = stream.initial_state();
-        let mut filter =
-            Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-        filter.tie_camera_at_first_stereo();
+        let mut filter = stream.tied_filter(Variant::HybridVerge);
         let gating = run(&mut filter, &mut stream, 500, true);
         assert!(gating.iter().all(|g| *g == Gating::Stereo));
         let x = filter.state();
@@ -791,9 +790,7 @@ fn estimate_of(frame: u64, filter: &Filter, report: &vservo_fusion::UpdateReport
 fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     let scenario = crate::calibrated_table1();
     let mut stream = Stream::new(&scenario, 11, 0.3);
-    let initial = stream.initial_state();
-    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-    filter.tie_camera_at_first_stereo();
+    let mut filter = stream.tied_filter(Variant::HybridVerge);
     let mut checks = Checks::new(Controller::HybridVerge);
     checks.initialised(true, 0);
     let frame = std::cell::Cell::new(0);
@@ -867,10 +864,9 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     let scenario: vservo_schemas::Scenario =
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let mut stream = Stream::new(&scenario, 11, 0.3);
-    let initial = stream.initial_state();
+    let mut filter = stream.tied_filter(Variant::HybridVerge);
+    let initial = *filter.state();
     assert!(initial.k1 > 2.5, "the fit is far off: K1 {}", initial.k1);
-    let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), initial).unwrap();
-    filter.tie_camera_at_first_stereo();
     let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
     for _ in 0..250 {
         run(&mut filter, &mut stream, 1, true);

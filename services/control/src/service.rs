@@ -46,13 +46,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         };
         if msg.key == keys.estimate() {
             match msg.decode::<Estimate>() {
-                Ok(e)
-                    if e.w_h_e.isometry().is_some()
-                        && e.k1.is_none_or(|k| k.is_finite() && k > 0.0) =>
-                {
-                    estimate = Some(e)
-                }
-                Ok(_) => dropped(&msg.key, &"an estimate with a degenerate pose or scale"),
+                // The codec's check has refused a K1 at or below 0.
+                Ok(e) if e.w_h_e.isometry().is_some() => estimate = Some(e),
+                Ok(_) => dropped(&msg.key, &"an estimate with a degenerate pose"),
                 Err(e) => dropped(&msg.key, &e),
             }
         } else if msg.key == keys.object() {

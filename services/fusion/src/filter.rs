@@ -21,6 +21,10 @@ const KINEMATIC_ROW: usize = 4 * LED_COUNT;
 /// The paper's threshold: fewer associated LEDs in a camera are not trusted.
 pub const MIN_LEDS: usize = 3;
 
+/// δf takes part only in a frame whose NIS at the prior is within this
+/// band's upper bound, the 99 % quantile (`update`).
+const FOCAL_NIS_COVERAGE: f64 = 0.98;
+
 /// Which estimator: the paper's hybrid filter; the hybrid filter that also
 /// estimates the verge and focal-length corrections δν and δf; or the ECL
 /// baseline (vision only, no scale, no hand-eye, no kinematics).
@@ -635,7 +639,7 @@ impl Filter {
         // stayed near +0.35), so such a frame only considers δf: it holds,
         // and its uncertainty still widens the others'. Its tie waits for
         // the first frame it takes part in.
-        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, 0.98).1 {
+        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, FOCAL_NIS_COVERAGE).1 {
             active[FOCAL] = false;
         } else if modelled[FOCAL] && self.tie_pending[1] {
             let p = self.tied_to(tied.as_ref().unwrap_or(&self.covariance), geometry, FOCAL)?;
@@ -683,26 +687,23 @@ impl Filter {
                 let s = solved_at + (solved - solved_at) * t;
                 let moved = prior.plus(&full_step(p, &d, &s, &prior_info));
                 if small {
-                    break Some((d, s, moved, None));
+                    (delta, solved_at, x) = (d, s, moved);
+                    break None;
                 }
                 let at = self.linearise(&moved, &frame, None);
                 let c = d.dot(&(prior_info * d)) + at.rr;
                 if c <= cost {
-                    break Some((d, s, moved, Some((at, c))));
+                    (delta, solved_at, x) = (d, s, moved);
+                    break Some((at, c));
                 }
                 t *= 0.5;
                 if t < 1e-3 {
                     break None;
                 }
             };
-            let Some((d, s, moved, at)) = accepted else {
-                break;
-            };
-            (delta, solved_at, x) = (d, s, moved);
-            match at {
-                Some((at, c)) => (normal, cost) = (at, c),
-                None => break,
-            }
+            // Converged, or no step along this direction lowers the cost.
+            let Some(at) = accepted else { break };
+            (normal, cost) = at;
         }
         let (chol, lambda) = last.ok_or(FusionError::Covariance)?;
         let covariance = schmidt_covariance(p, &prior_info, &chol, &lambda, &active);
