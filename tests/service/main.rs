@@ -520,7 +520,7 @@ fn replay_reproduces_the_recorded_estimates_bit_for_bit_and_can_play_ecl() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A task from a scene of the robustness campaign (seed 1), checked in under
+/// A task from a scene of the robustness campaign, checked in under
 /// `tests/service/scenes`, with its task seed.
 fn campaign_scene(file: &str, seed: u64) -> Value {
     let path = format!("{}/tests/service/scenes/{file}", env!("CARGO_MANIFEST_DIR"));
@@ -589,4 +589,17 @@ fn a_focal_length_error_that_k1_cannot_absorb_is_estimated_and_the_grasp_is_true
     assert_eq!(r["state"], "converged", "{r}");
     assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}
+
+#[test]
+fn a_marker_the_gripper_shades_from_the_first_view_on_is_not_taken_as_whole() {
+    // Campaign scene 106 of seed 20261215: no distractor, no occlusion,
+    // small camera errors, yet marker B sits just behind a finger in the
+    // start view, its only view; the largest blob so far was that cut one,
+    // and the task converged 0.049 rad truly off while the cameras measured
+    // 0.002. The gripper, where the estimate puts it, now shades the view.
+    let r = campaign_scene("shaded-from-the-start.json", 2677968749);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.015, "{r}");
 }

@@ -6,7 +6,7 @@
 
 use std::collections::VecDeque;
 
-use vservo_fusion::chi_square_band;
+use vservo_fusion::{FilterConfig, chi_square_band};
 use vservo_schemas::messages::{Controller, Estimate, Gating};
 
 /// Frames over which the innovations are judged.
@@ -18,7 +18,12 @@ const NIS_OUT_SHARE: f64 = 0.5;
 /// Stereo frames that calibrate the hand-eye transform when the
 /// initialisation did not (1 s).
 pub const CALIBRATING_FRAMES: u32 = 25;
-/// Stereo frames (3 s) after which one camera may carry the estimate on.
+/// Stereo frames (3 s) after which one camera may carry the estimate on,
+/// counted since its innovations last left their band: a misfit the
+/// filter absorbed bends K1 and the cameras' corrections, and the bend
+/// stays once the misfit has gone (a campaign scene: a misfit of 50
+/// frames took K1 from 1.21 to 1.17, and one camera then converged 6 mm
+/// truly off).
 pub const SETTLED_FRAMES: u32 = 75;
 /// Frames within which ECL, which has nothing but vision, must have seen
 /// the gripper.
@@ -28,6 +33,10 @@ const VISION_RECENT_FRAMES: u64 = 10;
 /// pair cannot resolve near the target.
 pub const CONFIRM_M: f64 = 0.004;
 pub const CONFIRM_RAD: f64 = 0.04;
+/// A focal-length correction this many prior σ out says the filter bent
+/// the cameras to fit something else: the scenarios' focal errors are
+/// within 1.5 σ.
+const FOCAL_DOUBT_SIGMA: f64 = 3.0;
 
 #[derive(Debug, Clone)]
 pub struct Checks {
@@ -37,7 +46,11 @@ pub struct Checks {
     /// The last frame an LED measurement took part in the estimate.
     vision_frame: Option<u64>,
     stereo_frames: u32,
+    /// Stereo frames since the innovations were last out of band.
+    consistent_stereo_frames: u32,
     init_found: bool,
+    /// The last estimate's focal-length correction δf.
+    focal_correction: f64,
 }
 
 impl Checks {
@@ -47,7 +60,9 @@ impl Checks {
             nis: VecDeque::with_capacity(NIS_WINDOW + 1),
             vision_frame: None,
             stereo_frames: 0,
+            consistent_stereo_frames: 0,
             init_found: false,
+            focal_correction: 0.0,
         }
     }
 
@@ -59,16 +74,18 @@ impl Checks {
         if found && epoch > 0 {
             self.nis.clear();
             self.stereo_frames = 0;
+            self.consistent_stereo_frames = 0;
         }
     }
 
-    /// Whether the filter has had the stereo frames that settle K1 and the
-    /// hand-eye transform, so that one camera may carry it on.
+    /// Whether the filter has had the consistent stereo frames that settle
+    /// K1 and the hand-eye transform, so that one camera may carry it on.
     pub fn settled(&self) -> bool {
-        self.stereo_frames >= SETTLED_FRAMES
+        self.consistent_stereo_frames >= SETTLED_FRAMES
     }
 
     pub fn observe(&mut self, e: &Estimate) {
+        self.focal_correction = e.focal_correction.unwrap_or(0.0);
         if e.dof > 0 && e.nis.is_finite() {
             self.nis
                 .push_back((e.nis, chi_square_band(e.dof, NIS_COVERAGE).1));
@@ -79,10 +96,14 @@ impl Checks {
         match e.gating {
             Gating::Stereo => {
                 self.stereo_frames += 1;
+                self.consistent_stereo_frames += 1;
                 self.vision_frame = Some(e.frame);
             }
             Gating::Monocular => self.vision_frame = Some(e.frame),
             _ => {}
+        }
+        if self.inconsistency().is_some() {
+            self.consistent_stereo_frames = 0;
         }
     }
 
@@ -127,6 +148,13 @@ impl Checks {
         }
         if let Some(why) = self.inconsistency() {
             return Some(why);
+        }
+        let focal_bound = FOCAL_DOUBT_SIGMA * FilterConfig::default().focal_sigma;
+        if self.focal_correction.abs() > focal_bound {
+            return Some(format!(
+                "the estimated focal-length correction δf {:+.3} is beyond {FOCAL_DOUBT_SIGMA} σ of its prior (±{focal_bound:.2})",
+                self.focal_correction
+            ));
         }
         if let Some((t, theta)) = measured
             && (t > CONFIRM_M || theta > CONFIRM_RAD)
@@ -207,5 +235,49 @@ mod tests {
                 .contains("9.4 mm")
         );
         assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
+    }
+
+    #[test]
+    fn a_focal_correction_far_beyond_its_prior_doubts_the_claim() {
+        let mut c = Checks::new(Controller::HybridVerge);
+        c.initialised(true, 0);
+        let with_focal = |frame: u64, df: f64| Estimate {
+            focal_correction: Some(df),
+            ..estimate(frame, Gating::Stereo, 30.0, 30)
+        };
+        // The scenarios' focal errors (±3 %) are well inside 3 σ (±0.06).
+        c.observe(&with_focal(0, 0.03));
+        assert_eq!(c.doubt(0, Some((0.001, 0.005))), None);
+        c.observe(&with_focal(1, 0.071));
+        let why = c.doubt(1, Some((0.001, 0.005))).expect("doubted");
+        assert!(why.contains("δf +0.071"), "{why}");
+        c.observe(&with_focal(2, -0.065));
+        assert!(c.doubt(2, None).is_some());
+    }
+
+    #[test]
+    fn one_camera_may_carry_on_only_after_consistent_stereo_frames() {
+        let mut c = Checks::new(Controller::HybridVerge);
+        c.initialised(true, 0);
+        let mut f = 0;
+        let mut feed = |c: &mut Checks, n: u32, nis: f64| {
+            for _ in 0..n {
+                c.observe(&estimate(f, Gating::Stereo, nis, 24));
+                f += 1;
+            }
+        };
+        feed(&mut c, SETTLED_FRAMES - 1, 24.0);
+        assert!(!c.settled());
+        feed(&mut c, 1, 24.0);
+        assert!(c.settled());
+        // A misfit of 2 s, the filter three times its expected NIS, then
+        // its innovations back in band: the count starts again once the
+        // window has cleared of the misfit.
+        feed(&mut c, 50, 70.0);
+        assert!(!c.settled());
+        feed(&mut c, SETTLED_FRAMES, 24.0);
+        assert!(!c.settled());
+        feed(&mut c, NIS_WINDOW as u32, 24.0);
+        assert!(c.settled());
     }
 }

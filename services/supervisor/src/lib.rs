@@ -51,7 +51,10 @@ pub const UNCONFIRMED_FRAMES: u32 = 125;
 /// for `AGREED_FRAMES` (10 s), as the paper's hybrid filter does through an
 /// occlusion, provided the filter had settled in stereo first (without,
 /// K1 frozen early let 12 mm pass: a campaign scene blind from 0.9 s).
+/// Their line must also agree within `AGREE_RAD`, since e_θ rests on it:
+/// two points 4 mm off each could turn it by a tenth of a radian.
 pub const AGREE_M: f64 = 0.004;
+pub const AGREE_RAD: f64 = 0.02;
 pub const AGREED_FRAMES: u64 = 250;
 /// A task that has not found its target in this many frames (16 s), the
 /// gripper having risen clear of it and the head having searched round
@@ -74,6 +77,14 @@ pub fn e_t(g3: &Point3<f64>, g5: &Point3<f64>, a: &Point3<f64>) -> f64 {
 pub fn e_theta(g3: &Point3<f64>, g5: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
     let (g, o) = (g5 - g3, b - a);
     (g.dot(&o) / (g.norm() * o.norm())).clamp(-1.0, 1.0).acos()
+}
+
+/// Whether estimated grasp LEDs (G3, G5) agree with measured ones: each
+/// within `AGREE_M`, their line within `AGREE_RAD`.
+pub fn agrees(estimated: &[Point3<f64>; 2], measured: &[Point3<f64>; 2]) -> bool {
+    let off = [0, 1].map(|k| (estimated[k] - measured[k]).norm());
+    let turned = (estimated[1] - estimated[0]).angle(&(measured[1] - measured[0]));
+    off.iter().all(|d| *d < AGREE_M) && turned < AGREE_RAD
 }
 
 /// The four reconstructed points of one frame: G3, G5, A, B.
@@ -442,15 +453,14 @@ impl Supervisor {
     }
 
     /// Notes whether the estimate's grasp LEDs (G3, G5) lie where the
-    /// cameras measure them this frame.
+    /// cameras measure them this frame, and their line points the same way.
     fn agreement(&mut self, estimate: &Estimate, points: &Points) {
         let Some(w_h_e) = estimate.w_h_e.isometry() else {
             return;
         };
         let k1 = estimate.k1.unwrap_or(1.0);
-        let off = [(2, 0), (4, 1)]
-            .map(|(i, j)| (w_h_e * Point3::from(self.e_g[i].coords * k1) - points[j]).norm());
-        if off.iter().all(|d| *d < AGREE_M) {
+        let estimated = [2, 4].map(|i| w_h_e * Point3::from(self.e_g[i].coords * k1));
+        if agrees(&estimated, &[points[0], points[1]]) {
             self.agreed_frame = Some(estimate.frame);
         }
     }
@@ -794,5 +804,21 @@ mod tests {
         );
         assert!((e_t(&g3, &g5, &a) - 0.004).abs() < 1e-15);
         assert!((e_theta(&g3, &g5, &a, &b) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn grasp_leds_agree_in_place_and_in_line() {
+        let e_g = Gripper::default().e_g();
+        let (g3, g5) = (e_g[2], e_g[4]);
+        assert!(agrees(&[g3, g5], &[g3, g5]));
+        // Each 3 mm off, within AGREE_M, but in opposite directions across
+        // the line: it turns by more than e_θ may be wrong by.
+        let across = (g5 - g3).cross(&nalgebra::Vector3::z()).normalize() * 0.003;
+        let turned = [g3 + across, g5 - across];
+        assert!((g5 - g3).angle(&(turned[1] - turned[0])) > AGREE_RAD);
+        assert!(!agrees(&[g3, g5], &turned));
+        // Both moved 3 mm the same way: in line, and each near enough.
+        assert!(agrees(&[g3, g5], &[g3 + across, g5 + across]));
+        assert!(!agrees(&[g3, g5], &[g3 + across * 2.0, g5 + across * 2.0]));
     }
 }

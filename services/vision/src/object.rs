@@ -4,9 +4,10 @@
 use std::collections::VecDeque;
 
 use image::RgbImage;
-use nalgebra::{Isometry3, Point2, Point3};
-use vservo_sim::target::object_frame;
-use vservo_sim::{Camera, Intrinsics};
+use nalgebra::{Isometry3, Point2, Point3, Vector3};
+use vservo_sim::gripper::{BodyBox, LED_RADIUS_M};
+use vservo_sim::target::{MARKER_RADIUS_M, object_frame};
+use vservo_sim::{Camera, Gripper, Intrinsics, LED_COUNT};
 
 use crate::detect::{Candidate, ColourFilter, Detector, Roi};
 use crate::model::triangulate;
@@ -21,13 +22,24 @@ pub struct ObjectView {
     pub w_h_o: Option<Isometry3<f64>>,
 }
 
+/// Where the estimate puts the gripper, in the cameras' scaled space: an
+/// LED at e_x in E is seen at ᵂH_E · (K1 · e_x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperBelief {
+    pub w_h_e: Isometry3<f64>,
+    pub k1: f64,
+}
+
 /// Finds the markers and keeps their positions. The target is static, so
 /// each marker is the mean of its last `REMEMBERED_VIEWS` views; but only
 /// of views where both images saw it whole, by the largest blob seen so far
 /// (a view taken before a larger one leaves): the gripper reaching for the
 /// target shades part of a marker, whose centre then shifts by a pixel or
 /// so (millimetres of depth), so a cut blob says nothing about where the
-/// marker is.
+/// marker is. The largest blob is no proof when the gripper shades the
+/// marker from its first view on, so a view also needs the gripper's body
+/// and LEDs, where the estimate puts them, clear of the lines of sight to
+/// the marker, and the marker's disc inside both images.
 pub struct ObjectTracker {
     detectors: [Detector; 2],
     found: Vec<Candidate>,
@@ -37,6 +49,10 @@ pub struct ObjectTracker {
     last_px: [[Option<[f64; 2]>; 2]; 2],
     /// The largest blob of each marker in each image so far.
     largest: [[OnAxis; 2]; 2],
+    /// The gripper's body grown by a marker's radius and `SHADE_MARGIN_M`.
+    shade: [BodyBox; 4],
+    /// The gripper's LEDs in E, whose glow tints a marker it overlaps.
+    leds: [Point3<f64>; LED_COUNT],
 }
 
 /// One whole view of a marker: its blobs in both images and the head's pose.
@@ -55,9 +71,12 @@ const REMEMBERED_VIEWS: usize = 50;
 /// `WHOLE_SLACK_PX`: a marker is a disc in the image, and a disc cut by the
 /// gripper or the frame's edge loses a pixel or two of one side while its
 /// area barely changes. The pixel noise moves an edge by a pixel, so a cut
-/// of one pixel still passes: a third of a pixel of bias at most.
+/// of one pixel still passes: a third of a pixel of bias at most. The half
+/// pixel more is for the largest box itself, which that noise and the
+/// scaling to the axis leave a fraction of a pixel large: a box once 10 px
+/// by noise had every 9 px box after it refused.
 const WHOLE_SHARE: f64 = 0.9;
-const WHOLE_SLACK_PX: f64 = 1.0;
+const WHOLE_SLACK_PX: f64 = 1.5;
 /// The smaller of a whole marker's two areas, left and right, is at least
 /// this share of the larger.
 const BOTH_SHARE: f64 = 0.8;
@@ -100,6 +119,17 @@ impl OnAxis {
     }
 }
 
+/// A marker counts as shaded when a line of sight to its centre passes
+/// this close to the gripper's body, beyond the marker's radius: the
+/// estimate's pose is good to a few millimetres.
+const SHADE_MARGIN_M: f64 = 0.004;
+/// An LED's glow, a spot whose σ is the LED's radius at its depth, tints
+/// a marker it overlaps within this many σ, in front or behind: a glow is
+/// light added to the image. Within 2 σ it outshines a marker's weaker
+/// channels at its rim; one glow 1.8 σ from a marker's rim moved its
+/// centre by 0.5 px, 2 mm of depth.
+const GLOW_SIGMAS: f64 = 3.0;
+
 /// Search margin around a marker's last image position (px): the head turns
 /// by about 11 px a frame at most.
 const MARKER_MARGIN_PX: f64 = 40.0;
@@ -112,6 +142,11 @@ impl Default for ObjectTracker {
             views: [0, 1].map(|_| VecDeque::with_capacity(REMEMBERED_VIEWS)),
             last_px: [[None; 2]; 2],
             largest: Default::default(),
+            shade: Gripper::default().body().map(|b| BodyBox {
+                half_extents: b.half_extents + Vector3::repeat(MARKER_RADIUS_M + SHADE_MARGIN_M),
+                ..b
+            }),
+            leds: Gripper::default().e_g(),
         }
     }
 }
@@ -146,11 +181,49 @@ impl ObjectTracker {
         blob.whole(largest).then_some((c, blob))
     }
 
+    /// Whether marker `w_x` may be cut or tinted in either image: by the
+    /// gripper's body or an LED's glow, where `gripper` puts them, or by an
+    /// image's edge.
+    fn shaded(
+        &self,
+        w_x: &Point3<f64>,
+        cameras: &[Camera; 2],
+        w_h_c: &Isometry3<f64>,
+        gripper: &GripperBelief,
+    ) -> bool {
+        let e_h_w = gripper.w_h_e.inverse();
+        let in_e = |p: Point3<f64>| Point3::from((e_h_w * p).coords / gripper.k1);
+        let e_x = in_e(*w_x);
+        cameras.iter().any(|cam| {
+            let w_h_cam = w_h_c * cam.c_h_cam;
+            let e_cam = in_e(w_h_cam * Point3::origin());
+            let c_x = w_h_cam.inverse() * w_x;
+            let radius_px = cam.intrinsics.fx * MARKER_RADIUS_M * gripper.k1 / c_x.z;
+            let inside = cam.intrinsics.project(&c_x).is_some_and(|uv| {
+                let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
+                let m = radius_px + 1.0;
+                uv.x >= m && uv.y >= m && uv.x <= w - m && uv.y <= h - m
+            });
+            let sight = e_x - e_cam;
+            let glows = self.leds.iter().any(|led| {
+                let to_led = led - e_cam;
+                let reach = (MARKER_RADIUS_M + SHADE_MARGIN_M) / sight.norm()
+                    + GLOW_SIGMAS * LED_RADIUS_M / to_led.norm();
+                sight.angle(&to_led) < reach
+            });
+            !inside || glows || self.shade.iter().any(|b| b.blocks(&e_cam, &e_x))
+        })
+    }
+
+    /// One stereo frame. `gripper`: where the estimate puts the gripper,
+    /// None before the gripper is found (its views are then taken on the
+    /// largest blob alone).
     pub fn observe(
         &mut self,
         images: [&RgbImage; 2],
         cameras: &[Camera; 2],
         w_h_c: &Isometry3<f64>,
+        gripper: Option<&GripperBelief>,
     ) -> ObjectView {
         let mut seen = [None; 2];
         for (m, slot) in seen.iter_mut().enumerate() {
@@ -170,7 +243,8 @@ impl ObjectTracker {
                 continue;
             }
             let px = [l, r].map(|c| Point2::new(c.x, c.y));
-            *slot = triangulate(&cameras[0], &cameras[1], w_h_c, &px[0], &px[1]);
+            *slot = triangulate(&cameras[0], &cameras[1], w_h_c, &px[0], &px[1])
+                .filter(|p| !gripper.is_some_and(|g| self.shaded(p, cameras, w_h_c, g)));
             if slot.is_none() {
                 continue;
             }
@@ -264,5 +338,49 @@ mod tests {
                 .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
                 .is_some()
         );
+    }
+
+    #[test]
+    fn a_marker_behind_the_gripper_or_at_the_edge_is_shaded() {
+        use vservo_schemas::HeadSetup;
+        use vservo_sim::{Gaze, StereoRig};
+        let tracker = ObjectTracker::default();
+        let cameras = StereoRig::from_setup(&HeadSetup::default()).cameras();
+        let marker = Point3::new(0.05, 0.30, 0.60);
+        let w_h_c = Gaze::looking_at(&marker).w_h_c();
+        // The palm's centre halfway along the left camera's line of sight,
+        // where an LED at e_x shows at ᵂH_E · (K1 · e_x).
+        let eye = w_h_c * cameras[0].c_h_cam * Point3::origin();
+        let palm = Gripper::default().body()[0].e_h_box.translation.vector;
+        let between = nalgebra::center(&eye, &marker).coords;
+        let at = |x: Vector3<f64>, k1: f64| {
+            let origin = x - palm * k1;
+            GripperBelief {
+                w_h_e: Isometry3::translation(origin.x, origin.y, origin.z),
+                k1,
+            }
+        };
+        assert!(tracker.shaded(&marker, &cameras, &w_h_c, &at(between, 1.0)));
+        assert!(tracker.shaded(&marker, &cameras, &w_h_c, &at(between, 1.3)));
+        let aside = between + Vector3::new(0.0, -0.15, 0.0);
+        assert!(!tracker.shaded(&marker, &cameras, &w_h_c, &at(aside, 1.0)));
+        // An LED 6 cm behind the marker, out of its way but not its glow's.
+        let led = Gripper::default().e_g()[0].coords;
+        let behind = marker + (marker - eye).normalize() * 0.06;
+        let glowing = GripperBelief {
+            w_h_e: Isometry3::translation(behind.x - led.x, behind.y - led.y, behind.z - led.z),
+            k1: 1.0,
+        };
+        assert!(!tracker.shade.iter().any(|b| {
+            let e_h_w = glowing.w_h_e.inverse();
+            b.blocks(&(e_h_w * eye), &(e_h_w * marker))
+        }));
+        assert!(tracker.shaded(&marker, &cameras, &w_h_c, &glowing));
+        // A marker whose disc reaches the left image's edge may be cut.
+        let w_h_left = w_h_c * cameras[0].c_h_cam;
+        let edge = w_h_left * Point3::from(cameras[0].intrinsics.ray(3.0, 144.0) * 0.6);
+        assert!(tracker.shaded(&edge, &cameras, &w_h_c, &at(aside, 1.0)));
+        let inner = w_h_left * Point3::from(cameras[0].intrinsics.ray(30.0, 144.0) * 0.6);
+        assert!(!tracker.shaded(&inner, &cameras, &w_h_c, &at(aside, 1.0)));
     }
 }

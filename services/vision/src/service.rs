@@ -17,8 +17,8 @@ use vservo_schemas::{CameraSide, Scenario};
 use vservo_sim::{Camera, Gaze, Gripper, LED_COUNT, StereoRig};
 
 use crate::{
-    Candidate, Detector, Initialisation, Matcher, ObjectTracker, Roi, StereoSource, initialise,
-    project_led,
+    Candidate, Detector, GripperBelief, Initialisation, Matcher, ObjectTracker, Roi, StereoSource,
+    initialise, project_led,
 };
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Vision;
@@ -88,16 +88,24 @@ fn initialisation(
         pan: source.gaze[0],
         tilt: source.gaze[1],
     };
-    tracker.observe(
-        [&source.images[0], &source.images[1]],
-        &rig.cameras(),
-        &start.w_h_c(),
-    );
+    let start_images = source.images.clone();
     let e_g = Gripper::default().e_g();
     let outcome = initialise(&mut source, &rig, &e_g, start, false);
     if let Some(e) = source.failure.take() {
         return Err(e.context("the initialisation's capture failed"));
     }
+    // The arm holds still through the initialisation, so the gripper it
+    // finds is where it was in the start view.
+    let gripper = outcome.as_ref().ok().map(|init| GripperBelief {
+        w_h_e: init.w_h_e,
+        k1: init.k1,
+    });
+    tracker.observe(
+        [&start_images[0], &start_images[1]],
+        &rig.cameras(),
+        &start.w_h_c(),
+        gripper.as_ref(),
+    );
     Ok(match outcome {
         Ok(init) => found(&init, 0, 0.0, 0, "gripper found"),
         Err(e) => InitResult {
@@ -322,7 +330,8 @@ impl Vision {
         }
     }
 
-    fn object(&mut self) -> ObjectObservation {
+    /// `prediction`: where the gripper is, which may shade a marker.
+    fn object(&mut self, prediction: Option<&Prediction>) -> ObjectObservation {
         let header = self.frames[0].header.clone().expect("a complete frame");
         let w_h_c = Gaze {
             pan: header.gaze[0],
@@ -333,6 +342,12 @@ impl Vision {
             [&self.frames[0].image, &self.frames[1].image],
             &self.cams,
             &w_h_c,
+            prediction
+                .map(|p| GripperBelief {
+                    w_h_e: p.at(header.t),
+                    k1: p.k1,
+                })
+                .as_ref(),
         );
         ObjectObservation {
             frame: header.frame,
@@ -532,7 +547,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         for m in &leds {
             put(&session, &keys.leds(m.side), m).await?;
         }
-        let object = vision.object();
+        let object = vision.object(prediction.as_ref());
         put(&session, &keys.object(), &object).await?;
         for f in &mut vision.frames {
             f.header = None;

@@ -119,6 +119,7 @@ fn target_in_view(world: &mut World, seed: u64) -> bool {
             [&images[0], &images[1]],
             &world.calibrated_rig.cameras(),
             &world.gaze.w_h_c(),
+            None,
         );
         view.w_h_o.is_some()
     });
