@@ -883,3 +883,62 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     assert!((x.k1 - 1.457).abs() < 0.1, "K1 {}", x.k1);
     assert!(x.verge > 0.02 && x.verge < 0.08, "δν {}", x.verge);
 }
+
+#[test]
+fn an_led_off_by_pixels_is_left_out_and_the_scale_holds() {
+    // A blob half behind the gripper's body, or merged with a distractor,
+    // sits pixels off while the others fit: for 2 s one LED of the left
+    // camera is 3 px off (10 σ). Left in, it would pull K1 and δν; left
+    // out, the estimate holds what the settled frames found.
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.baseline_scale = 1.2;
+    scenario.camera_error.verge_offset_rad = 0.03;
+    let mut stream = Stream::new(&scenario, 11, 0.3);
+    let mut filter = stream.tied_filter(Variant::HybridVerge);
+    run(&mut filter, &mut stream, 150, true);
+    let settled = *filter.state();
+    let (mut left_out, mut nis_out) = (0, 0);
+    for _ in 0..50 {
+        stream.move_arm();
+        filter.predict(FRAME_DT_S).unwrap();
+        let mut z = stream.measure([false; 2]);
+        let Some(uv) = z.leds[0].iter_mut().flatten().nth(1) else {
+            panic!("the left camera sees the LEDs");
+        };
+        uv.x += 3.0;
+        let report = filter.update(&stream.geometry(), &z).unwrap();
+        left_out += report.outliers;
+        assert_eq!(
+            report.leds_used[0] + 1,
+            z.visible()[0],
+            "one LED out, no more"
+        );
+        nis_out += usize::from(report.nis > chi_square_band(report.dof, 0.98).1);
+    }
+    assert_eq!(left_out, 50);
+    assert!(nis_out <= 3, "{nis_out} of 50 frames out of band");
+    let x = filter.state();
+    eprintln!(
+        "K1 {:.4} → {:.4}, δν {:.4} → {:.4}",
+        settled.k1, x.k1, settled.verge, x.verge
+    );
+    assert!(
+        (x.k1 - settled.k1).abs() < 0.003,
+        "K1 {} → {}",
+        settled.k1,
+        x.k1
+    );
+    assert!(
+        (x.verge - settled.verge).abs() < 0.001,
+        "δν {} → {}",
+        settled.verge,
+        x.verge
+    );
+    // The same LED back in place is used again.
+    run(&mut filter, &mut stream, 1, true);
+    let z = stream.measure([false; 2]);
+    filter.predict(FRAME_DT_S).unwrap();
+    let report = filter.update(&stream.geometry(), &z).unwrap();
+    assert_eq!(report.outliers, 0);
+    assert_eq!(report.leds_used, z.visible());
+}

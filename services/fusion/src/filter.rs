@@ -21,9 +21,24 @@ const KINEMATIC_ROW: usize = 4 * LED_COUNT;
 /// The paper's threshold: fewer associated LEDs in a camera are not trusted.
 pub const MIN_LEDS: usize = 3;
 
-/// δf takes part only in a frame whose NIS at the prior is within this
-/// band's upper bound, the 99 % quantile (`update`).
-const FOCAL_NIS_COVERAGE: f64 = 0.98;
+/// A frame the estimate does not explain has its NIS at the prior beyond
+/// this band's upper bound, the 99 % quantile: δf then takes no part, and
+/// an LED that alone explains the misfit is left out (`update`).
+const MISFIT_COVERAGE: f64 = 0.98;
+/// An LED is left out when leaving it out lowers the NIS by more than χ²₂'s
+/// 99.9 % quantile and leaves the rest of the frame fitting as nineteen
+/// frames in twenty do (below its 95 % quantile, the upper bound of the
+/// band with `OUTLIER_REST_COVERAGE`): a misfit spread over the LEDs, such
+/// as a verge error the state has yet to take up, leaves every LED in (at
+/// the 99 % quantile, the first stereo frames after a monocular spell lost
+/// LEDs and δν stopped at 0.042 of 0.05). At most
+/// `MAX_OUTLIERS` a frame, never below `MIN_LEDS` in a camera. A blob half
+/// behind the gripper's body, or merged with a distractor, sits a pixel or
+/// more off (several σ): a campaign scene's one such LED held NIS near 70
+/// for 50 frames and bent K1 by 4 %.
+const OUTLIER_CHI2: f64 = 13.8;
+const OUTLIER_REST_COVERAGE: f64 = 0.9;
+const MAX_OUTLIERS: usize = 2;
 
 /// Which estimator: the paper's hybrid filter; the hybrid filter that also
 /// estimates the verge and focal-length corrections δν and δf; or the ECL
@@ -323,6 +338,8 @@ pub struct UpdateReport {
     /// Normalised innovation squared at the prior, and its degrees of freedom.
     pub nis: f64,
     pub dof: usize,
+    /// LED measurements left out as outliers.
+    pub outliers: usize,
     /// Innovation z ⊟ h(x⁻) in the measurement layout (zero where unused).
     pub innovation: SVector<f64, MEASUREMENT_ROWS>,
     pub used: [bool; MEASUREMENT_ROWS],
@@ -602,13 +619,6 @@ impl Filter {
         z.validate()?;
         geometry.validate()?;
         let (gating, cams, kinematic, mut active, modelled) = self.gate(z);
-        let frame = Frame {
-            geometry,
-            z,
-            cams,
-            kinematic,
-            modelled,
-        };
         let mut report = UpdateReport {
             gating,
             leds_used: [0; 2],
@@ -617,6 +627,7 @@ impl Filter {
             iterations: 0,
             nis: 0.0,
             dof: 0,
+            outliers: 0,
             innovation: SVector::zeros(),
             used: [false; MEASUREMENT_ROWS],
         };
@@ -627,6 +638,17 @@ impl Filter {
         if self.tie_pending[0] && modelled[VERGE] {
             tied = Some(self.tied_to(&self.covariance, geometry, VERGE)?);
         }
+        let mut frame = Frame {
+            geometry,
+            z,
+            cams,
+            kinematic,
+            modelled,
+        };
+        let p = tied.as_ref().unwrap_or(&self.covariance);
+        let cleaned = self.without_outliers(p, &frame)?;
+        report.outliers = cleaned.1;
+        frame.z = &cleaned.0;
         let (mut prior_info, mut first) = self.at_prior(
             tied.as_ref().unwrap_or(&self.covariance),
             &frame,
@@ -639,7 +661,7 @@ impl Filter {
         // stayed near +0.35), so such a frame only considers δf: it holds,
         // and its uncertainty still widens the others'. Its tie waits for
         // the first frame it takes part in.
-        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, FOCAL_NIS_COVERAGE).1 {
+        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, MISFIT_COVERAGE).1 {
             active[FOCAL] = false;
         } else if modelled[FOCAL] && self.tie_pending[1] {
             let p = self.tied_to(tied.as_ref().unwrap_or(&self.covariance), geometry, FOCAL)?;
@@ -715,6 +737,62 @@ impl Filter {
         self.tie_pending[0] &= !frame.modelled[VERGE];
         self.tie_pending[1] &= !active[FOCAL];
         Ok(report)
+    }
+
+    /// The frame's measurements without the LEDs that alone explain its
+    /// misfit, worst first (leave-one-out NIS), and how many were left out;
+    /// `p` is the prior covariance.
+    fn without_outliers(
+        &self,
+        p: &Covariance,
+        frame: &Frame,
+    ) -> Result<(Measurements, usize), FusionError> {
+        let mut z = *frame.z;
+        let nis_of = |z: &Measurements| -> Result<(f64, usize), FusionError> {
+            let mut report = UpdateReport {
+                gating: Gating::None,
+                leds_used: [0; 2],
+                kinematic_used: false,
+                active: [false; DIM],
+                iterations: 0,
+                nis: 0.0,
+                dof: 0,
+                outliers: 0,
+                innovation: SVector::zeros(),
+                used: [false; MEASUREMENT_ROWS],
+            };
+            self.at_prior(p, &Frame { z, ..*frame }, &mut report)?;
+            Ok((report.nis, report.dof))
+        };
+        let mut left_out = 0;
+        while left_out < MAX_OUTLIERS {
+            let (nis, dof) = nis_of(&z)?;
+            if nis <= chi_square_band(dof, MISFIT_COVERAGE).1 {
+                break;
+            }
+            let mut best: Option<(f64, usize, usize, f64, usize)> = None;
+            let visible = z.visible();
+            for c in (0..2).filter(|&c| frame.cams[c] && visible[c] > MIN_LEDS) {
+                for i in (0..LED_COUNT).filter(|&i| z.leds[c][i].is_some()) {
+                    let mut without = z;
+                    without.leds[c][i] = None;
+                    let (n, d) = nis_of(&without)?;
+                    if best.is_none_or(|b| nis - n > b.0) {
+                        best = Some((nis - n, c, i, n, d));
+                    }
+                }
+            }
+            match best {
+                Some((drop, c, i, n, d))
+                    if drop > OUTLIER_CHI2 && n <= chi_square_band(d, OUTLIER_REST_COVERAGE).1 =>
+                {
+                    z.leds[c][i] = None;
+                    left_out += 1;
+                }
+                _ => break,
+            }
+        }
+        Ok((z, left_out))
     }
 
     /// The prior information of the modelled measured states (the others
