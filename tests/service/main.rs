@@ -603,3 +603,18 @@ fn a_marker_the_gripper_shades_from_the_first_view_on_is_not_taken_as_whole() {
     assert_eq!(r["state"], "converged", "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.015, "{r}");
 }
+
+#[test]
+fn an_led_that_alone_misfits_does_not_bend_the_scale_for_a_one_camera_end() {
+    // Campaign scene 140 of seed 20261215: 5 distractors, the left camera
+    // partly occluded from 5.9 s to the end. One LED held the filter's NIS
+    // near 70 for 50 frames, K1 went from 1.21 to 1.17, and one camera
+    // converged 6.3 mm truly off. That LED is now left out; and a one-camera
+    // end needs 3 s of stereo whose innovations kept to their band.
+    let r = campaign_scene("misfit-led.json", 2846686623);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 3.5, "{r}");
+    // K1 follows the baseline error (x1.2215): it was 0.047 off.
+    assert!((f(&r, "k1") - 1.2215).abs() < 0.02, "{r}");
+}
