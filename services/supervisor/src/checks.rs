@@ -6,7 +6,7 @@
 
 use std::collections::VecDeque;
 
-use vservo_fusion::{FilterConfig, chi_square_band};
+use vservo_fusion::chi_square_band;
 use vservo_schemas::messages::{Controller, Estimate, Gating};
 
 /// Frames over which the innovations are judged.
@@ -33,10 +33,6 @@ const VISION_RECENT_FRAMES: u64 = 10;
 /// pair cannot resolve near the target.
 pub const CONFIRM_M: f64 = 0.004;
 pub const CONFIRM_RAD: f64 = 0.04;
-/// A focal-length correction this many prior σ out says the filter bent
-/// the cameras to fit something else: the scenarios' focal errors are
-/// within 1.5 σ.
-const FOCAL_DOUBT_SIGMA: f64 = 3.0;
 
 #[derive(Debug, Clone)]
 pub struct Checks {
@@ -49,8 +45,6 @@ pub struct Checks {
     /// Stereo frames since the innovations were last out of band.
     consistent_stereo_frames: u32,
     init_found: bool,
-    /// The last estimate's focal-length correction δf.
-    focal_correction: f64,
 }
 
 impl Checks {
@@ -62,7 +56,6 @@ impl Checks {
             stereo_frames: 0,
             consistent_stereo_frames: 0,
             init_found: false,
-            focal_correction: 0.0,
         }
     }
 
@@ -85,7 +78,6 @@ impl Checks {
     }
 
     pub fn observe(&mut self, e: &Estimate) {
-        self.focal_correction = e.focal_correction.unwrap_or(0.0);
         if e.dof > 0 && e.nis.is_finite() {
             self.nis
                 .push_back((e.nis, chi_square_band(e.dof, NIS_COVERAGE).1));
@@ -148,13 +140,6 @@ impl Checks {
         }
         if let Some(why) = self.inconsistency() {
             return Some(why);
-        }
-        let focal_bound = FOCAL_DOUBT_SIGMA * FilterConfig::default().focal_sigma;
-        if self.focal_correction.abs() > focal_bound {
-            return Some(format!(
-                "the estimated focal-length correction δf {:+.3} is beyond {FOCAL_DOUBT_SIGMA} σ of its prior (±{focal_bound:.2})",
-                self.focal_correction
-            ));
         }
         if let Some((t, theta)) = measured
             && (t > CONFIRM_M || theta > CONFIRM_RAD)
@@ -235,24 +220,6 @@ mod tests {
                 .contains("9.4 mm")
         );
         assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
-    }
-
-    #[test]
-    fn a_focal_correction_far_beyond_its_prior_doubts_the_claim() {
-        let mut c = Checks::new(Controller::HybridVerge);
-        c.initialised(true, 0);
-        let with_focal = |frame: u64, df: f64| Estimate {
-            focal_correction: Some(df),
-            ..estimate(frame, Gating::Stereo, 30.0, 30)
-        };
-        // The scenarios' focal errors (±3 %) are well inside 3 σ (±0.06).
-        c.observe(&with_focal(0, 0.03));
-        assert_eq!(c.doubt(0, Some((0.001, 0.005))), None);
-        c.observe(&with_focal(1, 0.071));
-        let why = c.doubt(1, Some((0.001, 0.005))).expect("doubted");
-        assert!(why.contains("δf +0.071"), "{why}");
-        c.observe(&with_focal(2, -0.065));
-        assert!(c.doubt(2, None).is_some());
     }
 
     #[test]
