@@ -345,6 +345,24 @@ pub struct UpdateReport {
     pub used: [bool; MEASUREMENT_ROWS],
 }
 
+impl UpdateReport {
+    /// A report of nothing measured yet.
+    fn blank(gating: Gating, kinematic_used: bool, active: [bool; DIM]) -> Self {
+        Self {
+            gating,
+            leds_used: [0; 2],
+            kinematic_used,
+            active,
+            iterations: 0,
+            nis: 0.0,
+            dof: 0,
+            outliers: 0,
+            innovation: SVector::zeros(),
+            used: [false; MEASUREMENT_ROWS],
+        }
+    }
+}
+
 /// The iterated EKF.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Filter {
@@ -619,18 +637,7 @@ impl Filter {
         z.validate()?;
         geometry.validate()?;
         let (gating, cams, kinematic, mut active, modelled) = self.gate(z);
-        let mut report = UpdateReport {
-            gating,
-            leds_used: [0; 2],
-            kinematic_used: kinematic,
-            active,
-            iterations: 0,
-            nis: 0.0,
-            dof: 0,
-            outliers: 0,
-            innovation: SVector::zeros(),
-            used: [false; MEASUREMENT_ROWS],
-        };
+        let mut report = UpdateReport::blank(gating, kinematic, active);
         if gating == Gating::None {
             return Ok(report);
         }
@@ -645,10 +652,10 @@ impl Filter {
             kinematic,
             modelled,
         };
-        let p = tied.as_ref().unwrap_or(&self.covariance);
-        let cleaned = self.without_outliers(p, &frame)?;
-        report.outliers = cleaned.1;
-        frame.z = &cleaned.0;
+        let (cleaned, outliers) =
+            self.without_outliers(tied.as_ref().unwrap_or(&self.covariance), &frame)?;
+        report.outliers = outliers;
+        frame.z = &cleaned;
         let (mut prior_info, mut first) = self.at_prior(
             tied.as_ref().unwrap_or(&self.covariance),
             &frame,
@@ -749,18 +756,7 @@ impl Filter {
     ) -> Result<(Measurements, usize), FusionError> {
         let mut z = *frame.z;
         let nis_of = |z: &Measurements| -> Result<(f64, usize), FusionError> {
-            let mut report = UpdateReport {
-                gating: Gating::None,
-                leds_used: [0; 2],
-                kinematic_used: false,
-                active: [false; DIM],
-                iterations: 0,
-                nis: 0.0,
-                dof: 0,
-                outliers: 0,
-                innovation: SVector::zeros(),
-                used: [false; MEASUREMENT_ROWS],
-            };
+            let mut report = UpdateReport::blank(Gating::None, false, [false; DIM]);
             self.at_prior(p, &Frame { z, ..*frame }, &mut report)?;
             Ok((report.nis, report.dof))
         };
