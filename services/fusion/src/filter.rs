@@ -3,6 +3,8 @@
 //! the 15 measured states' block of HᵀR⁻¹H. Gating decides, per frame, which
 //! states take part; the others keep their value and covariance.
 
+use std::sync::OnceLock;
+
 use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 use vservo_sim::LED_COUNT;
@@ -652,15 +654,22 @@ impl Filter {
             kinematic,
             modelled,
         };
-        let (cleaned, outliers) =
-            self.without_outliers(tied.as_ref().unwrap_or(&self.covariance), &frame)?;
-        report.outliers = outliers;
-        frame.z = &cleaned;
         let (mut prior_info, mut first) = self.at_prior(
             tied.as_ref().unwrap_or(&self.covariance),
             &frame,
             &mut report,
         )?;
+        let cleaned;
+        if report.nis > misfit_bound(report.dof) {
+            let p = tied.as_ref().unwrap_or(&self.covariance);
+            let (z, outliers) = self.without_outliers(p, &frame, (report.nis, report.dof))?;
+            if outliers > 0 {
+                cleaned = z;
+                frame.z = &cleaned;
+                report.outliers = outliers;
+                (prior_info, first) = self.at_prior(p, &frame, &mut report)?;
+            }
+        }
         // δf is a fine correction that depth, K1 and δν can all mimic: in a
         // frame the estimate does not explain (NIS beyond its 99 % quantile:
         // a start still settling, a wrong association) it would take up the
@@ -668,7 +677,7 @@ impl Filter {
         // stayed near +0.35), so such a frame only considers δf: it holds,
         // and its uncertainty still widens the others'. Its tie waits for
         // the first frame it takes part in.
-        if modelled[FOCAL] && report.nis > chi_square_band(report.dof, MISFIT_COVERAGE).1 {
+        if modelled[FOCAL] && report.nis > misfit_bound(report.dof) {
             active[FOCAL] = false;
         } else if modelled[FOCAL] && self.tie_pending[1] {
             let p = self.tied_to(tied.as_ref().unwrap_or(&self.covariance), geometry, FOCAL)?;
@@ -748,11 +757,12 @@ impl Filter {
 
     /// The frame's measurements without the LEDs that alone explain its
     /// misfit, worst first (leave-one-out NIS), and how many were left out;
-    /// `p` is the prior covariance.
+    /// `p` is the prior covariance, `at` the frame's (NIS, dof) under it.
     fn without_outliers(
         &self,
         p: &Covariance,
         frame: &Frame,
+        at: (f64, usize),
     ) -> Result<(Measurements, usize), FusionError> {
         let mut z = *frame.z;
         let nis_of = |z: &Measurements| -> Result<(f64, usize), FusionError> {
@@ -760,12 +770,9 @@ impl Filter {
             self.at_prior(p, &Frame { z, ..*frame }, &mut report)?;
             Ok((report.nis, report.dof))
         };
+        let (mut nis, mut dof) = at;
         let mut left_out = 0;
-        while left_out < MAX_OUTLIERS {
-            let (nis, dof) = nis_of(&z)?;
-            if nis <= chi_square_band(dof, MISFIT_COVERAGE).1 {
-                break;
-            }
+        while left_out < MAX_OUTLIERS && nis > misfit_bound(dof) {
             let mut best: Option<(f64, usize, usize, f64, usize)> = None;
             let visible = z.visible();
             for c in (0..2).filter(|&c| frame.cams[c] && visible[c] > MIN_LEDS) {
@@ -779,11 +786,10 @@ impl Filter {
                 }
             }
             match best {
-                Some((drop, c, i, n, d))
-                    if drop > OUTLIER_CHI2 && n <= chi_square_band(d, OUTLIER_REST_COVERAGE).1 =>
-                {
+                Some((drop, c, i, n, d)) if drop > OUTLIER_CHI2 && n <= rest_bound(d) => {
                     z.leds[c][i] = None;
                     left_out += 1;
+                    (nis, dof) = (n, d);
                 }
                 _ => break,
             }
@@ -938,6 +944,27 @@ impl Filter {
         }
         Normal { lambda, g, rr }
     }
+}
+
+/// `chi_square_band(dof, coverage).1` for each dof a frame can have, made
+/// once: an inverse χ² CDF costs microseconds, a whole update some twenty.
+fn upper_bound(
+    table: &'static OnceLock<[f64; MEASUREMENT_ROWS + 1]>,
+    coverage: f64,
+    dof: usize,
+) -> f64 {
+    table.get_or_init(|| std::array::from_fn(|d| chi_square_band(d, coverage).1))
+        [dof.min(MEASUREMENT_ROWS)]
+}
+
+fn misfit_bound(dof: usize) -> f64 {
+    static TABLE: OnceLock<[f64; MEASUREMENT_ROWS + 1]> = OnceLock::new();
+    upper_bound(&TABLE, MISFIT_COVERAGE, dof)
+}
+
+fn rest_bound(dof: usize) -> f64 {
+    static TABLE: OnceLock<[f64; MEASUREMENT_ROWS + 1]> = OnceLock::new();
+    upper_bound(&TABLE, OUTLIER_REST_COVERAGE, dof)
 }
 
 /// The two-sided `coverage` band of a χ² variable with `dof` degrees of freedom.
