@@ -765,9 +765,10 @@ impl Filter {
         at: (f64, usize),
     ) -> Result<(Measurements, usize), FusionError> {
         let mut z = *frame.z;
+        let prior_info = Self::prior_information(p, &frame.modelled)?;
         let nis_of = |z: &Measurements| -> Result<(f64, usize), FusionError> {
             let mut report = UpdateReport::blank(Gating::None, false, [false; DIM]);
-            self.at_prior(p, &Frame { z, ..*frame }, &mut report)?;
+            self.linearise_at_prior(&prior_info, &Frame { z, ..*frame }, &mut report)?;
             Ok((report.nis, report.dof))
         };
         let (mut nis, mut dof) = at;
@@ -797,21 +798,36 @@ impl Filter {
         Ok((z, left_out))
     }
 
-    /// The prior information of the modelled measured states (the others
-    /// decoupled, identity rows, so they take no part) and the first
-    /// linearisation, at the prior, which fills the report's innovation and
-    /// NIS afresh.
+    /// `prior_information` and `linearise_at_prior` of one frame.
     fn at_prior(
         &self,
         p: &Covariance,
         frame: &Frame,
         report: &mut UpdateReport,
     ) -> Result<(Info, Normal), FusionError> {
+        let prior_info = Self::prior_information(p, &frame.modelled)?;
+        let first = self.linearise_at_prior(&prior_info, frame, report)?;
+        Ok((prior_info, first))
+    }
+
+    /// The prior information of the modelled measured states, the others
+    /// decoupled (identity rows, so they take no part).
+    fn prior_information(p: &Covariance, modelled: &[bool; DIM]) -> Result<Info, FusionError> {
         let masked = decoupled(
             p.fixed_view::<MEASURED, MEASURED>(0, 0).into_owned(),
-            &frame.modelled,
+            modelled,
         );
-        let prior_info = masked.cholesky().ok_or(FusionError::Covariance)?.inverse();
+        Ok(masked.cholesky().ok_or(FusionError::Covariance)?.inverse())
+    }
+
+    /// The linearisation at the prior, which fills the report's innovation
+    /// and NIS afresh.
+    fn linearise_at_prior(
+        &self,
+        prior_info: &Info,
+        frame: &Frame,
+        report: &mut UpdateReport,
+    ) -> Result<Normal, FusionError> {
         report.leds_used = [0; 2];
         report.dof = 0;
         report.innovation.fill(0.0);
@@ -822,7 +838,7 @@ impl Filter {
             .ok_or(FusionError::Covariance)?;
         // Woodbury: rᵀS⁻¹r = rᵀR⁻¹r − gᵀ(P⁻¹ + HᵀR⁻¹H)⁻¹g.
         report.nis = first.rr - first.g.dot(&a.solve(&first.g));
-        Ok((prior_info, first))
+        Ok(first)
     }
 
     /// HᵀR⁻¹H and HᵀR⁻¹r at `x` over the measured states, from the used
