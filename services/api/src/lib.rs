@@ -30,7 +30,7 @@ use axum::{Json, Router};
 use futures_util::Stream;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use tokio::sync::{Semaphore, broadcast};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast, mpsc};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 use vservo_bus::zenoh::Session;
 use vservo_schemas::keys::{TaskKeys, new_task_id, valid_task_id};
@@ -185,11 +185,15 @@ pub struct Api {
     recordings: PathBuf,
     limits: Limits,
     running: Arc<Semaphore>,
+    /// Tasks in the order they were created; one dispatcher gives them places
+    /// in that order, which spawned waiters would not.
+    queue: mpsc::UnboundedSender<TaskSpec>,
     /// Required as `Authorization: Bearer <token>` on POST and DELETE.
     token: Option<Arc<str>>,
 }
 
 impl Api {
+    /// Needs a Tokio runtime: it starts the queue's dispatcher.
     pub fn new(
         session: Session,
         local_services: Vec<Service>,
@@ -197,15 +201,19 @@ impl Api {
         limits: Limits,
         token: Option<String>,
     ) -> Self {
-        Self {
+        let (queue, waiting) = mpsc::unbounded_channel();
+        let api = Self {
             session,
             tasks: Arc::default(),
             local_services,
             recordings,
             running: Arc::new(Semaphore::new(limits.running.max(1))),
+            queue,
             limits,
             token: token.map(Arc::from),
-        }
+        };
+        tokio::spawn(dispatch(api.clone(), waiting));
+        api
     }
 
     fn update(&self, id: &str, f: impl FnOnce(&mut TaskResult)) {
@@ -356,6 +364,7 @@ fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result
         (status = 415, body = ErrorBody, description = "not sent as JSON"),
         (status = 422, body = ErrorBody, description = "the scenario is invalid"),
         (status = 429, body = ErrorBody, description = "the queue is full; retry later"),
+        (status = 503, body = ErrorBody, description = "the server is shutting down"),
     ),
     security((), ("bearer" = [])))]
 async fn create(
@@ -420,8 +429,17 @@ async fn create(
                 view: Some(View::new(&spec)),
             },
         );
+        // Under the lock, so the queue's order is the table's.
+        if let Err(mpsc::error::SendError(spec)) = api.queue.send(spec) {
+            tasks.order.pop();
+            tasks.by_id.remove(&spec.id);
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "shutting_down",
+                "the server is shutting down; start the task on another",
+            ));
+        }
     }
-    tokio::spawn(run(api.clone(), spec));
     let location = format!("/api/v1/tasks/{}", result.id);
     Ok((
         StatusCode::CREATED,
@@ -431,10 +449,19 @@ async fn create(
         .into_response())
 }
 
-/// Waits for a place, then follows the task to its end.
-async fn run(api: Api, spec: TaskSpec) {
+/// Gives each task a place when one is free, oldest first.
+async fn dispatch(api: Api, mut waiting: mpsc::UnboundedReceiver<TaskSpec>) {
+    while let Some(spec) = waiting.recv().await {
+        let Ok(permit) = api.running.clone().acquire_owned().await else {
+            return;
+        };
+        tokio::spawn(run(api.clone(), spec, permit));
+    }
+}
+
+/// Follows a task that has a place to its end.
+async fn run(api: Api, spec: TaskSpec, _permit: OwnedSemaphorePermit) {
     let id = spec.id.clone();
-    let _permit = api.running.clone().acquire_owned().await;
     if api.get(&id).is_none_or(|r| r.state.is_final()) {
         // Cancelled while it waited.
         return;
