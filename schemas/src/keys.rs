@@ -139,6 +139,29 @@ impl TaskKeys {
     }
 }
 
+/// The keys only `service` may put, for every task: what an access-control
+/// list denies to everyone else. A forged screw would drive the arm, a forged
+/// image or truth would steer or judge the task, a forged result or cancel
+/// would end it, a forged task would start one. `Api` stands for whoever
+/// starts and cancels tasks (the API, `vservo experiment`).
+pub fn owned_by(service: crate::messages::Service) -> &'static [&'static str] {
+    use crate::messages::Service;
+    match service {
+        Service::Sim => &["vservo/*/sim/**", "vservo/*/ready/sim"],
+        Service::Vision => &["vservo/*/vision/**", "vservo/*/ready/vision"],
+        Service::Fusion => &["vservo/*/fusion/**", "vservo/*/ready/fusion"],
+        Service::Control => &["vservo/*/control/**", "vservo/*/ready/control"],
+        Service::Supervisor => &[
+            "vservo/*/status",
+            "vservo/*/result",
+            "vservo/*/start",
+            "vservo/*/ready/supervisor",
+        ],
+        Service::Record => &["vservo/*/recorded", "vservo/*/ready/record"],
+        Service::Api => &["vservo/*/task", "vservo/*/cancel"],
+    }
+}
+
 /// The task id of a key under `vservo/<id>/...`.
 pub fn task_of(key: &str) -> Option<&str> {
     let rest = key.strip_prefix("vservo/")?;
@@ -164,4 +187,64 @@ pub fn valid_task_id(id: &str) -> bool {
         && id
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Service;
+
+    /// Zenoh's wildcards, enough for `owned_by`: `*` one chunk, `**` the rest.
+    fn matches(pattern: &str, key: &str) -> bool {
+        let (mut p, mut k) = (pattern.split('/'), key.split('/'));
+        loop {
+            match (p.next(), k.next()) {
+                (Some("**"), Some(_)) => return true,
+                (Some("*"), Some(_)) => {}
+                (Some(a), Some(b)) if a == b => {}
+                (None, None) => return true,
+                _ => return false,
+            }
+        }
+    }
+
+    #[test]
+    fn each_key_a_service_puts_is_its_own_and_no_one_elses() {
+        let k = TaskKeys::new("t1");
+        let mut puts = vec![
+            (Service::Sim, k.image(CameraSide::Left)),
+            (Service::Sim, k.image(CameraSide::Right)),
+            (Service::Sim, k.kinematics()),
+            (Service::Sim, k.truth()),
+            (Service::Vision, k.init()),
+            (Service::Vision, k.leds(CameraSide::Left)),
+            (Service::Vision, k.object()),
+            (Service::Fusion, k.estimate()),
+            (Service::Control, k.screw()),
+            (Service::Control, k.head()),
+            (Service::Supervisor, k.status()),
+            (Service::Supervisor, k.result()),
+            (Service::Supervisor, k.start()),
+            (Service::Record, k.recorded()),
+            (Service::Api, k.task()),
+            (Service::Api, k.cancel()),
+        ];
+        for s in Service::ALL.into_iter().filter(|s| *s != Service::Api) {
+            puts.push((s, k.ready(s)));
+        }
+        for (owner, key) in &puts {
+            for s in Service::ALL {
+                let owns = owned_by(s).iter().any(|p| matches(p, key));
+                assert_eq!(owns, s == *owner, "{s} and {key}");
+            }
+        }
+        // Any service may report its fault.
+        assert!(
+            Service::ALL
+                .iter()
+                .all(|s| !owned_by(*s).iter().any(|p| matches(p, &k.fault())))
+        );
+        assert!(!matches("vservo/*/sim/**", "vservo/t1/simx/a"));
+        assert!(!matches("vservo/*/status", "vservo/t1/status/x"));
+    }
 }

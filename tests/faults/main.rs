@@ -1,8 +1,9 @@
-//! Fault tier: a service killed mid-task, and garbage on every key of a
-//! running task. Nothing hangs, nothing crashes, the result says why.
+//! Fault tier: a service killed mid-task, garbage on every key of a running
+//! task, and forgeries over mutual TLS. Nothing hangs, nothing crashes, the result says why.
 
 #[path = "../common/mod.rs"]
 mod common;
+mod trust;
 
 use std::time::{Duration, Instant};
 

@@ -2,6 +2,7 @@
 //! a Zenoh `Config` (after zenoh's examples), typed publishing through the
 //! schemas' codecs, and an inbox that gathers a task's keys into one stream.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -30,6 +31,105 @@ pub struct ZenohArgs {
     /// Find peers by UDP multicast scouting (off by default).
     #[arg(long, env = "VSERVO_MULTICAST_SCOUTING")]
     pub multicast_scouting: bool,
+    /// Mutual TLS: the CA (PEM) whose certificates every process must show.
+    /// Endpoints are then `tls/host:port`, and a peer without such a
+    /// certificate cannot connect.
+    #[arg(long = "tls-ca", env = "VSERVO_TLS_CA", requires_all = ["tls_cert", "tls_key"])]
+    pub tls_ca: Option<PathBuf>,
+    /// This process's certificate (PEM), signed by the CA; its common name is
+    /// the process's name in `--acl`.
+    #[arg(long = "tls-cert", env = "VSERVO_TLS_CERT", requires = "tls_ca")]
+    pub tls_cert: Option<PathBuf>,
+    /// The certificate's private key (PEM).
+    #[arg(long = "tls-key", env = "VSERVO_TLS_KEY", requires = "tls_ca")]
+    pub tls_key: Option<PathBuf>,
+    /// Who may run what (JSON): `{"<certificate common name>": ["sim", "vision"], ...}`.
+    /// Only a process named for a service may put that service's keys (only
+    /// control's screws drive the arm); a name not listed may do nothing.
+    #[arg(long = "acl", env = "VSERVO_ACL", requires = "tls_ca")]
+    pub acl: Option<PathBuf>,
+}
+
+/// Each certificate's common name and the services its process runs.
+pub type Roles = std::collections::BTreeMap<String, Vec<vservo_schemas::messages::Service>>;
+
+/// Zenoh's access control for `roles`: everything under `vservo/**` for a
+/// listed name, less the keys of services it does not run; nothing for any
+/// other. Every process carries the same list, so a forged put is refused by
+/// the first process it reaches.
+pub fn access_control(roles: &Roles) -> serde_json::Value {
+    use serde_json::json;
+    use vservo_schemas::messages::Service;
+    let names: Vec<&String> = roles.keys().collect();
+    let mut rules = vec![json!({
+        "id": "vservo",
+        "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable",
+                     "reply", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
+        "flows": ["ingress", "egress"],
+        "permission": "allow",
+        "key_exprs": ["vservo/**"],
+    })];
+    let mut policies = vec![json!({"rules": ["vservo"], "subjects": names})];
+    for service in Service::ALL {
+        let owned = vservo_schemas::keys::owned_by(service);
+        let others: Vec<&String> = roles
+            .iter()
+            .filter(|(_, runs)| !runs.contains(&service))
+            .map(|(name, _)| name)
+            .collect();
+        if owned.is_empty() || others.is_empty() {
+            continue;
+        }
+        let id = format!("only-{}", service.name());
+        rules.push(json!({
+            "id": id,
+            "messages": ["put", "delete"],
+            "flows": ["ingress"],
+            "permission": "deny",
+            "key_exprs": owned,
+        }));
+        policies.push(json!({"rules": [id], "subjects": others}));
+    }
+    let subjects: Vec<_> = names
+        .iter()
+        .map(|n| json!({"id": n, "cert_common_names": [n]}))
+        .collect();
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+/// Reads `--acl`'s file: names of the certificate alphabet, known services.
+pub fn read_roles(path: &Path) -> Result<Roles> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the access list {}", path.display()))?;
+    let roles: Roles = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: expected {{\"<certificate common name>\": [\"sim\", ...]}}",
+            path.display()
+        )
+    })?;
+    if roles.is_empty() {
+        anyhow::bail!("{}: the access list names no process", path.display());
+    }
+    for name in roles.keys() {
+        let ok = !name.is_empty()
+            && name.len() <= 64
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b));
+        if !ok {
+            anyhow::bail!(
+                "{}: `{name}` is not a certificate common name vservo accepts (1 to 64 of A-Z a-z 0-9 - _ .)",
+                path.display()
+            );
+        }
+    }
+    Ok(roles)
 }
 
 impl ZenohArgs {
@@ -56,6 +156,42 @@ impl ZenohArgs {
                 &mut config,
                 "connect/endpoints",
                 self.connect.clone().into(),
+            )?;
+        }
+        if let (Some(ca), Some(cert), Some(key)) = (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+            if let Some(plain) = self
+                .listen
+                .iter()
+                .chain(&self.connect)
+                .find(|e| !e.starts_with("tls/"))
+            {
+                anyhow::bail!(
+                    "endpoint `{plain}` is not TLS: with --tls-ca every --listen and --connect is tls/host:port"
+                );
+            }
+            for (path, what) in [(ca, "--tls-ca"), (cert, "--tls-cert"), (key, "--tls-key")] {
+                if !path.is_file() {
+                    anyhow::bail!("{what} {}: no such file", path.display());
+                }
+            }
+            let path = |p: &PathBuf| serde_json::Value::from(p.display().to_string());
+            for (k, v) in [
+                ("root_ca_certificate", path(ca)),
+                ("listen_certificate", path(cert)),
+                ("listen_private_key", path(key)),
+                ("connect_certificate", path(cert)),
+                ("connect_private_key", path(key)),
+                ("enable_mtls", true.into()),
+                ("verify_name_on_connect", true.into()),
+            ] {
+                set(&mut config, &format!("transport/link/tls/{k}"), v)?;
+            }
+        }
+        if let Some(acl) = &self.acl {
+            set(
+                &mut config,
+                "access_control",
+                access_control(&read_roles(acl)?),
             )?;
         }
         if self.zenoh_config.is_none() || self.multicast_scouting {

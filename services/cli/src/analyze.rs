@@ -9,12 +9,15 @@ use serde_json::{Value, json};
 use vservo_schemas::messages::{Status, TaskState};
 
 pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>) -> Result<()> {
-    let read = vservo_recorder::read(file)?;
-    if let Some(w) = &read.truncated {
+    let mut read = vservo_recorder::open(file)?;
+    let spec = read.spec.clone();
+    let mut messages = 0usize;
+    let statuses = vservo_supervisor::statuses_of(&spec, read.by_ref().inspect(|_| messages += 1));
+    let truncated = read.truncated().map(String::from);
+    if let Some(w) = &truncated {
         eprintln!("vservo analyze: warning: {}: {w}", file.display());
     }
-    let messages = read.messages.len();
-    let statuses = vservo_supervisor::statuses_of(&read.spec, read.messages);
+    let result = read.result();
     let last = statuses.last();
     let n = statuses.len().max(1) as f64;
     let share = |f: &dyn Fn(&Status) -> bool| statuses.iter().filter(|s| f(s)).count() as f64 / n;
@@ -24,7 +27,7 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
         "true_e_t_mm": last.and_then(|s| s.true_e_t_mm),
         "true_e_theta_rad": last.and_then(|s| s.true_e_theta_rad),
     });
-    let live = read.result.as_ref().map(|r| {
+    let live = result.map(|r| {
         json!({
             "state": r.state, "e_t_mm": r.e_t_mm, "e_theta_rad": r.e_theta_rad,
             "true_e_t_mm": r.true_e_t_mm, "true_e_theta_rad": r.true_e_theta_rad,
@@ -39,10 +42,10 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
         .filter(|s| s.state == TaskState::Converged)
         .map(|s| s.t);
     let mut task = json!({
-        "id": read.spec.id,
-        "controller": read.spec.controller,
-        "seed": read.spec.seed,
-        "state": read.result.as_ref().map(|r| r.state),
+        "id": spec.id,
+        "controller": spec.controller,
+        "seed": spec.seed,
+        "state": result.map(|r| r.state),
         "frames": statuses.len(),
         "sim_time_s": last.map(|s| s.t),
         "convergence_time_s": converged_at,
@@ -56,16 +59,16 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
         "live": live,
         "matches_live": matches_live,
         "messages": messages,
-        "warning": read.truncated,
+        "warning": truncated,
     });
     for (k, v) in recomputed.as_object().expect("object") {
         task[k] = v.clone();
     }
     if let Some(dir) = csv {
-        write_csv(dir, &read.spec.id, &statuses)?;
+        write_csv(dir, &spec.id, &statuses)?;
     }
     if let Some(dir) = plot {
-        write_plots(dir, &read.spec.id, &statuses)?;
+        write_plots(dir, &spec.id, &statuses)?;
     }
     if json_out {
         println!("{}", json!({ "tasks": [task] }));

@@ -17,29 +17,30 @@ pub fn run(
     out: Option<&Path>,
     json_out: bool,
 ) -> Result<()> {
-    let read = vservo_recorder::read(file)?;
-    if let Some(w) = &read.truncated {
-        eprintln!("vservo replay: warning: {}: {w}", file.display());
-    }
+    let mut read = vservo_recorder::open(file)?;
+    let recorded_controller = read.spec.controller;
     let mut spec = read.spec.clone();
     if let Some(c) = controller {
         spec.controller = c;
     }
     let keys = TaskKeys::new(&spec.id);
-    let recorded: Vec<Estimate> = read
-        .messages
-        .iter()
-        .filter(|m| m.key == keys.estimate())
-        .filter_map(|m| m.decode().ok())
-        .collect();
+    let estimate = keys.estimate();
     let mut fusion = Fusion::new(spec.clone());
-    let mut replayed = Vec::with_capacity(recorded.len());
-    for msg in &read.messages {
-        if let Some(e) = fusion.take(msg)? {
+    let (mut recorded, mut replayed) = (Vec::<Estimate>::new(), Vec::new());
+    for msg in read.by_ref() {
+        if msg.key == estimate
+            && let Ok(e) = msg.decode()
+        {
+            recorded.push(e);
+        }
+        if let Some(e) = fusion.take(&msg)? {
             replayed.push(e);
         }
     }
-    let same = spec.controller == read.spec.controller;
+    if let Some(w) = read.truncated() {
+        eprintln!("vservo replay: warning: {}: {w}", file.display());
+    }
+    let same = spec.controller == recorded_controller;
     let first_difference = replayed
         .iter()
         .zip(&recorded)
@@ -62,7 +63,7 @@ pub fn run(
     let doc = json!({
         "id": spec.id,
         "controller": spec.controller,
-        "recorded_controller": read.spec.controller,
+        "recorded_controller": recorded_controller,
         "estimates": replayed.len(),
         "recorded_estimates": recorded.len(),
         "identical": identical,
@@ -84,7 +85,7 @@ pub fn run(
             ),
             None => format!(
                 "the recording's controller was {}",
-                read.spec.controller.name()
+                recorded_controller.name()
             ),
         };
         eprintln!(

@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufReader, BufWriter};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -732,57 +732,130 @@ impl<F: FnMut()> Drop for Defer<F> {
     }
 }
 
-/// What a recording holds, read back in file order.
-pub struct Read {
+/// The longest record a reader takes, and the most a chunk may decompress
+/// to: a chunk is written at 4 MiB, an image pair is under 2 MiB. A crafted
+/// length beyond it is an error, not an allocation.
+pub const RECORD_LIMIT: usize = 64 << 20;
+
+/// The most messages a file may hold before its task: the recorder writes the
+/// task first, but a subscriber may see a few samples before it.
+const BEFORE_TASK: usize = 4096;
+
+/// A recording read as a stream, in file order. Its memory is one chunk and
+/// the message at hand, however long the file.
+pub struct Reader {
     pub spec: TaskSpec,
-    pub result: Option<vservo_schemas::messages::TaskResult>,
-    pub messages: Vec<vservo_bus::Incoming>,
-    /// Set when the file ends early: what was complete is in `messages`.
-    pub truncated: Option<String>,
+    early: std::vec::IntoIter<vservo_bus::Incoming>,
+    rest: Stream,
 }
 
-/// Reads a recording. A file cut short gives its complete part and says so;
-/// a file that is not MCAP, or holds no task, is an error.
-pub fn read(path: &Path) -> Result<Read> {
-    let bytes =
-        std::fs::read(path).with_context(|| format!("reading the recording {}", path.display()))?;
-    if !bytes.starts_with(mcap::MAGIC) {
+/// The file's messages past those already read.
+struct Stream {
+    mcap: mcap::io::MessageReader<BufReader<File>>,
+    result: Option<vservo_schemas::messages::TaskResult>,
+    truncated: Option<String>,
+    done: bool,
+}
+
+/// Opens a recording and reads up to its task. A file that is not MCAP, or
+/// holds no task, is an error; a file cut short later gives its complete part
+/// and says so in [`Reader::truncated`].
+pub fn open(path: &Path) -> Result<Reader> {
+    let mut file =
+        File::open(path).with_context(|| format!("opening the recording {}", path.display()))?;
+    let mut magic = [0u8; 8];
+    let starts = std::io::Read::read_exact(&mut file, &mut magic).is_ok() && magic == *mcap::MAGIC;
+    if !starts {
         anyhow::bail!(
             "{} is not an MCAP file (it does not start with the MCAP magic bytes)",
             path.display()
         );
     }
-    let stream = mcap::MessageStream::new(&bytes)
-        .map_err(|e| anyhow::anyhow!("{} is not an MCAP file ({e})", path.display()))?;
-    let (mut spec, mut result, mut messages, mut truncated) = (None, None, Vec::new(), None);
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                truncated = Some(format!(
+    let options = mcap::sans_io::LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_record_length_limit(RECORD_LIMIT);
+    let mut rest = Stream {
+        mcap: mcap::io::MessageReader::new_with_options(BufReader::new(file), options),
+        result: None,
+        truncated: None,
+        done: false,
+    };
+    let mut early = Vec::new();
+    let spec = loop {
+        let Some(msg) = rest.pull() else {
+            let why = rest.truncated.map_or(String::new(), |t| format!(": {t}"));
+            anyhow::bail!("{} holds no vservo task{why}", path.display());
+        };
+        let spec = msg.key.ends_with("/task").then(|| msg.decode::<TaskSpec>());
+        early.push(msg);
+        if let Some(Ok(spec)) = spec {
+            break spec;
+        }
+        if early.len() > BEFORE_TASK {
+            anyhow::bail!(
+                "{} holds no vservo task in its first {BEFORE_TASK} messages",
+                path.display()
+            );
+        }
+    };
+    Ok(Reader {
+        spec,
+        early: early.into_iter(),
+        rest,
+    })
+}
+
+impl Reader {
+    /// The task's result, once the stream has passed it.
+    pub fn result(&self) -> Option<&vservo_schemas::messages::TaskResult> {
+        self.rest.result.as_ref()
+    }
+
+    /// Why the file ended early, once the stream has reached its end.
+    pub fn truncated(&self) -> Option<&str> {
+        self.rest.truncated.as_deref()
+    }
+}
+
+impl Stream {
+    fn pull(&mut self) -> Option<vservo_bus::Incoming> {
+        if self.done {
+            return None;
+        }
+        match self.mcap.next() {
+            Some(Ok(m)) => {
+                let msg = vservo_bus::Incoming {
+                    key: m.channel.topic.clone(),
+                    payload: m.data.into_owned(),
+                };
+                if msg.key.ends_with("/result")
+                    && let Ok(r) = msg.decode()
+                {
+                    self.result = Some(r);
+                }
+                Some(msg)
+            }
+            Some(Err(e)) => {
+                self.done = true;
+                self.truncated = Some(format!(
                     "the recording ends early ({e}); read what was complete"
                 ));
-                break;
+                None
             }
-        };
-        let msg = vservo_bus::Incoming {
-            key: m.channel.topic.clone(),
-            payload: m.data.into_owned(),
-        };
-        if spec.is_none() && msg.key.ends_with("/task") {
-            spec = msg.decode::<TaskSpec>().ok();
-        } else if msg.key.ends_with("/result") {
-            result = msg.decode().ok();
+            None => {
+                self.done = true;
+                None
+            }
         }
-        messages.push(msg);
     }
-    let spec = spec.with_context(|| format!("{} holds no vservo task", path.display()))?;
-    Ok(Read {
-        spec,
-        result,
-        messages,
-        truncated,
-    })
+}
+
+impl Iterator for Reader {
+    type Item = vservo_bus::Incoming;
+
+    fn next(&mut self) -> Option<vservo_bus::Incoming> {
+        self.early.next().or_else(|| self.rest.pull())
+    }
 }
 
 #[cfg(test)]
@@ -829,5 +902,95 @@ mod tests {
             "relative paths are read from {}",
             here.display()
         );
+    }
+
+    fn recorded(dir: &Path, status_frames: u64) -> PathBuf {
+        use vservo_schemas::codec::{Message, encode};
+        let spec = spec(None);
+        let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
+        let path = dir.join("t1.mcap");
+        let mut rec = Recording::create(&path, &spec).unwrap();
+        rec.write(&Sample {
+            key: keys.task(),
+            schema: Some(TaskSpec::SCHEMA.into()),
+            payload: encode(&spec).into(),
+            log_time: 1,
+        })
+        .unwrap();
+        // Incompressible payloads, so that the file spans several chunks.
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for frame in 0..status_frames {
+            let noise: Vec<u8> = (0..64 * 1024)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x as u8
+                })
+                .collect();
+            rec.write(&Sample {
+                key: format!("vservo/t1/noise/{}", frame % 3),
+                schema: None,
+                payload: noise.into(),
+                log_time: 2 + frame,
+            })
+            .unwrap();
+        }
+        rec.finish().unwrap();
+        path
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("vservo-reader-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_recording_streams_back_whole_and_a_cut_one_gives_its_complete_part() {
+        let dir = scratch("cut");
+        let path = recorded(&dir, 200);
+        let mut whole = open(&path).unwrap();
+        assert_eq!(whole.spec.id, "t1");
+        let n = whole.by_ref().count();
+        assert_eq!(n, 201);
+        assert_eq!(whole.truncated(), None);
+
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(
+            bytes.len() > 3 * CHUNK_BYTES as usize,
+            "{} bytes",
+            bytes.len()
+        );
+        let cut = dir.join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let mut part = open(&cut).unwrap();
+        let m = part.by_ref().count();
+        assert!((1..n).contains(&m), "{m} of {n} messages");
+        assert!(part.truncated().unwrap().contains("ends early"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_crafted_length_is_refused_in_one_line_without_allocating_it() {
+        let dir = scratch("crafted");
+        // A record (then a chunk) that claims a terabyte, in under 100 bytes.
+        for opcode in [0x01u8, 0x06] {
+            let mut bytes = mcap::MAGIC.to_vec();
+            bytes.push(opcode);
+            bytes.extend_from_slice(&(1u64 << 40).to_le_bytes());
+            bytes.extend_from_slice(&[0u8; 64]);
+            assert!(bytes.len() < 100);
+            let path = dir.join(format!("crafted-{opcode}.mcap"));
+            std::fs::write(&path, &bytes).unwrap();
+            let e = format!("{:#}", open(&path).err().expect("refused"));
+            assert!(e.contains("holds no vservo task"), "{e}");
+            assert_eq!(e.lines().count(), 1, "{e}");
+        }
+        let path = dir.join("not.mcap");
+        std::fs::write(&path, b"hello").unwrap();
+        let e = format!("{:#}", open(&path).err().expect("refused"));
+        assert!(e.contains("not an MCAP file"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
