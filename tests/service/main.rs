@@ -476,6 +476,17 @@ fn analyze_recomputes_the_live_result_and_reads_what_a_cut_file_kept() {
     std::fs::write(&junk, b"this is not a recording").unwrap();
     let (ok, _, err) = analyze(&[junk.to_str().unwrap()]);
     assert!(!ok && err.contains("not an MCAP file"), "{err}");
+    // A chunk that claims a terabyte, in 81 bytes: refused in one line, and
+    // nothing is allocated for it (an allocation that size would abort).
+    let crafted = dir.join("crafted.mcap");
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.push(0x06);
+    bytes.extend_from_slice(&(1u64 << 40).to_le_bytes());
+    bytes.extend_from_slice(&[0u8; 64]);
+    std::fs::write(&crafted, &bytes).unwrap();
+    let (ok, _, err) = analyze(&[crafted.to_str().unwrap()]);
+    assert!(!ok && err.contains("holds no vservo task"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
