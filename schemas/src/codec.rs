@@ -17,6 +17,18 @@ pub trait Message: Serialize + DeserializeOwned + Check {
 macro_rules! messages {
     ($($t:ident),* $(,)?) => {
         $(impl Message for $t { const SCHEMA: &'static str = concat!("vservo.", stringify!($t)); })*
+        /// The schema names of every JSON message.
+        pub const MESSAGES: &[&str] = &[$(<$t as Message>::SCHEMA),*];
+
+        /// Decodes `bytes` as the message named `schema`, checked, and drops
+        /// it: whether the payload is one. None for a name not of this list.
+        pub fn validate(schema: &str, bytes: &[u8]) -> Option<Result<(), DecodeError>> {
+            $(if schema == <$t as Message>::SCHEMA {
+                return Some(decode::<$t>(bytes).map(drop));
+            })*
+            None
+        }
+
         /// Every JSON message's schema, by schema name.
         pub fn message_schemas() -> Vec<(&'static str, serde_json::Value)> {
             vec![$((

@@ -629,3 +629,21 @@ fn an_led_that_alone_misfits_does_not_bend_the_scale_for_a_one_camera_end() {
     // K1 follows the baseline error (x1.2215): it was 0.047 off.
     assert!((f(&r, "k1") - 1.2215).abs() < 0.02, "{r}");
 }
+
+#[test]
+fn the_fuzzer_finds_no_panic_in_any_decoder_with_overflow_checks_on() {
+    // The tests build without optimisation, so arithmetic overflow panics
+    // here where a release build would wrap.
+    let (ok, out, err) = common::vservo(&["bench", "fuzz", "--inputs", "12000", "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(doc["panics"], 0, "{doc}");
+    assert_eq!(doc["inputs"], 12000);
+    for t in doc["targets"].as_array().unwrap() {
+        assert_eq!(t["inputs"], 3000, "{t}");
+        // Mutations keep some inputs valid, so the decoders are reached past
+        // their first check, and refuse most.
+        let accepted = t["accepted"].as_u64().unwrap();
+        assert!((1..3000).contains(&accepted), "{t}");
+    }
+}

@@ -410,3 +410,124 @@ fn past_the_connection_limit_a_client_waits_for_a_slot_and_is_then_served() {
     );
     drop(idle);
 }
+
+#[test]
+fn results_outlive_a_restart_are_retained_by_count_and_listed_in_pages() {
+    let _cores = crate::common::shared();
+    let dir = std::env::temp_dir().join(format!("vservo-kept-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let rec = dir.to_str().unwrap();
+    let agent = http();
+    let first = Up::local(&["--recordings", rec, "--max-running", "1"]);
+    let a = post_task(&first, &json!({"seed": 1}));
+    let b = post_task(&first, &json!({"seed": 2}));
+    // b waits behind a, and is cancelled there.
+    let r = agent
+        .delete(&first.url(&format!("/api/v1/tasks/{b}")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let a_result = wait_task(&first, &a, Duration::from_secs(180));
+    assert_eq!(a_result["state"], "converged", "{a_result}");
+    let (status, v) = get(&first.url(&format!("/api/v1/tasks/{a}/recording")));
+    assert_eq!(status, 200, "{v}");
+    // d runs when the process is killed.
+    let d = post_task(&first, &json!({"seed": 3}));
+    let started = std::time::Instant::now();
+    while get(&first.url(&format!("/api/v1/tasks/{d}"))).1["state"] != "running" {
+        assert!(started.elapsed() < Duration::from_secs(60), "d never ran");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(first);
+    // Files that are not results of this API are left alone.
+    std::fs::write(dir.join("notes.json"), "hello").unwrap();
+    let lying = get_json_file(&dir.join(format!("{a}.json")));
+    std::fs::write(dir.join("tother.json"), lying.to_string()).unwrap();
+
+    let second = Up::local(&["--recordings", rec, "--retain-tasks", "2"]);
+    let (status, list) = get(&second.url("/api/v1/tasks"));
+    assert_eq!(status, 200);
+    let ids: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["id"].as_str().unwrap())
+        .collect();
+    // Three were kept; the oldest to end (b, cancelled first) is retired.
+    assert_eq!(ids, [d.as_str(), a.as_str()], "{list}");
+    assert!(!dir.join(format!("{b}.json")).exists());
+    assert!(dir.join("notes.json").exists() && dir.join("tother.json").exists());
+    assert_eq!(
+        list[1], a_result,
+        "a's result, as it was before the restart"
+    );
+    assert_eq!(list[0]["state"], "failed");
+    assert!(
+        list[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("stopped while the task was running"),
+        "{}",
+        list[0]
+    );
+    // Its recording is served after the restart.
+    let mut r = patient()
+        .get(&second.url(&format!("/api/v1/tasks/{a}/recording")))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let bytes = r
+        .body_mut()
+        .with_config()
+        .limit(1 << 30)
+        .read_to_vec()
+        .unwrap();
+    assert!(bytes.starts_with(b"\x89MCAP0\r\n"));
+
+    // Pages, newest first, each naming the next.
+    let page = |q: &str| {
+        let mut r = patient()
+            .get(&second.url(&format!("/api/v1/tasks{q}")))
+            .call()
+            .unwrap();
+        let link = r
+            .headers()
+            .get("link")
+            .map(|v| v.to_str().unwrap().to_string());
+        (
+            r.status().as_u16(),
+            r.body_mut().read_json::<Value>().unwrap(),
+            link,
+        )
+    };
+    let (s, one, link) = page("?limit=1");
+    assert_eq!((s, one[0]["id"].as_str()), (200, Some(d.as_str())));
+    let link = link.expect("a next page");
+    assert_eq!(
+        link,
+        format!("</api/v1/tasks?limit=1&before={d}>; rel=\"next\"")
+    );
+    let (s, two, link) = page(&format!("?limit=1&before={d}"));
+    assert_eq!(
+        (s, two[0]["id"].as_str(), link),
+        (200, Some(a.as_str()), None)
+    );
+    for (q, code) in [
+        ("?limit=0", 400),
+        ("?limit=1001", 400),
+        ("?limit=x", 400),
+        ("?before=../x", 400),
+        ("?before=tnone", 404),
+        ("?sort=up", 400),
+    ] {
+        let (s, v, _) = page(q);
+        assert_eq!(s, code, "{q}: {v}");
+        assert!(v["error"]["message"].is_string(), "{q}: {v}");
+    }
+    drop(second);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn get_json_file(path: &std::path::Path) -> Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}

@@ -18,8 +18,8 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
 use axum::body::{Body, Bytes};
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Request, State};
+use axum::extract::rejection::{BytesRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, Request, State};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, Method, StatusCode, header};
 use axum::middleware::{self, Next};
@@ -33,6 +33,7 @@ use serde_json::Value;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast, mpsc};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 use vservo_bus::zenoh::Session;
+use vservo_schemas::codec::encode;
 use vservo_schemas::keys::{TaskKeys, new_task_id, valid_task_id};
 use vservo_schemas::messages::{
     Clock, Controller, Service, Status, TaskResult, TaskSpec, TaskState,
@@ -135,6 +136,11 @@ pub struct Limits {
     /// `body_timeout`; a client slower than that is answered 408 or cut off.
     pub header_timeout: std::time::Duration,
     pub body_timeout: std::time::Duration,
+    /// Ended tasks kept (listed, their result and recording files kept);
+    /// the oldest beyond it go, files and all.
+    pub retain_tasks: usize,
+    /// Ended tasks older than this go too.
+    pub retain_age: Option<std::time::Duration>,
 }
 
 impl Default for Limits {
@@ -145,6 +151,8 @@ impl Default for Limits {
             connections: 256,
             header_timeout: std::time::Duration::from_secs(10),
             body_timeout: std::time::Duration::from_secs(10),
+            retain_tasks: 10_000,
+            retain_age: None,
         }
     }
 }
@@ -156,6 +164,21 @@ struct Entry {
     /// Every new status while the task runs; dropped when it ends.
     events: Option<broadcast::Sender<Arc<Status>>>,
     view: Option<View>,
+    /// When it ended, for retention by age.
+    ended: Option<std::time::SystemTime>,
+}
+
+impl Entry {
+    /// A task read back from its result file.
+    fn restored(result: TaskResult, ended: std::time::SystemTime) -> Entry {
+        Entry {
+            result,
+            history: Vec::new(),
+            events: None,
+            view: None,
+            ended: Some(ended),
+        }
+    }
 }
 
 /// Every task this API started, newest last.
@@ -204,7 +227,7 @@ impl Api {
         let (queue, waiting) = mpsc::unbounded_channel();
         let api = Self {
             session,
-            tasks: Arc::default(),
+            tasks: Arc::new(Mutex::new(restore(&recordings))),
             local_services,
             recordings,
             running: Arc::new(Semaphore::new(limits.running.max(1))),
@@ -213,7 +236,76 @@ impl Api {
             token: token.map(Arc::from),
         };
         tokio::spawn(dispatch(api.clone(), waiting));
+        api.retire();
         api
+    }
+
+    /// Where a task's result is kept: beside its recording.
+    fn result_file(&self, id: &str) -> PathBuf {
+        self.recordings.join(format!("{id}.json"))
+    }
+
+    /// Writes a task's result beside its recording, through a temporary file
+    /// so that a crash leaves the old one or the new. A write that fails (a
+    /// full disk) is warned of and the task goes on.
+    fn persist(&self, r: &TaskResult) {
+        let path = self.result_file(&r.id);
+        let tmp = self.recordings.join(format!(".{}.json.tmp", r.id));
+        let written = std::fs::create_dir_all(&self.recordings)
+            .and_then(|()| std::fs::write(&tmp, encode(r)))
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&tmp);
+            tracing::warn!(task = %r.id, "could not keep the result in {}: {e}", path.display());
+        }
+    }
+
+    /// Drops the ended tasks beyond the retention limits, oldest first, with
+    /// their result and recording files.
+    fn retire(&self) {
+        let now = std::time::SystemTime::now();
+        let gone: Vec<String> = {
+            let mut tasks = self.tasks.lock().expect("task table");
+            let mut ended = tasks
+                .order
+                .iter()
+                .filter(|id| tasks.by_id.get(*id).is_some_and(|e| e.ended.is_some()))
+                .count();
+            let mut gone = Vec::new();
+            for id in &tasks.order {
+                let Some(at) = tasks.by_id.get(id).and_then(|e| e.ended) else {
+                    continue;
+                };
+                let old = self
+                    .limits
+                    .retain_age
+                    .is_some_and(|age| now.duration_since(at).unwrap_or_default() > age);
+                if ended > self.limits.retain_tasks || old {
+                    gone.push(id.clone());
+                    ended -= 1;
+                }
+            }
+            for id in &gone {
+                tasks.by_id.remove(id);
+            }
+            let Tasks { order, by_id } = &mut *tasks;
+            order.retain(|id| by_id.contains_key(id));
+            gone
+        };
+        for id in gone {
+            for path in [
+                self.result_file(&id),
+                self.recordings.join(format!("{id}.mcap")),
+            ] {
+                match std::fs::remove_file(&path) {
+                    Ok(()) => tracing::info!(task = %id, "retired {}", path.display()),
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => {
+                        tracing::warn!(task = %id, "could not remove {}: {e}", path.display())
+                    }
+                }
+            }
+        }
     }
 
     fn update(&self, id: &str, f: impl FnOnce(&mut TaskResult)) {
@@ -226,10 +318,18 @@ impl Api {
     /// Sets the final result and closes the event stream, in one step, so a
     /// subscriber that sees the stream close reads the final result.
     fn end(&self, id: &str, f: impl FnOnce(&mut TaskResult)) {
-        let mut tasks = self.tasks.lock().expect("task table");
-        if let Some(e) = tasks.by_id.get_mut(id) {
-            f(&mut e.result);
-            e.events = None;
+        let ended = {
+            let mut tasks = self.tasks.lock().expect("task table");
+            tasks.by_id.get_mut(id).map(|e| {
+                f(&mut e.result);
+                e.events = None;
+                e.ended = Some(std::time::SystemTime::now());
+                e.result.clone()
+            })
+        };
+        if let Some(r) = ended {
+            self.persist(&r);
+            self.retire();
         }
     }
 
@@ -237,6 +337,61 @@ impl Api {
         let tasks = self.tasks.lock().expect("task table");
         tasks.by_id.get(id).map(|e| e.result.clone())
     }
+}
+
+/// The tasks an earlier run of the API left in `dir`, oldest first: each
+/// `<id>.json` that holds a valid result of that id. A task that had not
+/// ended when that run stopped is listed as failed, saying so.
+fn restore(dir: &std::path::Path) -> Tasks {
+    const MOST_BYTES: u64 = 64 * 1024;
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        let Some(id) = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_suffix(".json"))
+            .filter(|id| valid_task_id(id))
+        else {
+            continue;
+        };
+        let Ok(meta) = entry.metadata() else { continue };
+        if !meta.is_file() || meta.len() > MOST_BYTES {
+            continue;
+        }
+        let result = std::fs::read(&path)
+            .ok()
+            .and_then(|b| vservo_schemas::codec::decode::<TaskResult>(&b).ok())
+            .filter(|r| r.id == id);
+        let Some(mut result) = result else {
+            tracing::warn!(
+                "{} is not a task result of this API; left alone",
+                path.display()
+            );
+            continue;
+        };
+        if !result.state.is_final() {
+            result.error = Some(format!(
+                "the API stopped while the task was {}; its recording may end early",
+                serde_json::to_value(result.state)
+                    .ok()
+                    .and_then(|v| v.as_str().map(String::from))
+                    .unwrap_or_default()
+            ));
+            result.state = TaskState::Failed;
+        }
+        let ended = meta.modified().unwrap_or(std::time::UNIX_EPOCH);
+        found.push((ended, result));
+    }
+    found.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.id.cmp(&b.1.id)));
+    let mut tasks = Tasks::default();
+    for (ended, result) in found {
+        tasks.order.push(result.id.clone());
+        tasks
+            .by_id
+            .insert(result.id.clone(), Entry::restored(result, ended));
+    }
+    tasks
 }
 
 fn queued(spec: &TaskSpec) -> TaskResult {
@@ -427,6 +582,7 @@ async fn create(
                 history: Vec::new(),
                 events: Some(broadcast::channel(256).0),
                 view: Some(View::new(&spec)),
+                ended: None,
             },
         );
         // Under the lock, so the queue's order is the table's.
@@ -440,6 +596,8 @@ async fn create(
             ));
         }
     }
+    // Kept from the start, so that a restart lists a task it cut short.
+    api.persist(&result);
     let location = format!("/api/v1/tasks/{}", result.id);
     Ok((
         StatusCode::CREATED,
@@ -467,6 +625,9 @@ async fn run(api: Api, spec: TaskSpec, _permit: OwnedSemaphorePermit) {
         return;
     }
     api.update(&id, |r| r.state = TaskState::Running);
+    if let Some(r) = api.get(&id) {
+        api.persist(&r);
+    }
     let view = {
         let tasks = api.tasks.lock().expect("task table");
         tasks.by_id.get(&id).and_then(|e| e.view.clone())
@@ -500,18 +661,56 @@ async fn run(api: Api, spec: TaskSpec, _permit: OwnedSemaphorePermit) {
     });
 }
 
-/// Every task, newest first.
-#[utoipa::path(get, path = "/api/v1/tasks", responses((status = 200, body = Vec<TaskResult>)))]
-async fn list(State(api): State<Api>) -> Json<Vec<TaskResult>> {
+/// A page of `GET /api/v1/tasks`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+struct Page {
+    /// At most this many tasks (1 to 1000); without it, every task.
+    #[param(minimum = 1, maximum = 1000)]
+    limit: Option<usize>,
+    /// Only tasks older than this one (the last id of the page before).
+    #[param(pattern = r"^[A-Za-z0-9_-]{1,64}$")]
+    before: Option<String>,
+}
+
+/// Every task, newest first; `limit` and `before` page through them, and a
+/// `Link` header (`rel="next"`) names the next page while there is one.
+#[utoipa::path(get, path = "/api/v1/tasks", params(Page), responses(
+    (status = 200, body = Vec<TaskResult>),
+    (status = 400, body = ErrorBody, description = "a bad `limit` or `before`"),
+    (status = 404, body = ErrorBody, description = "`before` names no task"),
+))]
+async fn list(
+    State(api): State<Api>,
+    page: Result<Query<Page>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let Query(page) = page.map_err(|e| ApiError::bad_request(format!("the query: {e}")))?;
+    if page.limit.is_some_and(|l| !(1..=1000).contains(&l)) {
+        return Err(ApiError::bad_request("`limit` is 1 to 1000"));
+    }
+    if let Some(b) = &page.before {
+        known(&api, b)?;
+    }
     let tasks = api.tasks.lock().expect("task table");
-    Json(
-        tasks
-            .order
-            .iter()
-            .rev()
-            .filter_map(|id| tasks.by_id.get(id).map(|e| e.result.clone()))
-            .collect(),
-    )
+    let newest_first = tasks.order.iter().rev();
+    let older: Vec<&String> = match &page.before {
+        Some(b) => newest_first.skip_while(|id| *id != b).skip(1).collect(),
+        None => newest_first.collect(),
+    };
+    let n = page.limit.unwrap_or(older.len()).min(older.len());
+    let list: Vec<TaskResult> = older[..n]
+        .iter()
+        .filter_map(|id| tasks.by_id.get(*id).map(|e| e.result.clone()))
+        .collect();
+    let mut response = Json(list).into_response();
+    if let (Some(limit), true, Some(last)) = (page.limit, n < older.len(), older[..n].last()) {
+        let next = format!("</api/v1/tasks?limit={limit}&before={last}>; rel=\"next\"");
+        if let Ok(v) = header::HeaderValue::from_str(&next) {
+            response.headers_mut().insert(header::LINK, v);
+        }
+    }
+    Ok(response)
 }
 
 /// The task of a path. The id is any string here and checked by `known`, so

@@ -298,10 +298,76 @@ impl Incoming {
     }
 }
 
+/// What a queue fed by Zenoh callbacks may hold. A peer that floods a key
+/// gets its messages dropped at the door instead of growing the queue without
+/// end; the drops are counted and warned of.
+#[derive(Debug)]
+pub struct Budget {
+    what: &'static str,
+    limit_bytes: usize,
+    held: std::sync::atomic::AtomicUsize,
+    dropped: std::sync::atomic::AtomicU64,
+}
+
+impl Budget {
+    pub fn new(what: &'static str, limit_bytes: usize) -> std::sync::Arc<Budget> {
+        std::sync::Arc::new(Budget {
+            what,
+            limit_bytes,
+            held: 0.into(),
+            dropped: 0.into(),
+        })
+    }
+
+    /// What a message of `payload` bytes on `key` costs: its bytes and the
+    /// queue's bookkeeping, so that a flood of empty messages is bounded too.
+    pub fn cost(key: &str, payload: usize) -> usize {
+        key.len() + payload + 64
+    }
+
+    /// Takes `bytes` if they fit; otherwise counts a drop and warns at the
+    /// first and at every 1000th.
+    pub fn admit(&self, bytes: usize) -> bool {
+        use std::sync::atomic::Ordering::Relaxed;
+        let fits = self
+            .held
+            .fetch_update(Relaxed, Relaxed, |h| {
+                (h + bytes <= self.limit_bytes).then_some(h + bytes)
+            })
+            .is_ok();
+        if !fits {
+            let n = self.dropped.fetch_add(1, Relaxed) + 1;
+            if n == 1 || n.is_multiple_of(1000) {
+                tracing::warn!(
+                    "{}: {n} messages dropped, the queue holds its limit of {} MiB (a flood, or a consumer far behind)",
+                    self.what,
+                    self.limit_bytes >> 20
+                );
+            }
+        }
+        fits
+    }
+
+    /// Gives back what a message took, once it has left the queue.
+    pub fn release(&self, bytes: usize) {
+        self.held
+            .fetch_sub(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// An inbox holds at most this much: a lockstep frame is a few MiB, so this is
+/// tens of frames of backlog.
+pub const INBOX_BYTES: usize = 256 << 20;
+
 /// Subscriptions whose samples all arrive on one channel, in order of arrival.
 /// Dropping the inbox undeclares them.
 pub struct Inbox {
-    pub rx: mpsc::UnboundedReceiver<Incoming>,
+    rx: mpsc::UnboundedReceiver<Incoming>,
+    budget: std::sync::Arc<Budget>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
@@ -323,29 +389,37 @@ impl Inbox {
 
     async fn open(session: &Session, keys: &[String], alive: Option<&str>) -> Result<Inbox> {
         let (tx, rx) = mpsc::unbounded_channel();
+        let budget = Budget::new("a service's inbox", INBOX_BYTES);
         let mut subscribers = Vec::new();
         for key in keys {
-            let tx = tx.clone();
+            let (tx, budget) = (tx.clone(), budget.clone());
             let sub = session
                 .declare_subscriber(key.as_str())
                 .callback(move |sample| {
-                    let _ = tx.send(Incoming {
-                        key: sample.key_expr().as_str().to_string(),
-                        payload: sample.payload().to_bytes().into_owned(),
-                    });
+                    let key = sample.key_expr().as_str();
+                    if budget.admit(Budget::cost(key, sample.payload().len())) {
+                        let _ = tx.send(Incoming {
+                            key: key.to_string(),
+                            payload: sample.payload().to_bytes().into_owned(),
+                        });
+                    }
                 })
                 .await
                 .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
             subscribers.push(sub);
         }
         if let Some(alive) = alive {
+            let budget = budget.clone();
             let watch = session
                 .liveliness()
                 .declare_subscriber(alive)
                 .callback(move |sample| {
-                    if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    let key = sample.key_expr().as_str();
+                    if sample.kind() == zenoh::sample::SampleKind::Delete
+                        && budget.admit(Budget::cost(key, 0))
+                    {
                         let _ = tx.send(Incoming {
-                            key: sample.key_expr().as_str().to_string(),
+                            key: key.to_string(),
                             payload: Vec::new(),
                         });
                     }
@@ -356,8 +430,22 @@ impl Inbox {
         }
         Ok(Inbox {
             rx,
+            budget,
             _subscribers: subscribers,
         })
+    }
+
+    /// The next sample; None once the session has closed.
+    pub async fn recv(&mut self) -> Option<Incoming> {
+        let msg = self.rx.recv().await?;
+        self.budget
+            .release(Budget::cost(&msg.key, msg.payload.len()));
+        Some(msg)
+    }
+
+    /// Messages dropped because the inbox was full.
+    pub fn dropped(&self) -> u64 {
+        self.budget.dropped()
     }
 
     /// The next sample that is not the task's own status or cancel; None
@@ -367,7 +455,7 @@ impl Inbox {
         keys: &vservo_schemas::keys::TaskKeys,
     ) -> Option<Incoming> {
         loop {
-            let msg = self.rx.recv().await?;
+            let msg = self.recv().await?;
             if msg.ends_task(keys) {
                 return None;
             }
@@ -379,7 +467,7 @@ impl Inbox {
 
     /// The next sample, or None after `timeout` (or when the session closes).
     pub async fn next(&mut self, timeout: Duration) -> Option<Incoming> {
-        tokio::time::timeout(timeout, self.rx.recv())
+        tokio::time::timeout(timeout, self.recv())
             .await
             .ok()
             .flatten()
@@ -575,6 +663,54 @@ impl Seen {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_budget_drops_what_does_not_fit_and_takes_again_once_released() {
+        let b = Budget::new("test", 1000);
+        assert!(b.admit(600));
+        assert!(!b.admit(600), "over the limit");
+        assert!(b.admit(400), "exactly to the limit");
+        assert!(!b.admit(1));
+        assert_eq!(b.dropped(), 2);
+        b.release(600);
+        assert!(b.admit(600));
+        assert_eq!(b.dropped(), 2);
+        // Empty messages cost their bookkeeping: a flood of them is bounded.
+        assert!(Budget::cost("k", 0) > 0);
+    }
+
+    #[test]
+    fn an_acl_denies_a_service_s_keys_to_every_process_that_does_not_run_it() {
+        use vservo_schemas::messages::Service;
+        let roles: Roles = [
+            ("robot".to_string(), vec![Service::Sim, Service::Vision]),
+            (
+                "brain".to_string(),
+                vec![Service::Control, Service::Supervisor],
+            ),
+        ]
+        .into();
+        let acl = access_control(&roles);
+        assert_eq!(acl["default_permission"], "deny");
+        let denied_to = |service: &str| -> Vec<String> {
+            let id = format!("only-{service}");
+            acl["policies"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|p| p["rules"][0] == id.as_str())
+                .map(|p| serde_json::from_value(p["subjects"].clone()).unwrap())
+                .unwrap_or_default()
+        };
+        assert_eq!(denied_to("control"), ["robot"]);
+        assert_eq!(denied_to("sim"), ["brain"]);
+        assert_eq!(denied_to("fusion"), ["brain", "robot"]);
+        // Zenoh takes it as its access_control.
+        let mut config = zenoh::Config::default();
+        config
+            .insert_json5("access_control", &acl.to_string())
+            .unwrap();
+    }
 
     #[test]
     fn seen_ids_are_bounded_and_repeats_refused() {

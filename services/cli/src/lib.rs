@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 
 mod analyze;
+mod bench_fuzz;
 mod bench_loop;
+mod bench_soak;
 mod completions;
 pub mod experiment;
 mod replay;
@@ -228,6 +230,35 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Every decoder a peer or file reaches (the codec's messages, images,
+    /// scenarios, the MCAP reader), fed mutated copies of a real recording's
+    /// messages; exits non-zero if any input made one panic.
+    Fuzz {
+        /// Inputs in all, shared among the four decoders.
+        #[arg(long, default_value_t = 2_000_000)]
+        inputs: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// A recording to take the seeds from (default: a table1 task run now).
+        #[arg(long)]
+        corpus: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Many short tasks through the HTTP API of a `vservo up` of its own,
+    /// its resident memory and open file descriptors sampled as they go.
+    Soak {
+        #[arg(long, default_value_t = 2000)]
+        tasks: usize,
+        /// Tasks at once (the server's --max-running).
+        #[arg(long, default_value_t = 2)]
+        concurrency: usize,
+        /// Simulated seconds per task (its scenario's max_time_s).
+        #[arg(long, default_value_t = 0.4)]
+        sim_s: f64,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -402,6 +433,24 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Record { iters, json },
         } => bench_record(iters, json)?,
+        Command::Bench {
+            command:
+                BenchCommand::Fuzz {
+                    inputs,
+                    seed,
+                    corpus,
+                    json,
+                },
+        } => bench_fuzz::run(inputs, seed, corpus.as_deref(), json)?,
+        Command::Bench {
+            command:
+                BenchCommand::Soak {
+                    tasks,
+                    concurrency,
+                    sim_s,
+                    json,
+                },
+        } => bench_soak::run(tasks, concurrency, sim_s, json)?,
         Command::Render {
             scenario,
             seed,
@@ -746,6 +795,23 @@ struct HttpArgs {
     /// required when --http binds beyond loopback.
     #[arg(long, env = "VSERVO_TOKEN_FILE")]
     token_file: Option<PathBuf>,
+    /// Ended tasks kept: listed, with their result and recording files in
+    /// the recordings folder. The oldest beyond it are deleted.
+    #[arg(long, env = "VSERVO_RETAIN_TASKS", default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..))]
+    retain_tasks: u32,
+    /// Ended tasks older than this many days are deleted too.
+    #[arg(long, env = "VSERVO_RETAIN_DAYS", value_parser = positive_days)]
+    retain_days: Option<f64>,
+}
+
+/// A retention age in days: a number in (0, 36500].
+fn positive_days(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of days"))?;
+    (v > 0.0 && v <= 36500.0)
+        .then_some(v)
+        .ok_or_else(|| format!("{v} days is out of range: give more than 0 and at most 36500"))
 }
 
 /// A timeout in seconds: a number in (0, 3600].
@@ -868,6 +934,10 @@ fn up(
                 connections: http.max_connections.into(),
                 header_timeout: std::time::Duration::from_secs_f64(http.header_timeout_s),
                 body_timeout: std::time::Duration::from_secs_f64(http.body_timeout_s),
+                retain_tasks: http.retain_tasks as usize,
+                retain_age: http
+                    .retain_days
+                    .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0)),
             };
             let api = vservo_api::Api::new(
                 session.clone(),

@@ -60,6 +60,9 @@ pub fn finish_all(timeout: Duration) -> usize {
 }
 /// Chunks this large are compressed and indexed; a crash loses at most one.
 const CHUNK_BYTES: u64 = 4 << 20;
+/// What a recorder's queue holds before it drops: a compressor seconds behind
+/// a realtime task.
+const QUEUE_BYTES: usize = 1 << 30;
 
 /// One sample as it arrived.
 pub struct Sample {
@@ -166,6 +169,11 @@ pub struct Layout<S: Sink> {
 }
 
 impl Sample {
+    /// What it takes of a queue's budget.
+    pub fn cost(&self) -> usize {
+        vservo_bus::Budget::cost(&self.key, self.payload.len())
+    }
+
     /// A Zenoh sample as it arrives, stamped with the time now.
     pub fn received(sample: &vservo_bus::zenoh::sample::Sample) -> Sample {
         Sample {
@@ -651,10 +659,15 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
     let keys = TaskKeys::new(&spec.id);
     let path = path_of(&spec, &dir);
     let (tx, rx) = std::sync::mpsc::channel::<Sample>();
+    let budget = vservo_bus::Budget::new("the recorder's queue", QUEUE_BYTES);
+    let door = budget.clone();
     let _all = session
         .declare_subscriber(keys.all())
         .callback(move |sample| {
-            let _ = tx.send(Sample::received(&sample));
+            let cost = vservo_bus::Budget::cost(sample.key_expr().as_str(), sample.payload().len());
+            if door.admit(cost) {
+                let _ = tx.send(Sample::received(&sample));
+            }
         })
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;
@@ -681,6 +694,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
             loop {
                 match rx.recv_timeout(tick) {
                     Ok(s) => {
+                        budget.release(s.cost());
                         idle = Duration::ZERO;
                         rec.write(&s)?;
                         // Only a real result ends the file: a peer's garbage
@@ -693,6 +707,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                             // this subscriber after it: take the stragglers.
                             let until = std::time::Instant::now() + 10 * DRAIN;
                             while let Ok(s) = rx.recv_timeout(DRAIN) {
+                                budget.release(s.cost());
                                 rec.write(&s)?;
                                 if std::time::Instant::now() > until {
                                     break;
@@ -713,6 +728,9 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                         }
                     }
                 }
+            }
+            if budget.dropped() > 0 {
+                tracing::warn!(task = %spec.id, dropped = budget.dropped(), "the recording misses messages its queue could not hold");
             }
             rec.finish()
         })
@@ -743,15 +761,15 @@ const BEFORE_TASK: usize = 4096;
 
 /// A recording read as a stream, in file order. Its memory is one chunk and
 /// the message at hand, however long the file.
-pub struct Reader {
+pub struct Reader<R: std::io::Read = BufReader<File>> {
     pub spec: TaskSpec,
     early: std::vec::IntoIter<vservo_bus::Incoming>,
-    rest: Stream,
+    rest: Stream<R>,
 }
 
 /// The file's messages past those already read.
-struct Stream {
-    mcap: mcap::io::MessageReader<BufReader<File>>,
+struct Stream<R: std::io::Read> {
+    mcap: mcap::io::MessageReader<R>,
     result: Option<vservo_schemas::messages::TaskResult>,
     truncated: Option<String>,
     done: bool,
@@ -761,21 +779,22 @@ struct Stream {
 /// holds no task, is an error; a file cut short later gives its complete part
 /// and says so in [`Reader::truncated`].
 pub fn open(path: &Path) -> Result<Reader> {
-    let mut file =
+    let file =
         File::open(path).with_context(|| format!("opening the recording {}", path.display()))?;
+    read_from(BufReader::new(file), &path.display().to_string())
+}
+
+/// `open` over any source of bytes; `name` says which in errors.
+pub fn read_from<R: std::io::Read>(mut source: R, name: &str) -> Result<Reader<R>> {
     let mut magic = [0u8; 8];
-    let starts = std::io::Read::read_exact(&mut file, &mut magic).is_ok() && magic == *mcap::MAGIC;
-    if !starts {
-        anyhow::bail!(
-            "{} is not an MCAP file (it does not start with the MCAP magic bytes)",
-            path.display()
-        );
+    if source.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
+        anyhow::bail!("{name} is not an MCAP file (it does not start with the MCAP magic bytes)");
     }
     let options = mcap::sans_io::LinearReaderOptions::default()
         .with_skip_start_magic(true)
         .with_record_length_limit(RECORD_LIMIT);
     let mut rest = Stream {
-        mcap: mcap::io::MessageReader::new_with_options(BufReader::new(file), options),
+        mcap: mcap::io::MessageReader::new_with_options(source, options),
         result: None,
         truncated: None,
         done: false,
@@ -784,7 +803,7 @@ pub fn open(path: &Path) -> Result<Reader> {
     let spec = loop {
         let Some(msg) = rest.pull() else {
             let why = rest.truncated.map_or(String::new(), |t| format!(": {t}"));
-            anyhow::bail!("{} holds no vservo task{why}", path.display());
+            anyhow::bail!("{name} holds no vservo task{why}");
         };
         let spec = msg.key.ends_with("/task").then(|| msg.decode::<TaskSpec>());
         early.push(msg);
@@ -792,10 +811,7 @@ pub fn open(path: &Path) -> Result<Reader> {
             break spec;
         }
         if early.len() > BEFORE_TASK {
-            anyhow::bail!(
-                "{} holds no vservo task in its first {BEFORE_TASK} messages",
-                path.display()
-            );
+            anyhow::bail!("{name} holds no vservo task in its first {BEFORE_TASK} messages");
         }
     };
     Ok(Reader {
@@ -805,7 +821,7 @@ pub fn open(path: &Path) -> Result<Reader> {
     })
 }
 
-impl Reader {
+impl<R: std::io::Read> Reader<R> {
     /// The task's result, once the stream has passed it.
     pub fn result(&self) -> Option<&vservo_schemas::messages::TaskResult> {
         self.rest.result.as_ref()
@@ -817,7 +833,7 @@ impl Reader {
     }
 }
 
-impl Stream {
+impl<R: std::io::Read> Stream<R> {
     fn pull(&mut self) -> Option<vservo_bus::Incoming> {
         if self.done {
             return None;
@@ -850,7 +866,7 @@ impl Stream {
     }
 }
 
-impl Iterator for Reader {
+impl<R: std::io::Read> Iterator for Reader<R> {
     type Item = vservo_bus::Incoming;
 
     fn next(&mut self) -> Option<vservo_bus::Incoming> {

@@ -78,10 +78,15 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
         .map_err(|e| anyhow::anyhow!("starting the Foxglove WebSocket server on {addr}: {e}"))?;
     let bound = server.port();
     let (tx, rx) = std::sync::mpsc::channel::<Sample>();
+    let budget = vservo_bus::Budget::new("the live view's queue", 256 << 20);
+    let door = budget.clone();
     let subscriber = session
         .declare_subscriber("vservo/**")
         .callback(move |sample| {
-            let _ = tx.send(Sample::received(&sample));
+            let cost = vservo_bus::Budget::cost(sample.key_expr().as_str(), sample.payload().len());
+            if door.admit(cost) {
+                let _ = tx.send(Sample::received(&sample));
+            }
         })
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to vservo/**: {e}"))?;
@@ -93,6 +98,7 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
         };
         let mut layout = Layout::new(sink, &Default::default());
         while let Ok(s) = rx.recv() {
+            budget.release(s.cost());
             if s.key.ends_with("/task")
                 && let Ok(spec) = codec::decode::<TaskSpec>(&s.payload)
             {

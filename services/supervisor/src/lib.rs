@@ -36,6 +36,8 @@ pub const AVERAGED_FRAMES: usize = 10;
 pub const SHAPE_TOLERANCE_M: f64 = 0.008;
 /// A lockstep task that makes no progress for this long has failed.
 pub const STALL: Duration = Duration::from_secs(5);
+/// Incomplete frames the live supervisor holds: 10 s at 25 Hz.
+const PENDING_FRAMES: usize = 250;
 /// A task whose estimate has had no measurement for this many frames (2 s)
 /// has lost the gripper.
 pub const LOST_FRAMES: u64 = 50;
@@ -168,7 +170,7 @@ pub async fn follow(
             .await?;
     launch(session, spec, Duration::from_secs(20)).await?;
     loop {
-        let msg = inbox.rx.recv().await.context("the Zenoh session closed")?;
+        let msg = inbox.recv().await.context("the Zenoh session closed")?;
         if keys.alive_service(&msg.key).is_some() {
             // The token's removal may overtake the result it follows
             // (declarations travel ahead of data): wait for that first.
@@ -685,6 +687,11 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 }
             }
             take(&mut pending, msg, &keys);
+            // Frames far ahead never complete (a forger's): the map keeps the
+            // nearest, so that no peer can grow it without end.
+            while pending.len() > PENDING_FRAMES {
+                pending.pop_last();
+            }
         }
         // Frames complete in order; in realtime an incomplete older frame
         // is dropped once a newer one completes.

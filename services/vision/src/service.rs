@@ -407,7 +407,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 
     // Everyone is listening once the supervisor says start.
     loop {
-        let Some(msg) = inbox.rx.recv().await else {
+        let Some(msg) = inbox.recv().await else {
             return Ok(());
         };
         if msg.ends_task(&keys) {

@@ -133,7 +133,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 let Ok(query) = query else { return Ok(()) };
                 sim.capture(&query, true).await;
             }
-            msg = inbox.rx.recv() => {
+            msg = inbox.recv() => {
                 let Some(msg) = msg else { return Ok(()) };
                 if msg.key == keys.init() {
                     match msg.decode::<InitResult>() {
@@ -322,7 +322,7 @@ async fn run_loop(
             Clock::Lockstep => {
                 while !commands.complete(frame) && !commands.finished() {
                     tokio::select! {
-                        msg = inbox.rx.recv() => match msg {
+                        msg = inbox.recv() => match msg {
                             Some(msg) => commands.take(msg, keys),
                             None => return Ok(()),
                         },
@@ -336,7 +336,7 @@ async fn run_loop(
                 next_tick += Duration::from_secs_f64(FRAME_DT_S);
                 loop {
                     tokio::select! {
-                        msg = tokio::time::timeout_at(next_tick.into(), inbox.rx.recv()) => match msg {
+                        msg = tokio::time::timeout_at(next_tick.into(), inbox.recv()) => match msg {
                             Ok(Some(msg)) => commands.take(msg, keys),
                             _ => break,
                         },
