@@ -590,6 +590,10 @@ pub struct Recorded {
     pub path: String,
     pub messages: u64,
     pub bytes: u64,
+    /// Why the file stopped short (a full disk, say); it holds what was
+    /// written before. Null for a whole file.
+    #[serde(default)]
+    pub error: Option<String>,
 }
 
 /// Foxglove's time stamp.

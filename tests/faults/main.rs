@@ -459,3 +459,66 @@ fn a_sweep_over_two_workers_survives_killing_one_and_matches_the_local_run() {
     drop(w2);
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// A small tmpfs of the test's own, unmounted when dropped.
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    fn mount(mib: u32) -> SmallDisk {
+        let dir = std::env::temp_dir().join(format!("vservo-full-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
+            .arg(&dir)
+            .output()
+            .expect("mount runs");
+        assert!(
+            out.status.success(),
+            "this test mounts a {mib} MiB tmpfs (as root): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        SmallDisk(dir)
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_recording_not_the_task_and_the_file_stays_readable() {
+    let _cores = common::shared();
+    // A table1 task records some 70 MB: 12 MiB fill up within its first second.
+    let disk = SmallDisk::mount(12);
+    let file = disk.0.join("task.mcap");
+    let out = std::process::Command::new(common::VSERVO)
+        .args(["run", "--seed", "1", "--json", "--record"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let mut result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        err.contains("stopped short") && err.contains("No space left on device"),
+        "{err}"
+    );
+    result["recording"] = serde_json::Value::Null;
+    assert_eq!(
+        without_id(result),
+        without_id(run_embedded(&["--seed", "1"])),
+        "the task went on as without a recording"
+    );
+    let (ok, json, err) = common::vservo(&["analyze", file.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let task = &doc["tasks"][0];
+    assert!(task["frames"].as_u64().unwrap() > 5, "{task}");
+    assert!(
+        task["warning"].as_str().unwrap().contains("ends early"),
+        "{task}"
+    );
+}

@@ -1095,6 +1095,12 @@ fn run_embedded(
                 .context("the recorder did not finish the file")?;
             if let Ok(r) = msg.decode::<Recorded>() {
                 tracing::info!(path = %r.path, messages = r.messages, bytes = r.bytes, "recorded");
+                if let Some(e) = &r.error {
+                    eprintln!(
+                        "vservo run: warning: the recording {} stopped short ({e}); it holds the first {} messages",
+                        r.path, r.messages
+                    );
+                }
                 break;
             }
         }

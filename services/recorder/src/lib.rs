@@ -273,11 +273,50 @@ impl Recording {
             .writer
             .finish()
             .context("finishing the MCAP file")?;
-        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
-        Ok(Recorded {
+        Ok(self.recorded(None))
+    }
+
+    fn recorded(&self, error: Option<String>) -> Recorded {
+        Recorded {
             path: self.path.display().to_string(),
             messages: self.layout.messages,
-            bytes,
+            bytes: std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0),
+            error,
+        }
+    }
+}
+
+/// A task's recording that stops writing at its first failure (a full disk)
+/// and says so when finished: the task goes on without it, and the file keeps
+/// its complete chunks.
+struct Guarded {
+    rec: Recording,
+    broken: Option<String>,
+}
+
+impl Guarded {
+    fn write(&mut self, s: &Sample) {
+        if self.broken.is_some() {
+            return;
+        }
+        if let Err(e) = self.rec.write(s) {
+            tracing::error!(path = %self.rec.path.display(), "the recording stops here: {e:#}");
+            self.broken = Some(format!("{e:#}"));
+        }
+    }
+
+    fn finish(self) -> Recorded {
+        let Guarded { rec, broken } = self;
+        if let Some(e) = broken {
+            return rec.recorded(Some(e));
+        }
+        let path = rec.path.clone();
+        let messages = rec.layout.messages;
+        rec.finish().unwrap_or_else(|e| Recorded {
+            path: path.display().to_string(),
+            messages,
+            bytes: std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0),
+            error: Some(format!("{e:#}")),
         })
     }
 }
@@ -677,7 +716,10 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
         // Compression and file writes stay off the async runtime.
         let task_key = keys.task();
         tokio::task::spawn_blocking(move || -> Result<Recorded> {
-            let mut rec = Recording::create(&path, &spec)?;
+            let mut rec = Guarded {
+                rec: Recording::create(&path, &spec)?,
+                broken: None,
+            };
             OPEN.fetch_add(1, Ordering::SeqCst);
             let _open = Defer(|| {
                 OPEN.fetch_sub(1, Ordering::SeqCst);
@@ -688,7 +730,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                 schema: Some(<TaskSpec as vservo_schemas::codec::Message>::SCHEMA.into()),
                 payload: codec::encode(&spec).into(),
                 log_time: now_ns(),
-            })?;
+            });
             let mut idle = Duration::ZERO;
             let tick = Duration::from_millis(100);
             loop {
@@ -696,7 +738,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                     Ok(s) => {
                         budget.release(s.cost());
                         idle = Duration::ZERO;
-                        rec.write(&s)?;
+                        rec.write(&s);
                         // Only a real result ends the file: a peer's garbage
                         // on the key must not cut the task's recording short.
                         if s.key == result_key
@@ -708,7 +750,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
                             let until = std::time::Instant::now() + 10 * DRAIN;
                             while let Ok(s) = rx.recv_timeout(DRAIN) {
                                 budget.release(s.cost());
-                                rec.write(&s)?;
+                                rec.write(&s);
                                 if std::time::Instant::now() > until {
                                     break;
                                 }
@@ -732,7 +774,7 @@ async fn run_task(session: Session, spec: TaskSpec, dir: PathBuf) -> Result<()> 
             if budget.dropped() > 0 {
                 tracing::warn!(task = %spec.id, dropped = budget.dropped(), "the recording misses messages its queue could not hold");
             }
-            rec.finish()
+            Ok(rec.finish())
         })
     };
     vservo_bus::ready(&session, &keys, NAME).await?;
