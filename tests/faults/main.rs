@@ -3,6 +3,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod proxy;
 mod trust;
 
 use std::time::{Duration, Instant};
@@ -520,5 +521,94 @@ fn a_full_disk_stops_the_recording_not_the_task_and_the_file_stays_readable() {
     assert!(
         task["warning"].as_str().unwrap().contains("ends early"),
         "{task}"
+    );
+}
+
+#[test]
+fn killing_each_service_in_turn_fails_its_task_within_2_s_naming_it_and_the_next_runs() {
+    let _alone = common::exclusive();
+    for (alone, rest) in [
+        ("sim", "vision,fusion,control,supervisor,record,api"),
+        ("vision", "sim,fusion,control,supervisor,record,api"),
+        ("control", "sim,vision,fusion,supervisor,record,api"),
+        ("record", "sim,vision,fusion,control,supervisor,api"),
+    ] {
+        let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+        let up = Up::start(&[
+            "--services",
+            rest,
+            "--max-running",
+            "1",
+            "--listen",
+            &zenoh,
+            "--http",
+            "127.0.0.1:0",
+        ]);
+        let mut victim = Up::start(&["--services", alone, "--connect", &zenoh]);
+        let id = post_task(&up, &json!({"seed": 3}));
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
+            if v["frames"].as_u64().unwrap_or(0) >= 20 {
+                break;
+            }
+            assert_eq!(v["state"], "running", "{alone}: {v}");
+            assert!(Instant::now() < deadline, "{alone}: never reached frame 20");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        victim.child.kill().unwrap();
+        victim.child.wait().unwrap();
+        let killed = Instant::now();
+        let r = wait_task(&up, &id, Duration::from_secs(10));
+        let took = killed.elapsed();
+        eprintln!(
+            "{alone} killed: the task ended {took:?} later: {}",
+            r["error"]
+        );
+        assert_eq!(r["state"], "failed", "{alone}: {r}");
+        let why = r["error"].as_str().unwrap();
+        assert!(
+            why.contains(alone) && why.contains("stopped"),
+            "{alone}: {why}"
+        );
+        assert!(took < Duration::from_secs(2), "{alone}: {took:?}");
+        // With the service back, the next task takes the one run slot.
+        let _back = Up::start(&["--services", alone, "--connect", &zenoh]);
+        let next = post_task(&up, &json!({"seed": 3}));
+        let r = wait_task(&up, &next, Duration::from_secs(120));
+        assert_eq!(r["state"], "converged", "{alone}, then back: {r}");
+    }
+}
+
+#[test]
+fn an_outside_python_peer_replaying_screws_gaze_and_statuses_changes_nothing() {
+    let _cores = common::shared();
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
+    // Without an access list: the replays reach the sim, which must see
+    // that they answer frames already past.
+    let id = post_task(&up, &json!({"seed": 3}));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/faults/replay.py");
+    let replay = common::python()
+        .args([script, &zenoh, &id, "10"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut result = wait_task(&up, &id, Duration::from_secs(180));
+    let out = replay.wait_with_output().unwrap();
+    assert!(out.status.success(), "the replaying peer failed");
+    let put: u64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+    assert!(put > 1000, "only {put} replays were put");
+    // They reached the sim, which saw them for what they were.
+    assert!(
+        up.log().contains("ignored a command for frame"),
+        "no replay reached the sim: {}",
+        up.log()
+    );
+    result["recording"] = serde_json::Value::Null;
+    assert_eq!(
+        without_id(result),
+        without_id(run_embedded(&["--seed", "3"])),
+        "{put} replays changed the task"
     );
 }

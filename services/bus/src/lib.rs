@@ -169,6 +169,15 @@ impl ZenohArgs {
                     "endpoint `{plain}` is not TLS: with --tls-ca every --listen and --connect is tls/host:port"
                 );
             }
+            // Zenoh's own default for a peer is a plain-TCP listener on every
+            // interface (peers meet through it); under TLS it is a TLS one.
+            if self.listen.is_empty() && self.zenoh_config.is_none() {
+                set(
+                    &mut config,
+                    "listen/endpoints",
+                    serde_json::json!(["tls/[::]:0"]),
+                )?;
+            }
             for (path, what) in [(ca, "--tls-ca"), (cert, "--tls-cert"), (key, "--tls-key")] {
                 if !path.is_file() {
                     anyhow::bail!("{what} {}: no such file", path.display());

@@ -12,6 +12,7 @@ mod bench_soak;
 mod completions;
 pub mod experiment;
 mod replay;
+mod router;
 pub mod stack;
 use clap::{Parser, Subcommand};
 use vservo_schemas::messages::{Clock, Controller, Service};
@@ -76,6 +77,12 @@ enum Command {
         /// protocol at this host:port (e.g. 127.0.0.1:8765; port 0 picks one).
         #[arg(long, env = "VSERVO_FOXGLOVE")]
         foxglove: Option<String>,
+        #[command(flatten)]
+        zenoh: vservo_bus::ZenohArgs,
+    },
+    /// A Zenoh router (in place of zenohd) for processes that connect to it
+    /// rather than to each other; default --listen tcp/127.0.0.1:7447.
+    Router {
         #[command(flatten)]
         zenoh: vservo_bus::ZenohArgs,
     },
@@ -351,6 +358,7 @@ fn run(cli: Cli) -> Result<()> {
             foxglove.as_deref(),
             zenoh,
         )?,
+        Command::Router { zenoh } => router::run(&zenoh)?,
         Command::Analyze {
             file,
             json,

@@ -190,7 +190,7 @@ pub async fn follow(
             // The rest of the pipeline still runs the task: stop it.
             let _ = cancel(session, &spec.id, "follow").await;
             bail!(
-                "the {NAME} service stopped during the task (its liveliness token went away); the task was cancelled"
+                "the {NAME} service stopped during the task, or the link to it went down (its liveliness token went away); the task was cancelled"
             );
         }
         if msg.key == keys.status() {
@@ -649,7 +649,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             break sup.ended(
                 TaskState::Failed,
                 Some(format!(
-                    "the {service} service stopped during the task (its liveliness token went away); the arm was stopped"
+                    "the {service} service stopped during the task, or the link to it went down (its liveliness token went away); the arm was stopped"
                 )),
             );
         }

@@ -202,6 +202,14 @@ impl Sim {
     }
 }
 
+fn replayed(key: &str, of: u64, now: u64) {
+    static IGNORED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = IGNORED.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+    if n == 1 || n.is_multiple_of(1000) {
+        tracing::warn!(%key, "ignored a command for frame {of} at frame {now} ({n} so far): a replay, or from the future");
+    }
+}
+
 /// What came back for the frames.
 #[derive(Default)]
 struct Commands {
@@ -212,22 +220,33 @@ struct Commands {
 }
 
 impl Commands {
-    fn take(&mut self, msg: vservo_bus::Incoming, keys: &TaskKeys) {
+    /// Takes a command that answers a frame up to `frame` and no older than
+    /// the one held: a replayed command is ignored, so it can neither move
+    /// the arm nor push aside the frame's own.
+    fn take(&mut self, msg: vservo_bus::Incoming, keys: &TaskKeys, frame: u64) {
         let bad = |e: &dyn std::fmt::Display| vservo_bus::dropped(&msg.key, e);
+        let fits = |f: u64, held: Option<u64>| f <= frame && held.is_none_or(|h| f >= h);
         if msg.key == keys.screw() {
             match msg.decode::<ControlScrew>() {
                 // The codec's check has refused non-finite and absurd screws.
-                Ok(s) => self.screw = Some((s, Instant::now())),
+                Ok(s) if fits(s.frame, self.screw.as_ref().map(|(h, _)| h.frame)) => {
+                    self.screw = Some((s, Instant::now()))
+                }
+                Ok(s) => replayed(&msg.key, s.frame, frame),
                 Err(e) => bad(&e),
             }
         } else if msg.key == keys.head() {
             match msg.decode::<HeadCommand>() {
-                Ok(h) => self.head = Some(h),
+                Ok(h) if fits(h.frame, self.head.as_ref().map(|h| h.frame)) => self.head = Some(h),
+                Ok(h) => replayed(&msg.key, h.frame, frame),
                 Err(e) => bad(&e),
             }
         } else if msg.key == keys.status() {
             match msg.decode::<Status>() {
-                Ok(s) => self.status = Some(s),
+                Ok(s) if fits(s.frame, self.status.as_ref().map(|s| s.frame)) => {
+                    self.status = Some(s)
+                }
+                Ok(s) => replayed(&msg.key, s.frame, frame),
                 Err(e) => bad(&e),
             }
         } else if msg.ends_task(keys) {
@@ -323,7 +342,7 @@ async fn run_loop(
                 while !commands.complete(frame) && !commands.finished() {
                     tokio::select! {
                         msg = inbox.recv() => match msg {
-                            Some(msg) => commands.take(msg, keys),
+                            Some(msg) => commands.take(msg, keys, frame),
                             None => return Ok(()),
                         },
                         Ok(query) = captures.recv_async() => sim.capture(&query, false).await,
@@ -337,7 +356,7 @@ async fn run_loop(
                 loop {
                     tokio::select! {
                         msg = tokio::time::timeout_at(next_tick.into(), inbox.recv()) => match msg {
-                            Ok(Some(msg)) => commands.take(msg, keys),
+                            Ok(Some(msg)) => commands.take(msg, keys, frame),
                             _ => break,
                         },
                         Ok(query) = captures.recv_async() => sim.capture(&query, false).await,
@@ -377,6 +396,35 @@ async fn run_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_replayed_or_future_command_is_ignored_and_the_frame_s_own_stands() {
+        let keys = TaskKeys::new("t1");
+        let screw = |frame: u64, v: f64| vservo_bus::Incoming {
+            key: keys.screw(),
+            payload: codec::encode(&ControlScrew {
+                frame,
+                t: frame as f64 * FRAME_DT_S,
+                e_screw: Twist {
+                    omega: [0.0; 3],
+                    v: [v, 0.0, 0.0],
+                },
+                error_m: None,
+                error_rad: None,
+                converged: false,
+                stale: false,
+            }),
+        };
+        let mut c = Commands::default();
+        c.take(screw(5, 0.01), &keys, 5);
+        c.take(screw(3, 0.9), &keys, 5);
+        c.take(screw(6, 0.9), &keys, 5);
+        let (held, _) = c.screw.as_ref().unwrap();
+        assert_eq!((held.frame, held.e_screw.v[0]), (5, 0.01));
+        // Realtime: the previous frame's answer, arriving late, still counts.
+        c.take(screw(6, 0.02), &keys, 7);
+        assert_eq!(c.screw.as_ref().unwrap().0.frame, 6);
+    }
 
     #[test]
     fn a_replayed_or_future_screw_is_not_fresh() {
