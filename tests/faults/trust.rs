@@ -187,16 +187,47 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
         );
     });
 
-    let id = post_task(&rest, &json!({"seed": 3}));
+    drop((rogue_s, bare));
+    // zenoh-link-tls 1.10.2 drops a TLS link now and then ("TX task failed:
+    // handshake not complete"), failing the task loudly; such a task is run
+    // again, at most twice. One that ends is judged whole.
+    let mut split = serde_json::Value::Null;
+    for attempt in 0..3 {
+        split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
+        let why = split["error"].as_str().unwrap_or("");
+        if !(why.contains("link to it went down") || why.starts_with("stalled")) {
+            break;
+        }
+        eprintln!("attempt {attempt}: the TLS link dropped: {why}");
+    }
+    let embedded = run_embedded(&["--controller", "hybrid", "--seed", "3"]);
+    assert_eq!(split["state"], "converged", "{split}");
+    let mut split = split;
+    split["recording"] = serde_json::Value::Null;
+    assert_eq!(
+        without_id(split),
+        without_id(embedded),
+        "the forgeries changed the task"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A task of `rest` while both peers forge a screw for each of the next
+/// frames that would drive the arm away, final statuses and converged
+/// results, every 10 ms until it ends. Eyes may publish vision's keys, the
+/// stranger nothing.
+fn forged_task(
+    rt: &tokio::runtime::Runtime,
+    rest: &Up,
+    forgers: [&Session; 2],
+) -> serde_json::Value {
+    let id = post_task(rest, &json!({"seed": 3}));
     let keys = TaskKeys::new(&id);
-    // Both forgers put, every 10 ms until the task ends: a screw for each of
-    // the next frames that would drive the arm away, a final status and a
-    // converged result. Eyes may publish vision's keys, the stranger nothing.
     let forging = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
-    let forgers: Vec<_> = [eyes_s.clone(), stranger_s.clone()]
+    let forgers: Vec<_> = forgers
         .into_iter()
         .map(|s| {
-            let (keys, forging) = (keys.clone(), forging.clone());
+            let (s, keys, forging) = (s.clone(), keys.clone(), forging.clone());
             rt.spawn(async move {
                 let mut frame = 0u64;
                 while forging.load(std::sync::atomic::Ordering::Relaxed) {
@@ -225,21 +256,12 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
             })
         })
         .collect();
-    let split = wait_task(&rest, &id, Duration::from_secs(180));
+    let result = wait_task(rest, &id, Duration::from_secs(180));
     forging.store(false, std::sync::atomic::Ordering::Relaxed);
     for f in forgers {
         rt.block_on(f).unwrap();
     }
-    let embedded = run_embedded(&["--controller", "hybrid", "--seed", "3"]);
-    assert_eq!(split["state"], "converged", "{split}");
-    let mut split = split;
-    split["recording"] = serde_json::Value::Null;
-    assert_eq!(
-        without_id(split),
-        without_id(embedded),
-        "the forgeries changed the task"
-    );
-    let _ = std::fs::remove_dir_all(&dir);
+    result
 }
 
 fn forged_status() -> Status {

@@ -169,14 +169,14 @@ impl ZenohArgs {
                     "endpoint `{plain}` is not TLS: with --tls-ca every --listen and --connect is tls/host:port"
                 );
             }
-            // Zenoh's own default for a peer is a plain-TCP listener on every
-            // interface (peers meet through it); under TLS it is a TLS one.
-            if self.listen.is_empty() && self.zenoh_config.is_none() {
-                set(
-                    &mut config,
-                    "listen/endpoints",
-                    serde_json::json!(["tls/[::]:0"]),
-                )?;
+            // Only the links asked for: no listener by default (Zenoh's is
+            // plain TCP on every interface), and no gossip: a second link
+            // between two processes dropped their TLS link, and liveliness
+            // tokens with it, in a third of the fault test's tasks. With more
+            // than two processes, use a router.
+            if self.zenoh_config.is_none() {
+                set(&mut config, "listen/endpoints", self.listen.clone().into())?;
+                set(&mut config, "scouting/gossip/enabled", false.into())?;
             }
             for (path, what) in [(ca, "--tls-ca"), (cert, "--tls-cert"), (key, "--tls-key")] {
                 if !path.is_file() {
@@ -586,7 +586,7 @@ where
     use vservo_schemas::messages::{Fault, TaskSpec};
     let mut inbox = Inbox::subscribe(&session, &[ALL_TASKS.to_string()]).await?;
     let mut seen = Seen::default();
-    while let Some(msg) = inbox.rx.recv().await {
+    while let Some(msg) = inbox.recv().await {
         let spec: TaskSpec = match msg.decode() {
             Ok(spec) => spec,
             Err(e) => {
@@ -672,6 +672,28 @@ impl Seen {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_inbox_gives_back_its_budget_as_messages_leave_it() {
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(async {
+            let session = open(isolated_config().unwrap()).await.unwrap();
+            let mut inbox = Inbox::subscribe(&session, &["vservo/t1/**".into()])
+                .await
+                .unwrap();
+            for i in 0..100u32 {
+                session
+                    .put(format!("vservo/t1/k{i}"), vec![7u8; 1000])
+                    .await
+                    .unwrap();
+            }
+            for _ in 0..100 {
+                inbox.next(Duration::from_secs(5)).await.expect("a message");
+            }
+            let held = inbox.budget.held.load(std::sync::atomic::Ordering::Relaxed);
+            assert_eq!((held, inbox.dropped()), (0, 0));
+        });
+    }
 
     #[test]
     fn a_budget_drops_what_does_not_fit_and_takes_again_once_released() {

@@ -1030,6 +1030,28 @@ mod tests {
     }
 
     #[test]
+    fn a_recording_whose_task_id_is_a_path_holds_no_task() {
+        use vservo_schemas::codec::{Message, encode};
+        let dir = scratch("hostile-id");
+        let path = dir.join("x.mcap");
+        let mut hostile = spec(None);
+        hostile.id = "../../etc/evil".into();
+        let mut rec = Recording::create(&path, &spec(None)).unwrap();
+        rec.write(&Sample {
+            key: "vservo/t1/task".into(),
+            schema: Some(TaskSpec::SCHEMA.into()),
+            payload: encode(&hostile).into(),
+            log_time: 1,
+        })
+        .unwrap();
+        rec.finish().unwrap();
+        // Analyze and replay name their files by the id: none is taken.
+        let e = format!("{:#}", open(&path).err().expect("refused"));
+        assert!(e.contains("holds no vservo task"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn a_crafted_length_is_refused_in_one_line_without_allocating_it() {
         let dir = scratch("crafted");
         // A record (then a chunk) that claims a terabyte, in under 100 bytes.
