@@ -324,7 +324,8 @@ fn killing_the_supervisor_fails_the_task_within_2_s_and_frees_its_slot() {
         if v["frames"].as_u64().unwrap_or(0) >= 20 {
             break;
         }
-        assert_eq!(v["state"], "running", "{v}");
+        // Queued for the moment the dispatcher takes to give it its place.
+        assert!(v["state"] == "queued" || v["state"] == "running", "{v}");
         assert!(Instant::now() < deadline, "the task never reached frame 20");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -552,7 +553,10 @@ fn killing_each_service_in_turn_fails_its_task_within_2_s_naming_it_and_the_next
             if v["frames"].as_u64().unwrap_or(0) >= 20 {
                 break;
             }
-            assert_eq!(v["state"], "running", "{alone}: {v}");
+            assert!(
+                v["state"] == "queued" || v["state"] == "running",
+                "{alone}: {v}"
+            );
             assert!(Instant::now() < deadline, "{alone}: never reached frame 20");
             std::thread::sleep(Duration::from_millis(20));
         }
