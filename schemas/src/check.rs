@@ -90,7 +90,7 @@ fn names(field: &str, names: &[Service]) -> Result<(), Invalid> {
 }
 
 fn time(field: &str, t: f64) -> Result<(), Invalid> {
-    if t.is_finite() && t >= 0.0 && t <= 1e9 {
+    if t.is_finite() && (0.0..=1e9).contains(&t) {
         Ok(())
     } else {
         fail(

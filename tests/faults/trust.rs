@@ -202,7 +202,6 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
     }
     let embedded = run_embedded(&["--controller", "hybrid", "--seed", "3"]);
     assert_eq!(split["state"], "converged", "{split}");
-    let mut split = split;
     split["recording"] = serde_json::Value::Null;
     assert_eq!(
         without_id(split),

@@ -310,7 +310,8 @@ fn implied(world: &World, gaze: Gaze) -> (nalgebra::Isometry3<f64>, f64) {
         pts.iter().map(|p| p.0.coords).sum::<Vector3<f64>>() / n,
         pts.iter().map(|p| p.1.coords).sum::<Vector3<f64>>() / n,
     );
-    let spread = |f: &dyn Fn(&(Point3<f64>, Point3<f64>)) -> f64| pts.iter().map(f).sum::<f64>();
+    type Pair = (Point3<f64>, Point3<f64>);
+    let spread = |f: &dyn Fn(&Pair) -> f64| pts.iter().map(f).sum::<f64>();
     let k = (spread(&|p| (p.1.coords - mb).norm_squared())
         / spread(&|p| (p.0.coords - ma).norm_squared()))
     .sqrt();

@@ -409,8 +409,8 @@ struct Normal {
     rr: f64,
 }
 
-/// The Schmidt-Kalman update's covariance, in Joseph form: P⁺ = (I − KH) P (I − KH)ᵀ
-/// + K R Kᵀ, with the gain K = E P₍·,m₎ P_mm⁻¹ A⁻¹ HᵀR⁻¹ whose rows E keeps
+/// The Schmidt-Kalman update's covariance, in Joseph form:
+/// P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ, with the gain K = E P₍·,m₎ P_mm⁻¹ A⁻¹ HᵀR⁻¹ whose rows E keeps
 /// only for the active states: A = P_mm⁻¹ + Λ and Λ = HᵀR⁻¹H over the
 /// measured states. A state out of E keeps its covariance exactly; with every
 /// state in E it is the optimal update, P − P₍·,m₎ (P_mm⁻¹ − P_mm⁻¹ A⁻¹ P_mm⁻¹) P₍m,·₎.
@@ -950,7 +950,7 @@ impl Filter {
             let mut rows = g.fixed_rows_mut::<13>(POS);
             rows += h.transpose() * rw;
             rr += rw.norm_squared();
-            if let Some(rep) = report.as_deref_mut() {
+            if let Some(rep) = report {
                 rep.innovation
                     .fixed_rows_mut::<6>(KINEMATIC_ROW)
                     .copy_from(&r);

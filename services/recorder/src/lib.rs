@@ -486,11 +486,11 @@ impl<S: Sink> Layout<S> {
             let offset = rgb.as_ptr() as usize - s.payload.as_ptr() as usize;
             let data = s.payload.slice(offset..offset + rgb.len());
             self.write_camera(&h, data, s.log_time, publish_time)?;
-        } else if s.key.contains("/vision/leds/") {
-            if let Ok(m) = codec::decode::<LedMeasurement>(&s.payload) {
-                let topic = format!("/camera/{}/leds", m.side.name());
-                self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
-            }
+        } else if s.key.contains("/vision/leds/")
+            && let Ok(m) = codec::decode::<LedMeasurement>(&s.payload)
+        {
+            let topic = format!("/camera/{}/leds", m.side.name());
+            self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
         }
         Ok(())
     }
@@ -927,7 +927,7 @@ mod tests {
             scenario: vservo_schemas::Preset::Table1.scenario(),
             seed: 1,
             clock: vservo_schemas::messages::Clock::Lockstep,
-            services: vec![NAME.into()],
+            services: vec![NAME],
             recording: recording.map(String::from),
             worker: None,
         }

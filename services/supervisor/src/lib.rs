@@ -134,10 +134,10 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
                 if let Ok(f) = msg.decode::<Fault>() {
                     bail!("{} could not start the task: {}", f.service, f.message);
                 }
-            } else if let Ok(r) = msg.decode::<Ready>() {
-                if let Some(s) = Service::from_name(&r.service) {
-                    waiting.remove(&s);
-                }
+            } else if let Ok(r) = msg.decode::<Ready>()
+                && let Some(s) = Service::from_name(&r.service)
+            {
+                waiting.remove(&s);
             }
         }
     }

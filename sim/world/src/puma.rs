@@ -270,6 +270,8 @@ impl CartesianController {
 mod tests {
     use super::*;
 
+    // roboticstoolbox's `qn` as it prints it, not π.
+    #[allow(clippy::approx_constant)]
     const QN: Joints = [0.0, 0.785, -3.14159, 0.0, 0.785, 0.0];
 
     #[test]

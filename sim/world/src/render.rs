@@ -406,7 +406,7 @@ fn window(
     let y0 = (uv.y - radius).floor().max(0.0);
     let x1 = ((uv.x + radius).ceil() + 1.0).min(w as f64);
     let y1 = ((uv.y + radius).ceil() + 1.0).min(h as f64);
-    (x0 < x1 && y0 < y1).then(|| (x0 as usize, y0 as usize, x1 as usize, y1 as usize))
+    (x0 < x1 && y0 < y1).then_some((x0 as usize, y0 as usize, x1 as usize, y1 as usize))
 }
 
 /// Whether a pixel position lies in an obstacle rectangle (pixel centres).

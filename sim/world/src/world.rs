@@ -39,6 +39,8 @@ pub fn true_w_h_b() -> Isometry3<f64> {
 
 /// Configurations reaching forward and down, elbow up: where the inverse
 /// kinematics of the goal pose begins. The best-conditioned solution is kept.
+// Seeds, not angles of π: the elbow's -3.14 is where a search starts.
+#[allow(clippy::approx_constant)]
 const IK_SEEDS: [Joints; 4] = [
     [0.6, 0.785, -3.14, 0.0, 0.785, 0.0],
     [0.3, 0.785, -3.14, 0.0, 0.785, 0.0],

@@ -132,7 +132,7 @@ fn target_in_view(world: &mut World, seed: u64) -> bool {
 /// and both cameras see the gripper and the target there ("the camera and
 /// target both initially visible").
 fn table1_start(seed: u64) -> Result<Scenario> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7ab1_e1_5ea7);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x007a_b1e1_5ea7);
     let mut direction = |length: f64| -> [f64; 3] {
         let v: Vector3<f64> = Vector3::from_fn(|_, _| StandardNormal.sample(&mut rng));
         (v * (length / v.norm())).into()

@@ -602,7 +602,7 @@ fn reasons(of: &[&Outcome]) -> Vec<Reason> {
             }),
         }
     }
-    out.sort_by(|a, b| b.count.cmp(&a.count));
+    out.sort_by_key(|x| std::cmp::Reverse(x.count));
     out
 }
 
@@ -1015,7 +1015,7 @@ fn campaign_markdown(
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|");
         let mut names: Vec<&str> = Vec::new();
-        for g in summary.controllers.iter().flat_map(|r| rows(r)) {
+        for g in summary.controllers.iter().flat_map(rows) {
             if !names.contains(&g.group.as_str()) {
                 names.push(&g.group);
             }
