@@ -242,6 +242,21 @@ pub fn run_embedded(args: &[&str]) -> Value {
     result
 }
 
+/// Waits until task `id` has reached `frames`; it may be queued for the
+/// moment the dispatcher takes to give it its place.
+pub fn reach(up: &Up, id: &str, frames: u64) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let (_, v) = get(&up.url(&format!("/api/v1/tasks/{id}")));
+        if v["frames"].as_u64().unwrap_or(0) >= frames {
+            return;
+        }
+        assert!(v["state"] == "queued" || v["state"] == "running", "{v}");
+        assert!(Instant::now() < deadline, "never reached frame {frames}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// A result without its task id, for comparing runs.
 pub fn without_id(mut v: Value) -> Value {
     v.as_object_mut().unwrap().remove("id");

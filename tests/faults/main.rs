@@ -318,17 +318,7 @@ fn killing_the_supervisor_fails_the_task_within_2_s_and_frees_its_slot() {
     ]);
     let mut supervisor = Up::start(&["--services", "supervisor", "--connect", &zenoh]);
     let id = post_task(&up, &json!({"seed": 3}));
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
-        if v["frames"].as_u64().unwrap_or(0) >= 20 {
-            break;
-        }
-        // Queued for the moment the dispatcher takes to give it its place.
-        assert!(v["state"] == "queued" || v["state"] == "running", "{v}");
-        assert!(Instant::now() < deadline, "the task never reached frame 20");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    common::reach(&up, &id, 20);
     supervisor.child.kill().unwrap();
     supervisor.child.wait().unwrap();
     let killed = Instant::now();
@@ -547,19 +537,7 @@ fn killing_each_service_in_turn_fails_its_task_within_2_s_naming_it_and_the_next
         ]);
         let mut victim = Up::start(&["--services", alone, "--connect", &zenoh]);
         let id = post_task(&up, &json!({"seed": 3}));
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            let (_, v) = common::get(&up.url(&format!("/api/v1/tasks/{id}")));
-            if v["frames"].as_u64().unwrap_or(0) >= 20 {
-                break;
-            }
-            assert!(
-                v["state"] == "queued" || v["state"] == "running",
-                "{alone}: {v}"
-            );
-            assert!(Instant::now() < deadline, "{alone}: never reached frame 20");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        common::reach(&up, &id, 20);
         victim.child.kill().unwrap();
         victim.child.wait().unwrap();
         let killed = Instant::now();

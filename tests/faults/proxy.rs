@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::json;
 
-use crate::common::{Up, free_port, get, post_task, run_embedded, wait_task, without_id};
+use crate::common::{Up, free_port, post_task, reach, run_embedded, wait_task, without_id};
 
 /// Forwards 127.0.0.1:`port` to `upstream`, both ways.
 struct Proxy {
@@ -86,20 +86,6 @@ fn pump(mut from: TcpStream, mut to: TcpStream, delay: &AtomicU64, held: &Atomic
         }
     }
     let _ = to.shutdown(Shutdown::Write);
-}
-
-/// Waits until task `id` has reached `frames`.
-fn reach(up: &Up, id: &str, frames: u64) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let (_, v) = get(&up.url(&format!("/api/v1/tasks/{id}")));
-        if v["frames"].as_u64().unwrap_or(0) >= frames {
-            return;
-        }
-        assert!(v["state"] == "queued" || v["state"] == "running", "{v}");
-        assert!(Instant::now() < deadline, "never reached frame {frames}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[test]
