@@ -213,6 +213,9 @@ pub struct Api {
     queue: mpsc::UnboundedSender<TaskSpec>,
     /// Required as `Authorization: Bearer <token>` on POST and DELETE.
     token: Option<Arc<str>>,
+    /// Held while a result file is written, so that the last write is of
+    /// the newest state: a task's queued, running and final writes race.
+    files: Arc<Mutex<()>>,
 }
 
 impl Api {
@@ -234,6 +237,7 @@ impl Api {
             queue,
             limits,
             token: token.map(Arc::from),
+            files: Arc::default(),
         };
         tokio::spawn(dispatch(api.clone(), waiting));
         api.retire();
@@ -245,14 +249,16 @@ impl Api {
         self.recordings.join(format!("{id}.json"))
     }
 
-    /// Writes a task's result beside its recording, through a temporary file
-    /// so that a crash leaves the old one or the new. A write that fails (a
-    /// full disk) is warned of and the task goes on.
-    fn persist(&self, r: &TaskResult) {
+    /// Writes a task's latest result beside its recording, through a
+    /// temporary file so that a crash leaves the old one or the new. A write
+    /// that fails (a full disk) is warned of and the task goes on.
+    fn persist(&self, id: &str) {
+        let _one_writer = self.files.lock().expect("result files");
+        let Some(r) = self.get(id) else { return };
         let path = self.result_file(&r.id);
         let tmp = self.recordings.join(format!(".{}.json.tmp", r.id));
         let written = std::fs::create_dir_all(&self.recordings)
-            .and_then(|()| std::fs::write(&tmp, encode(r)))
+            .and_then(|()| std::fs::write(&tmp, encode(&r)))
             .and_then(|()| std::fs::rename(&tmp, &path));
         if let Err(e) = written {
             let _ = std::fs::remove_file(&tmp);
@@ -292,6 +298,7 @@ impl Api {
             order.retain(|id| by_id.contains_key(id));
             gone
         };
+        let _one_writer = self.files.lock().expect("result files");
         for id in gone {
             for path in [
                 self.result_file(&id),
@@ -324,11 +331,10 @@ impl Api {
                 f(&mut e.result);
                 e.events = None;
                 e.ended = Some(std::time::SystemTime::now());
-                e.result.clone()
             })
         };
-        if let Some(r) = ended {
-            self.persist(&r);
+        if ended.is_some() {
+            self.persist(id);
             self.retire();
         }
     }
@@ -597,7 +603,7 @@ async fn create(
         }
     }
     // Kept from the start, so that a restart lists a task it cut short.
-    api.persist(&result);
+    api.persist(&result.id);
     let location = format!("/api/v1/tasks/{}", result.id);
     Ok((
         StatusCode::CREATED,
@@ -625,9 +631,7 @@ async fn run(api: Api, spec: TaskSpec, _permit: OwnedSemaphorePermit) {
         return;
     }
     api.update(&id, |r| r.state = TaskState::Running);
-    if let Some(r) = api.get(&id) {
-        api.persist(&r);
-    }
+    api.persist(&id);
     let view = {
         let tasks = api.tasks.lock().expect("task table");
         tasks.by_id.get(&id).and_then(|e| e.view.clone())
