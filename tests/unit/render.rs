@@ -2,7 +2,7 @@
 //! obstacles and noise.
 
 use image::RgbImage;
-use vservo_schemas::{CameraSide, Preset, Scenario};
+use vservo_schemas::{CameraSide, Occlusion, Preset, Scenario};
 use vservo_sim::{LED_COUNT, Renderer, World};
 
 /// A noise-free table1 world with a different start pose per `k`.
@@ -93,30 +93,6 @@ fn same_seed_same_pixels_other_seed_other_noise() {
 }
 
 #[test]
-fn pixel_noise_has_the_scenario_sigma() {
-    let mut s = Preset::Table1.scenario();
-    s.noise.pixel_sigma_px = 6.0;
-    let noisy = World::new(&s, 9).unwrap();
-    s.noise.pixel_sigma_px = 0.0;
-    let clean = World::new(&s, 9).unwrap();
-    let (a, _) = render(&noisy, &mut Renderer::new(9), CameraSide::Right);
-    let (b, _) = render(&clean, &mut Renderer::new(9), CameraSide::Right);
-    let d: Vec<f64> = a
-        .as_raw()
-        .iter()
-        .zip(b.as_raw())
-        .map(|(&x, &y)| x as f64 - y as f64)
-        .collect();
-    let mean = d.iter().sum::<f64>() / d.len() as f64;
-    let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
-    assert!(mean.abs() < 0.05, "unbiased: {mean}");
-    assert!(
-        (sd - 6.0).abs() < 0.15,
-        "sigma 6 grey levels, measured {sd}"
-    );
-}
-
-#[test]
 fn occlusion_preset_starts_out_of_view_then_blinds_the_left_camera() {
     let s = Preset::Occlusion.scenario();
     let mut world = World::new(&s, 1).unwrap();
@@ -194,4 +170,187 @@ fn the_backdrop_never_passes_a_red_filter() {
             "{side:?}: the LEDs' headroom"
         );
     }
+}
+
+/// The golden scene (table1 with distractors and an obstacle over one LED of
+/// the right camera, noise-free) and its images from the renderer of c136254,
+/// before the backdrop and the noise were made faster.
+fn golden() -> (World, [RgbImage; 2]) {
+    let dir = crate::repo().join("tests/data/golden");
+    let text = std::fs::read_to_string(dir.join("scene.json")).unwrap();
+    let world = World::new(&Scenario::from_json(&text).unwrap(), 7).unwrap();
+    let load = |name: &str| image::open(dir.join(name)).unwrap().to_rgb8();
+    (world, [load("left.png"), load("right.png")])
+}
+
+#[test]
+fn the_renderer_draws_the_golden_images() {
+    let (world, golden) = golden();
+    let mut renderer = Renderer::new(7);
+    let mut detector = vservo_vision::Detector::default();
+    for (side, old) in [CameraSide::Left, CameraSide::Right]
+        .into_iter()
+        .zip(golden)
+    {
+        let (new, _) = render(&world, &mut renderer, side);
+        let diffs: Vec<u8> = new
+            .as_raw()
+            .iter()
+            .zip(old.as_raw())
+            .map(|(a, b)| a.abs_diff(*b))
+            .collect();
+        let off = diffs.iter().filter(|d| **d > 0).count();
+        let worst = diffs.iter().max().copied().unwrap_or(0);
+        eprintln!(
+            "{side:?}: {off} of {} channels differ, by at most {worst}",
+            diffs.len()
+        );
+        assert!(
+            worst <= 1,
+            "{side:?}: a channel differs by {worst} grey levels"
+        );
+        assert!(
+            off * 1000 < diffs.len(),
+            "{side:?}: {off} of {} channels differ",
+            diffs.len()
+        );
+        // Every blob the detector finds, LEDs and distractors, where it was.
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        detector.detect(&new, None, &mut a);
+        detector.detect(&old, None, &mut b);
+        assert_eq!(a.len(), b.len(), "{side:?}: blobs found");
+        assert!(a.len() >= 6, "{side:?}: LEDs and distractors in view");
+        for (p, q) in a.iter().zip(&b) {
+            let d = (p.x - q.x).hypot(p.y - q.y);
+            assert!(
+                d < 0.01,
+                "{side:?}: blob at ({}, {}) moved {d} px",
+                q.x,
+                q.y
+            );
+            assert_eq!(p.area_px, q.area_px);
+        }
+    }
+}
+
+/// The noise of one frame: the noisy image minus the noise-free one. Both
+/// cameras look at a full-frame obstacle, whose colours are whole grey levels,
+/// so the residual is exactly the rounded deviate, with no rounding of the scene.
+fn noise_of(noisy: &mut World, clean: &mut World, frame: u64, side: CameraSide) -> Vec<i32> {
+    let t = frame as f64 * vservo_sim::FRAME_DT_S;
+    noisy.set_time(t);
+    clean.set_time(t);
+    let (a, _) = render(noisy, &mut Renderer::new(3), side);
+    let (b, _) = render(clean, &mut Renderer::new(3), side);
+    a.as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .map(|(x, y)| *x as i32 - *y as i32)
+        .collect()
+}
+
+fn worlds(sigma: f64) -> (World, World) {
+    let mut s = Preset::Table1.scenario();
+    s.occlusions = [CameraSide::Left, CameraSide::Right]
+        .map(|camera| Occlusion {
+            camera,
+            rect_px: [0.0, 0.0, 384.0, 288.0],
+            from_s: 0.0,
+            to_s: None,
+        })
+        .to_vec();
+    s.noise.pixel_sigma_px = sigma;
+    let noisy = World::build(&s, 3).unwrap();
+    s.noise.pixel_sigma_px = 0.0;
+    (noisy, World::build(&s, 3).unwrap())
+}
+
+#[test]
+fn measured_noise_is_normal_with_the_scenario_sigma() {
+    for sigma in [1.0, 2.0, 6.0] {
+        let (mut noisy, mut clean) = worlds(sigma);
+        let d: Vec<f64> = noise_of(&mut noisy, &mut clean, 4, CameraSide::Left)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let m2 = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let m4 = d.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / n;
+        // Rounding to whole levels adds 1/12 of a level² (Sheppard).
+        let measured = (m2 - 1.0 / 12.0).sqrt();
+        let kurtosis = m4 / (m2 * m2);
+        eprintln!("sigma {sigma}: mean {mean:.4}, measured {measured:.4}, kurtosis {kurtosis:.3}");
+        // The standard errors: sigma / sqrt(n) = 0.0017 sigma for the mean,
+        // 0.12 % for sigma, 0.009 for the kurtosis.
+        assert!(mean.abs() < 0.01 * sigma, "sigma {sigma}: biased by {mean}");
+        assert!(
+            (measured / sigma - 1.0).abs() < 0.01,
+            "sigma {sigma}: measured {measured}"
+        );
+        // A normal's is 3; a uniform's 1.8, a sum of two uniforms' 2.4.
+        if sigma >= 2.0 {
+            assert!(
+                (kurtosis - 3.0).abs() < 0.06,
+                "sigma {sigma}: kurtosis {kurtosis}"
+            );
+        }
+    }
+}
+
+fn correlation(a: &[i32], b: &[i32]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (
+        a.iter().map(|x| *x as f64).sum::<f64>() / n,
+        b.iter().map(|x| *x as f64).sum::<f64>() / n,
+    );
+    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let (x, y) = (*x as f64 - ma, *y as f64 - mb);
+        ab += x * y;
+        aa += x * x;
+        bb += y * y;
+    }
+    ab / (aa * bb).sqrt()
+}
+
+#[test]
+fn noise_is_independent_across_pixels_channels_and_frames() {
+    let (mut noisy, mut clean) = worlds(2.0);
+    let f1 = noise_of(&mut noisy, &mut clean, 10, CameraSide::Right);
+    let f2 = noise_of(&mut noisy, &mut clean, 11, CameraSide::Right);
+    let left = noise_of(&mut noisy, &mut clean, 10, CameraSide::Left);
+    let (w, n) = (3 * 384, f1.len());
+    // Neighbours: the next channel, the next pixel, the next row; the same
+    // pixel in the next frame and in the other camera.
+    for (what, a, b) in [
+        ("channel", &f1[..n - 1], &f1[1..]),
+        ("pixel", &f1[..n - 3], &f1[3..]),
+        ("row", &f1[..n - w], &f1[w..]),
+        ("frame", &f1[..], &f2[..]),
+        ("camera", &f1[..], &left[..]),
+    ] {
+        let r = correlation(a, b);
+        // 1/sqrt(n) is 0.0017: 0.01 is six standard errors.
+        assert!(r.abs() < 0.01, "{what}: correlation {r}");
+    }
+    // A reused or shifted noise table repeats runs of deviates: look for any
+    // run of 16 of the next frame anywhere in this one, at any offset.
+    let runs = |f: &[i32]| -> std::collections::HashSet<[i32; 16]> {
+        f.windows(16).map(|r| r.try_into().unwrap()).collect()
+    };
+    let seen = runs(&f1);
+    let repeated_within = f1.windows(16).count() - seen.len();
+    let repeated_across = f2
+        .windows(16)
+        .filter(|r| seen.contains(<&[i32; 16]>::try_from(*r).unwrap()))
+        .count();
+    assert!(
+        repeated_within < 10,
+        "{repeated_within} runs repeat within a frame"
+    );
+    assert!(
+        repeated_across < 10,
+        "{repeated_across} runs of frame 11 recur in frame 10"
+    );
 }

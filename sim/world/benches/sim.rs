@@ -16,6 +16,17 @@ fn render_pair(c: &mut Criterion) {
             black_box(&image);
         })
     });
+    // The head turns a little every frame, as it does while it tracks: the
+    // backdrop is drawn afresh each time.
+    let mut world = World::new(&Preset::Table1.scenario(), 1).unwrap();
+    c.bench_function("render stereo pair 384x288, head moving", |b| {
+        b.iter(|| {
+            world.gaze.pan += 1e-4;
+            world.render(&mut renderer, CameraSide::Left, &mut image);
+            world.render(&mut renderer, CameraSide::Right, &mut image);
+            black_box(&image);
+        })
+    });
 }
 
 fn kinematics(c: &mut Criterion) {

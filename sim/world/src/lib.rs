@@ -6,6 +6,7 @@
 
 pub mod gripper;
 pub mod head;
+mod noise;
 pub mod puma;
 pub mod render;
 pub mod target;

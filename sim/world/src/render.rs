@@ -4,18 +4,19 @@
 //! with parallax), the target markers as shaded discs, then emitters (LEDs and
 //! red distractors) as additive Gaussian spots at sub-pixel positions, then the
 //! virtual obstacles, then per-pixel sensor noise. Buffers live in the renderer,
-//! so a frame allocates nothing.
+//! so a frame allocates nothing. The backdrop depends only on where a camera
+//! is, so each camera's is kept until that camera moves.
 
 use image::RgbImage;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
+use rand::rngs::SmallRng;
+use rand::{RngCore, SeedableRng};
 use serde::Serialize;
 use vservo_schemas::{CameraSide, Occlusion};
 
 use crate::gripper::{Gripper, LED_COUNT, LED_RADIUS_M};
 use crate::head::{Camera, Intrinsics};
+use crate::noise::NoiseTable;
 use crate::target::{MARKER_RADIUS_M, Target};
 use crate::texture::PlaneTexture;
 
@@ -81,6 +82,16 @@ pub struct Renderer {
     wall: PlaneTexture,
     table: PlaneTexture,
     accum: Vec<[f32; 3]>,
+    /// Each camera's backdrop, and where that camera was when it was drawn.
+    backdrops: [Backdrop; 2],
+    rows: RowScratch,
+    noise: NoiseTable,
+}
+
+#[derive(Default)]
+struct Backdrop {
+    drawn_from: Option<(Isometry3<f64>, Intrinsics)>,
+    rgb: Vec<[f32; 3]>,
 }
 
 impl Renderer {
@@ -90,6 +101,9 @@ impl Renderer {
             wall: PlaneTexture::wall(seed),
             table: PlaneTexture::table(seed),
             accum: Vec::new(),
+            backdrops: Default::default(),
+            rows: RowScratch::default(),
+            noise: NoiseTable::default(),
         }
     }
 
@@ -100,10 +114,23 @@ impl Renderer {
         if out.width() != intr.width || out.height() != intr.height {
             *out = RgbImage::new(intr.width, intr.height);
         }
-        self.accum.resize(w * h, [0.0; 3]);
         let w_h_cam = view.w_h_c * view.camera.c_h_cam;
         let cam_h_w = w_h_cam.inverse();
-        self.backdrop(view, &w_h_cam);
+        let backdrop = &mut self.backdrops[view.side as usize];
+        if backdrop.drawn_from != Some((w_h_cam, intr)) {
+            backdrop.rgb.resize(w * h, [0.0; 3]);
+            draw_backdrop(
+                &self.wall,
+                &self.table,
+                &intr,
+                &w_h_cam,
+                &mut self.rows,
+                &mut backdrop.rgb,
+            );
+            backdrop.drawn_from = Some((w_h_cam, intr));
+        }
+        self.accum.clear();
+        self.accum.extend_from_slice(&backdrop.rgb);
 
         // Opaque things, far first: the markers and the boxes of the gripper's body.
         let cam_h_e = cam_h_w * view.w_h_e;
@@ -160,35 +187,6 @@ impl Renderer {
         }
         self.quantise(view, out);
         truth
-    }
-
-    /// Wall and table, seen through each pixel's ray from the camera centre.
-    fn backdrop(&mut self, view: &View, w_h_cam: &Isometry3<f64>) {
-        let intr = view.camera.intrinsics;
-        let w = intr.width as usize;
-        let o = w_h_cam.translation.vector;
-        let r = w_h_cam.rotation.to_rotation_matrix().into_inner();
-        for (idx, px) in self.accum.iter_mut().enumerate() {
-            let (u, v) = ((idx % w) as f64, (idx / w) as f64);
-            let d = r * intr.ray(u, v);
-            let t_table = if d.y > 1e-9 {
-                (TABLE_Y_M - o.y) / d.y
-            } else {
-                f64::INFINITY
-            };
-            let t_wall = if d.z > 1e-9 {
-                (WALL_Z_M - o.z) / d.z
-            } else {
-                f64::INFINITY
-            };
-            *px = if t_table < t_wall {
-                self.table.sample(o.x + t_table * d.x, o.z + t_table * d.z)
-            } else if t_wall.is_finite() {
-                self.wall.sample(o.x + t_wall * d.x, o.y + t_wall * d.y)
-            } else {
-                [90.0, 95.0, 100.0]
-            };
-        }
     }
 
     /// A box of the gripper's body: the convex hull of its projected corners,
@@ -299,20 +297,121 @@ impl Renderer {
         }
     }
 
+    /// Sensor noise, then rounding to 8 bits. Each pixel draws 64 fresh bits,
+    /// 16 per channel, each turned into a normal deviate by the noise table.
     fn quantise(&mut self, view: &View, out: &mut RgbImage) {
-        let sigma = view.pixel_sigma as f32;
-        let mut rng = ChaCha8Rng::seed_from_u64(view.noise_seed);
-        for (px, dst) in self.accum.iter().zip(out.pixels_mut()) {
-            for k in 0..3 {
-                let n = if sigma > 0.0 {
-                    let z: f32 = StandardNormal.sample(&mut rng);
-                    sigma * z
-                } else {
-                    0.0
-                };
-                dst.0[k] = (px[k] + n).round().clamp(0.0, 255.0) as u8;
+        let dst = out.as_mut();
+        let q = |v: f32| (v + 0.5).clamp(0.0, 255.0) as u8;
+        if view.pixel_sigma > 0.0 {
+            let table = self.noise.scaled(view.pixel_sigma as f32);
+            let mut rng = SmallRng::seed_from_u64(view.noise_seed);
+            for (px, dst) in self.accum.iter().zip(dst.chunks_exact_mut(3)) {
+                let r = rng.next_u64();
+                dst[0] = q(px[0] + table[r as u16 as usize]);
+                dst[1] = q(px[1] + table[(r >> 16) as u16 as usize]);
+                dst[2] = q(px[2] + table[(r >> 32) as u16 as usize]);
+            }
+        } else {
+            for (px, dst) in self.accum.iter().zip(dst.chunks_exact_mut(3)) {
+                dst[0] = q(px[0]);
+                dst[1] = q(px[1]);
+                dst[2] = q(px[2]);
             }
         }
+    }
+}
+
+/// Wall and table, seen through each pixel's ray from the camera centre. A
+/// row's rays step linearly, so its texture coordinates come from one pass
+/// the compiler vectorises (in f32: a thousandth of a texel), and its texels
+/// from a second.
+fn draw_backdrop(
+    wall: &PlaneTexture,
+    table: &PlaneTexture,
+    intr: &Intrinsics,
+    w_h_cam: &Isometry3<f64>,
+    rows: &mut RowScratch,
+    out: &mut [[f32; 3]],
+) {
+    let w = intr.width as usize;
+    let o = w_h_cam.translation.vector;
+    let r = w_h_cam.rotation.to_rotation_matrix().into_inner();
+    let step = (r * Vector3::new(1.0 / intr.fx, 0.0, 0.0)).cast::<f32>();
+    // Table: plane y = TABLE_Y_M, texture axes (x, z); wall: z = WALL_Z_M, axes (x, y).
+    let (table_h, wall_h) = ((TABLE_Y_M - o.y) as f32, (WALL_Z_M - o.z) as f32);
+    let (ts, ws) = (table.texels_per_m(), wall.texels_per_m());
+    let ([tx, tz], [wx, wy]) = (table.texel_origin(), wall.texel_origin());
+    let (tx, tz) = ((tx + o.x * ts) as f32, (tz + o.z * ts) as f32);
+    let (wx, wy) = ((wx + o.x * ws) as f32, (wy + o.y * ws) as f32);
+    let (tk, wk) = (table_h * ts as f32, wall_h * ws as f32);
+    rows.resize(w);
+    for (v, row) in out.chunks_exact_mut(w).enumerate() {
+        let d0 = (r * intr.ray(0.0, v as f64)).cast::<f32>();
+        for (u, ((x, y), plane)) in rows
+            .x
+            .iter_mut()
+            .zip(rows.y.iter_mut())
+            .zip(rows.plane.iter_mut())
+            .enumerate()
+        {
+            let d = d0 + step * u as f32;
+            let table_hit = d.y > 1e-9;
+            let wall_hit = d.z > 1e-9;
+            // t_table < t_wall, multiplied through by d.y * d.z > 0.
+            let on_table = table_hit & (!wall_hit | (table_h * d.z < wall_h * d.y));
+            let (kt, kw) = (tk / d.y, wk / d.z);
+            *x = if on_table {
+                tx + kt * d.x
+            } else {
+                wx + kw * d.x
+            };
+            *y = if on_table {
+                tz + kt * d.z
+            } else {
+                wy + kw * d.y
+            };
+            *plane = if on_table {
+                Plane::Table
+            } else if wall_hit {
+                Plane::Wall
+            } else {
+                Plane::Sky
+            };
+        }
+        for (px, ((x, y), plane)) in row
+            .iter_mut()
+            .zip(rows.x.iter().zip(&rows.y).zip(&rows.plane))
+        {
+            *px = match plane {
+                Plane::Table => table.lookup(*x, *y),
+                Plane::Wall => wall.lookup(*x, *y),
+                Plane::Sky => [90.0, 95.0, 100.0],
+            };
+        }
+    }
+}
+
+#[derive(Clone, Copy, Default)]
+enum Plane {
+    Table,
+    Wall,
+    #[default]
+    Sky,
+}
+
+/// One image row's texture coordinates, between the two passes.
+#[derive(Default)]
+struct RowScratch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    plane: Vec<Plane>,
+}
+
+impl RowScratch {
+    fn resize(&mut self, w: usize) {
+        self.x.resize(w, 0.0);
+        self.y.resize(w, 0.0);
+        self.plane.resize(w, Plane::Sky);
     }
 }
 
