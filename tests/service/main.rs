@@ -647,3 +647,33 @@ fn the_fuzzer_finds_no_panic_in_any_decoder_with_overflow_checks_on() {
         assert!((1..3000).contains(&accepted), "{t}");
     }
 }
+
+#[test]
+fn bench_trial_times_a_whole_run_and_its_stages() {
+    let (ok, out, err) = common::vservo(&["bench", "trial", "--seed", "2", "--record", "--json"]);
+    assert!(ok, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let t = &doc["trials"][0];
+    assert_eq!(t["state"], "converged", "{doc}");
+    let frames = t["frames"].as_u64().unwrap();
+    assert!(frames > 100, "{doc}");
+    assert!(
+        (t["sim_s"].as_f64().unwrap() - frames as f64 * 0.04).abs() < 0.05,
+        "{doc}"
+    );
+    let wall = t["task_wall_s"].as_f64().unwrap();
+    let mut counted = 0.0;
+    for s in t["stages"].as_array().unwrap() {
+        let (name, secs) = (s["stage"].as_str().unwrap(), s["seconds"].as_f64().unwrap());
+        // Each stage ran on most frames (fusion and control from the end of
+        // the initialisation on).
+        if name != "transport and the rest" {
+            assert!(4 * s["calls"].as_u64().unwrap() >= 3 * frames, "{s}");
+            assert!(secs > 0.0, "{s}");
+            counted += secs;
+        }
+    }
+    // Stages run on two cores at most, each timed once.
+    assert!(counted < 2.0 * wall, "{counted} s of stages in {wall} s");
+    assert!(doc["realtime_factor"].as_f64().unwrap() > 0.0, "{doc}");
+}

@@ -14,6 +14,8 @@ use zenoh::{Config, Session, Wait};
 
 pub use zenoh;
 
+pub mod stage;
+
 /// How a process joins the Zenoh network. Peer mode, explicit endpoints,
 /// multicast scouting off unless asked for.
 #[derive(Debug, Clone, Default, clap::Args)]

@@ -9,6 +9,7 @@ mod analyze;
 mod bench_fuzz;
 mod bench_loop;
 mod bench_soak;
+mod bench_trial;
 mod completions;
 pub mod experiment;
 mod replay;
@@ -252,6 +253,23 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Whole lockstep tasks: each as a `vservo run` process of its own (sim
+    /// time over wall time), then in this process with each stage's time.
+    Trial {
+        /// A preset name or a scenario .json file.
+        #[arg(long, default_value = "table1")]
+        scenario: String,
+        #[arg(long, value_enum, default_value_t = Controller::Hybrid)]
+        controller: Controller,
+        /// Task seeds (repeatable).
+        #[arg(long = "seed", default_values_t = [1, 2, 3])]
+        seeds: Vec<u64>,
+        /// Record each task too (into a temporary folder), timing the recorder.
+        #[arg(long)]
+        record: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Many short tasks through the HTTP API of a `vservo up` of its own,
     /// its resident memory and open file descriptors sampled as they go.
     Soak {
@@ -441,6 +459,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Record { iters, json },
         } => bench_record(iters, json)?,
+        Command::Bench {
+            command:
+                BenchCommand::Trial {
+                    scenario,
+                    controller,
+                    seeds,
+                    record,
+                    json,
+                },
+        } => bench_trial::run(&scenario, controller, &seeds, record, json)?,
         Command::Bench {
             command:
                 BenchCommand::Fuzz {
@@ -1046,55 +1074,27 @@ fn status_line(s: &vservo_schemas::messages::Status) -> String {
     )
 }
 
-fn run_embedded(
-    controller: Controller,
-    scenario: &str,
-    seed: u64,
-    clock: Clock,
-    record: Option<&std::path::Path>,
-    json: bool,
-) -> Result<()> {
-    use vservo_schemas::messages::{Recorded, TaskSpec};
-    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
-    if record.is_some() {
-        services.push(vservo_recorder::NAME);
-    }
-    let spec = TaskSpec {
-        recording: record.map(|p| p.display().to_string()),
-        worker: None,
-        id: vservo_schemas::keys::new_task_id(),
-        controller,
-        scenario: Scenario::load(scenario)?,
-        seed,
-        clock,
-        services,
-    };
-    // The services refuse a spec that fails its check; say why here instead.
-    vservo_schemas::check::Check::check(&spec).context("--record")?;
+/// Runs `spec` on every service in this process, over one isolated Zenoh
+/// session, and returns its result once the recording (if any) is complete.
+pub(crate) fn embedded_task(
+    spec: &vservo_schemas::messages::TaskSpec,
+    on_status: impl FnMut(&vservo_schemas::messages::Status),
+) -> Result<vservo_schemas::messages::TaskResult> {
+    use vservo_schemas::messages::Recorded;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    let result = runtime.block_on(async {
+    runtime.block_on(async {
         let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
         let shared = vservo_bus::Placement::Shared;
         // The recorder writes only inside its folder: the one --record names.
-        let folder = record
+        let path = spec.recording.as_deref().map(std::path::Path::new);
+        let folder = path
             .and_then(|p| p.parent())
             .filter(|p| !p.as_os_str().is_empty())
             .unwrap_or(std::path::Path::new("."));
         let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
-        let progress = progress_line(&spec);
-        let result = vservo_supervisor::follow(&session, &spec, |s| {
-            if let Some(bar) = &progress {
-                bar.set_position((s.t * 100.0) as u64);
-                bar.set_message(status_line(s));
-            }
-        })
-        .await;
-        if let Some(bar) = progress {
-            bar.finish_and_clear();
-        }
-        let result = result?;
+        let result = vservo_supervisor::follow(&session, spec, on_status).await?;
         // The file is complete once the recorder says so.
         while spec.recording.is_some() {
             let msg = recorded
@@ -1113,7 +1113,45 @@ fn run_embedded(
             }
         }
         anyhow::Ok(result)
-    })?;
+    })
+}
+
+fn run_embedded(
+    controller: Controller,
+    scenario: &str,
+    seed: u64,
+    clock: Clock,
+    record: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    use vservo_schemas::messages::TaskSpec;
+    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
+    if record.is_some() {
+        services.push(vservo_recorder::NAME);
+    }
+    let spec = TaskSpec {
+        recording: record.map(|p| p.display().to_string()),
+        worker: None,
+        id: vservo_schemas::keys::new_task_id(),
+        controller,
+        scenario: Scenario::load(scenario)?,
+        seed,
+        clock,
+        services,
+    };
+    // The services refuse a spec that fails its check; say why here instead.
+    vservo_schemas::check::Check::check(&spec).context("--record")?;
+    let progress = progress_line(&spec);
+    let result = embedded_task(&spec, |s| {
+        if let Some(bar) = &progress {
+            bar.set_position((s.t * 100.0) as u64);
+            bar.set_message(status_line(s));
+        }
+    });
+    if let Some(bar) = progress {
+        bar.finish_and_clear();
+    }
+    let result = result?;
     if json {
         println!("{}", serde_json::to_string(&result)?);
     } else {

@@ -80,6 +80,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         // A filter running on its motion model alone drifts: stop the arm.
         let current = current.filter(|_| unmeasured <= STALE_FRAMES);
         let gaze_now = obs.gaze;
+        let timer = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Control);
         let (screw, head) = match (current, obs.w_h_o.and_then(|p| p.isometry())) {
             (Some(e), Some(w_h_o)) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
@@ -152,6 +153,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 gaze_now,
             ),
         };
+        drop(timer);
         put(&session, &keys.head(), &HeadCommand { frame, gaze: head }).await?;
         put(&session, &keys.screw(), &screw).await?;
         done_through = Some(frame);

@@ -154,6 +154,7 @@ fn estimate_of(
     t: f64,
     dt: f64,
 ) -> Result<Estimate, crate::FusionError> {
+    let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Fuse);
     let b_h_e = z.b_h_e.expect("kinematics are part of every frame");
     Ok(match estimator {
         Estimator::Eol(eol) => Estimate {

@@ -296,6 +296,7 @@ struct Guarded {
 
 impl Guarded {
     fn write(&mut self, s: &Sample) {
+        let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Record);
         if self.broken.is_some() {
             return;
         }

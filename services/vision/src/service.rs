@@ -291,6 +291,7 @@ impl Vision {
     /// that, where this camera last saw them, so that the measurement (and
     /// the supervisor's e_T) does not depend on the estimator staying right.
     fn leds(&mut self, k: usize, prediction: Option<&Prediction>) -> LedMeasurement {
+        let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Detect);
         let header = self.frames[k].header.clone().expect("a complete frame");
         let w_h_c = Gaze {
             pan: header.gaze[0],
@@ -332,6 +333,7 @@ impl Vision {
 
     /// `prediction`: where the gripper is, which may shade a marker.
     fn object(&mut self, prediction: Option<&Prediction>) -> ObjectObservation {
+        let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Detect);
         let header = self.frames[0].header.clone().expect("a complete frame");
         let w_h_c = Gaze {
             pan: header.gaze[0],

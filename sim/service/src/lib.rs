@@ -38,6 +38,7 @@ struct Sim {
 impl Sim {
     /// Renders both cameras into the image buffers and their messages.
     fn render(&mut self) -> [[bool; LED_COUNT]; 2] {
+        let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Render);
         let mut visible = [[false; LED_COUNT]; 2];
         for (k, side) in [CameraSide::Left, CameraSide::Right]
             .into_iter()
