@@ -113,6 +113,8 @@ pub struct Detector {
     /// 1 where a pixel is red and not yet taken by a blob; all 0 between calls.
     mask: Vec<u8>,
     stack: Vec<u32>,
+    /// The rows of the region holding a pixel of the colour.
+    rows: Vec<u32>,
 }
 
 /// How far channel `c` of a pixel exceeds the larger of the other two.
@@ -147,20 +149,51 @@ impl Detector {
         if self.mask.len() != (w * h) as usize {
             self.mask = vec![0; (w * h) as usize];
         }
-        let mut any = false;
+        // Rows without a pixel of the colour are most of a frame: a pass the
+        // compiler vectorises finds them, and only the others are marked.
+        self.rows.clear();
+        let (c, a, b) = (f.channel, (f.channel + 1) % 3, (f.channel + 2) % 3);
+        let (positive, margin) = (f.seed_margin > 0, f.seed_margin.clamp(0, 255) as u8);
+        let (xa, xb) = (roi.x0 as usize, roi.x1 as usize);
         for y in roi.y0..roi.y1 {
             let row = (y * w) as usize;
-            for x in roi.x0..roi.x1 {
-                let i = row + x as usize;
-                let red = dominance(&raw[3 * i..3 * i + 3], f.channel) >= f.seed_margin;
-                self.mask[i] = red as u8;
-                any |= red;
+            let px = &raw[3 * (row + xa)..3 * (row + xb)];
+            // A positive margin in saturating u8 (0 where the channel is not
+            // the largest), which vectorises; any other in i16.
+            let seed = |p: &[u8]| {
+                if positive {
+                    p[c].saturating_sub(p[a].max(p[b])) >= margin
+                } else {
+                    dominance(p, c) >= f.seed_margin
+                }
+            };
+            // Bytes side by side bound the dominance from above (red and green
+            // over their next channel, blue over its previous one), so rows
+            // failing it have no seed; the test runs on bytes, 16 or 32 at once.
+            let hit = if !positive {
+                true
+            } else if c == 2 {
+                px[1..]
+                    .iter()
+                    .zip(px)
+                    .fold(false, |any, (x, y)| any | (x.saturating_sub(*y) >= margin))
+            } else {
+                px.iter()
+                    .zip(&px[1..])
+                    .fold(false, |any, (x, y)| any | (x.saturating_sub(*y) >= margin))
+            };
+            if !hit || !px.chunks_exact(3).any(seed) {
+                continue;
+            }
+            self.rows.push(y);
+            for (k, p) in px.chunks_exact(3).enumerate() {
+                if seed(p) {
+                    self.mask[row + xa + k] = 1;
+                }
             }
         }
-        if !any {
-            return;
-        }
-        for y in roi.y0..roi.y1 {
+        for k in 0..self.rows.len() {
+            let y = self.rows[k];
             for x in roi.x0..roi.x1 {
                 let start = y * w + x;
                 if self.mask[start as usize] == 0 {
@@ -226,5 +259,56 @@ impl Detector {
             }
         }
         (area, bx0, by0, bx1, by1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The row test skips a row only where no pixel can seed: over every
+    /// pixel there is, a seed passes the byte-pair bound the row test uses.
+    #[test]
+    fn the_row_test_never_skips_a_seed() {
+        for c in 0..3 {
+            for margin in [1u8, 45, 60, 200] {
+                for v in 0..1u32 << 24 {
+                    let p = [(v >> 16) as u8, (v >> 8) as u8, v as u8];
+                    if dominance(&p, c) < margin as i16 {
+                        continue;
+                    }
+                    let bound = if c == 2 {
+                        p[2].saturating_sub(p[1])
+                    } else {
+                        p[c].saturating_sub(p[c + 1])
+                    };
+                    assert!(bound >= margin, "{p:?} seeds channel {c} at {margin}");
+                }
+            }
+        }
+    }
+
+    /// A whole frame gives each blob once, at its centre, in raster order.
+    #[test]
+    fn a_frame_of_scattered_blobs_gives_each_blob_once() {
+        let mut img = RgbImage::from_pixel(64, 48, image::Rgb([60, 62, 66]));
+        let blobs = [(5u32, 5u32), (30, 20), (50, 40), (10, 44)];
+        for &(x, y) in &blobs {
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                img.put_pixel(x + dx, y + dy, image::Rgb([200, 40, 40]));
+            }
+        }
+        let mut d = Detector::default();
+        let mut out = Vec::new();
+        d.detect(&img, None, &mut out);
+        assert_eq!(out.len(), blobs.len());
+        for (c, &(x, y)) in out.iter().zip(&blobs) {
+            assert!((c.x - (x as f64 + 0.5)).abs() < 1e-9 && (c.y - (y as f64 + 0.5)).abs() < 1e-9);
+            assert_eq!(c.area_px, 4);
+        }
+        // The mask is clean again: a second call finds the same.
+        let mut again = Vec::new();
+        d.detect(&img, None, &mut again);
+        assert_eq!(out, again);
     }
 }
