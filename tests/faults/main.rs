@@ -188,7 +188,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         let Some(msg) = rt.block_on(statuses.next(Duration::from_secs(1))) else {
             continue;
         };
-        let Ok(s) = decode::<Status>(&msg.payload) else {
+        let Ok(s) = decode::<Status>(&msg.bytes()) else {
             continue;
         };
         if task_of(&msg.key) != Some(id.as_str()) || s.frame % 30 != 1 {

@@ -224,15 +224,23 @@ fn bench_loop_prints_one_json_document_with_the_bare_zenoh_figures() {
     assert!(ok, "{err}");
     let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(doc["name"], "loop");
-    assert_eq!(doc["iters"], 30);
-    let (median, p99) = (
-        doc["median_us"].as_f64().unwrap(),
-        doc["p99_us"].as_f64().unwrap(),
-    );
-    assert!(median > 0.0 && p99 >= median);
-    let bare = doc["bare_zenoh"]["median_us"].as_f64().unwrap();
-    // The loop carries the same images and does real work on them.
-    assert!(bare > 0.0 && median > bare, "{doc}");
+    assert_eq!(doc["transport"], "tcp");
+    for (d, shm) in [(&doc, false), (&doc["shared_memory"], true)] {
+        assert_eq!(d["iters"], 30);
+        let (median, p99) = (
+            d["median_us"].as_f64().unwrap(),
+            d["p99_us"].as_f64().unwrap(),
+        );
+        assert!(median > 0.0 && p99 >= median);
+        let bare = &d["bare_zenoh"];
+        let bare_median = bare["median_us"].as_f64().unwrap();
+        // The loop carries the same images and does real work on them.
+        assert!(bare_median > 0.0 && median > bare_median, "{doc}");
+        // Images cross in shared memory when it is on, and only then.
+        let images = bare["images"].as_u64().unwrap();
+        let in_shm = bare["images_in_shared_memory"].as_u64().unwrap();
+        assert_eq!(in_shm, if shm { images } else { 0 }, "{d}");
+    }
 }
 
 #[test]

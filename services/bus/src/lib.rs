@@ -283,12 +283,20 @@ pub async fn put_bytes(
 #[derive(Debug)]
 pub struct Incoming {
     pub key: String,
-    pub payload: Vec<u8>,
+    /// As Zenoh delivered it: in shared memory when it came that way, so an
+    /// image is not copied before its reader takes it.
+    pub payload: zenoh::bytes::ZBytes,
 }
 
 impl Incoming {
+    /// The payload's bytes; borrowed when they are contiguous, as they are
+    /// in shared memory and in any message of one network batch.
+    pub fn bytes(&self) -> std::borrow::Cow<'_, [u8]> {
+        self.payload.to_bytes()
+    }
+
     pub fn decode<T: Message>(&self) -> Result<T, DecodeError> {
-        codec::decode(&self.payload)
+        codec::decode(&self.bytes())
     }
 
     /// Whether this sample ends the task: a cancel, or a final status. A
@@ -411,7 +419,7 @@ impl Inbox {
                     if budget.admit(Budget::cost(key, sample.payload().len())) {
                         let _ = tx.send(Incoming {
                             key: key.to_string(),
-                            payload: sample.payload().to_bytes().into_owned(),
+                            payload: sample.payload().clone(),
                         });
                     }
                 })
@@ -431,7 +439,7 @@ impl Inbox {
                     {
                         let _ = tx.send(Incoming {
                             key: key.to_string(),
-                            payload: Vec::new(),
+                            payload: zenoh::bytes::ZBytes::new(),
                         });
                     }
                 })

@@ -248,15 +248,16 @@ impl Seeds {
         let mut per_key = std::collections::BTreeMap::<String, Vec<Vec<u8>>>::new();
         let mut images = Vec::new();
         for msg in reader.by_ref() {
+            let payload = msg.bytes().into_owned();
             if msg.key.contains("/sim/image/") {
                 if images.len() < 2 {
-                    images.push(msg.payload);
+                    images.push(payload);
                 }
                 continue;
             }
             let kept = per_key.entry(msg.key).or_default();
-            if kept.len() < 8 && !kept.contains(&msg.payload) {
-                kept.push(msg.payload);
+            if kept.len() < 8 && !kept.contains(&payload) {
+                kept.push(payload);
             }
         }
         anyhow::ensure!(

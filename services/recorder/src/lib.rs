@@ -885,7 +885,7 @@ impl<R: std::io::Read> Stream<R> {
             Some(Ok(m)) => {
                 let msg = vservo_bus::Incoming {
                     key: m.channel.topic.clone(),
-                    payload: m.data.into_owned(),
+                    payload: m.data.into_owned().into(),
                 };
                 if msg.key.ends_with("/result")
                     && let Ok(r) = msg.decode()

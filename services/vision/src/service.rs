@@ -363,7 +363,7 @@ impl Vision {
 
     /// Takes an image into its side's buffer, reusing the allocation.
     fn take_image(&mut self, msg: &Incoming) {
-        match decode_image(&msg.payload) {
+        match decode_image(&msg.bytes()) {
             Ok((header, rgb)) => {
                 let k = header.side as usize;
                 let slot = &mut self.frames[k];

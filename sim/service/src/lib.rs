@@ -414,7 +414,8 @@ mod tests {
                 error_rad: None,
                 converged: false,
                 stale: false,
-            }),
+            })
+            .into(),
         };
         let mut c = Commands::default();
         c.take(screw(5, 0.01), &keys, 5);
