@@ -138,6 +138,10 @@ pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Re
                 && let Some(s) = Service::from_name(&r.service)
             {
                 waiting.remove(&s);
+                // Start at once, not at the end of the announcement's window.
+                if waiting.is_empty() {
+                    break;
+                }
             }
         }
     }
