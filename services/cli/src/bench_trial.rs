@@ -126,7 +126,7 @@ pub fn run(
         };
         let before = stage::totals();
         let start = Instant::now();
-        let inside = crate::embedded_task(&spec, |_| {})?;
+        let inside = crate::run::embedded_task(&spec, |_| {})?;
         let task_wall_s = start.elapsed().as_secs_f64();
         let after = stage::totals();
         if inside.frames != result["frames"].as_u64().unwrap_or(0) {

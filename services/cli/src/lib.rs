@@ -3,23 +3,29 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 mod analyze;
+mod bench_detect;
+mod bench_fusion;
 mod bench_fuzz;
 mod bench_loop;
+mod bench_record;
 mod bench_soak;
 mod bench_trial;
 mod completions;
+mod detect;
 pub mod experiment;
+mod render;
 mod replay;
 mod router;
+mod run;
 pub mod stack;
+mod up;
+
 use clap::{Parser, Subcommand};
+use vservo_schemas::Preset;
 use vservo_schemas::messages::{Clock, Controller, Service};
-use vservo_schemas::{CameraSide, Preset, Scenario};
-use vservo_sim::{LED_COUNT, Renderer, World};
-use vservo_vision::{Detector, Matcher, Roi};
 
 #[derive(Parser)]
 #[command(
@@ -57,7 +63,7 @@ enum Command {
     /// can be split over processes and machines that share Zenoh.
     Up {
         #[command(flatten)]
-        http: HttpArgs,
+        http: up::HttpArgs,
         /// Services to run here, comma-separated.
         #[arg(
             long,
@@ -368,7 +374,7 @@ fn run(cli: Cli) -> Result<()> {
             worker,
             foxglove,
             zenoh,
-        } => up(
+        } => up::run(
             &http,
             &services,
             &recordings,
@@ -437,7 +443,7 @@ fn run(cli: Cli) -> Result<()> {
                 .collect();
             println!("{}", serde_json::json!({ "T": rows }));
         }
-        Command::Detect { image, predict } => detect(&image, predict.as_deref())?,
+        Command::Detect { image, predict } => detect::run(&image, predict.as_deref())?,
         Command::Completions { shell } => completions::run(shell),
         Command::Run {
             controller,
@@ -446,19 +452,19 @@ fn run(cli: Cli) -> Result<()> {
             clock,
             record,
             json,
-        } => run_embedded(controller, &scenario, seed, clock, record.as_deref(), json)?,
+        } => run::run(controller, &scenario, seed, clock, record.as_deref(), json)?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
-        } => bench_detect(iters, json)?,
+        } => bench_detect::run(iters, json)?,
         Command::Bench {
             command: BenchCommand::Fusion { iters, json },
-        } => bench_fusion(iters, json)?,
+        } => bench_fusion::run(iters, json)?,
         Command::Bench {
             command: BenchCommand::Loop { iters, json },
         } => bench_loop::run(iters, json)?,
         Command::Bench {
             command: BenchCommand::Record { iters, json },
-        } => bench_record(iters, json)?,
+        } => bench_record::run(iters, json)?,
         Command::Bench {
             command:
                 BenchCommand::Trial {
@@ -493,118 +499,8 @@ fn run(cli: Cli) -> Result<()> {
             time,
             out,
             json,
-        } => render(&scenario, seed, time, &out, json)?,
+        } => render::run(&scenario, seed, time, &out, json)?,
     }
-    Ok(())
-}
-
-fn render(scenario: &str, seed: u64, time: f64, out: &std::path::Path, json: bool) -> Result<()> {
-    anyhow::ensure!(
-        time.is_finite() && time >= 0.0,
-        "--time must be a non-negative number of seconds, got {time}"
-    );
-    let scenario = Scenario::load(scenario)?;
-    let mut world = World::new(&scenario, seed)?;
-    world.set_time(time);
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create output folder {}", out.display()))?;
-    let mut renderer = Renderer::new(seed);
-    let mut image = image::RgbImage::new(1, 1);
-    let mut truths = serde_json::Map::new();
-    for (side, name) in [(CameraSide::Left, "left"), (CameraSide::Right, "right")] {
-        let truth = world.render(&mut renderer, side, &mut image);
-        let path = out.join(format!("{name}.png"));
-        image
-            .save(&path)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        truths.insert(name.to_string(), serde_json::to_value(truth)?);
-    }
-    if json {
-        truths.insert("time_s".into(), time.into());
-        truths.insert("seed".into(), seed.into());
-        println!("{}", serde_json::Value::Object(truths));
-    } else {
-        eprintln!("wrote {0}/left.png and {0}/right.png", out.display());
-    }
-    Ok(())
-}
-
-/// A predicted LED in a `--predict` file (ids as in the paper, G1 to G6).
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PredictedLed {
-    id: usize,
-    x: f64,
-    y: f64,
-}
-
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Predictions {
-    leds: Vec<PredictedLed>,
-}
-
-fn read_rgb_png(path: &std::path::Path) -> Result<image::RgbImage> {
-    let img = image::open(path)
-        .with_context(|| format!("cannot read {} as a PNG image", path.display()))?;
-    match img {
-        image::DynamicImage::ImageRgb8(rgb) => Ok(rgb),
-        other => anyhow::bail!(
-            "{} is a {:?} image; vservo detect needs 8-bit RGB",
-            path.display(),
-            other.color()
-        ),
-    }
-}
-
-fn detect(path: &std::path::Path, predict: Option<&std::path::Path>) -> Result<()> {
-    let image = read_rgb_png(path)?;
-    let predicted = predict
-        .map(|p| -> Result<[Option<[f64; 2]>; LED_COUNT]> {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
-            let de = &mut serde_json::Deserializer::from_str(&text);
-            let file: Predictions = serde_path_to_error::deserialize(de).map_err(|e| {
-                anyhow::anyhow!("{}: field `{}`: {}", p.display(), e.path(), e.inner())
-            })?;
-            let mut out = [None; LED_COUNT];
-            for (k, led) in file.leds.iter().enumerate() {
-                anyhow::ensure!(
-                    (1..=LED_COUNT).contains(&led.id),
-                    "{}: leds[{k}].id must be 1 to 6, got {}",
-                    p.display(),
-                    led.id
-                );
-                anyhow::ensure!(
-                    led.x.is_finite() && led.y.is_finite(),
-                    "{}: leds[{k}] needs finite x and y",
-                    p.display()
-                );
-                out[led.id - 1] = Some([led.x, led.y]);
-            }
-            Ok(out)
-        })
-        .transpose()?;
-    let roi = predicted.and_then(|p| {
-        Roi::around(
-            p.iter().flatten().copied(),
-            30.0,
-            image.width(),
-            image.height(),
-        )
-    });
-    let mut found = Vec::new();
-    Detector::default().detect(&image, roi, &mut found);
-    let mut doc = serde_json::json!({ "candidates": found });
-    if let Some(p) = predicted {
-        let assoc: Vec<_> = Matcher::default()
-            .associate(&p, &found)
-            .into_iter()
-            .map(|a| serde_json::json!({ "led": a.led + 1, "candidate": a.candidate }))
-            .collect();
-        doc["associations"] = assoc.into();
-    }
-    println!("{doc}");
     Ok(())
 }
 
@@ -613,570 +509,4 @@ fn percentiles(mut us: Vec<f64>) -> (f64, f64) {
     us.sort_by(f64::total_cmp);
     let at = |q: f64| us[((us.len() - 1) as f64 * q).round() as usize];
     (at(0.5), at(0.99))
-}
-
-fn bench_detect(iters: usize, json: bool) -> Result<()> {
-    anyhow::ensure!(iters > 0, "--iters must be at least 1");
-    let world = World::new(&Preset::Table1.scenario(), 1)?;
-    let mut renderer = Renderer::new(1);
-    let mut pair = [image::RgbImage::new(1, 1), image::RgbImage::new(1, 1)];
-    let mut rois = [None; 2];
-    for (k, side) in [CameraSide::Left, CameraSide::Right]
-        .into_iter()
-        .enumerate()
-    {
-        let truth = world.render(&mut renderer, side, &mut pair[k]);
-        rois[k] = Roi::around(truth.leds.iter().flatten().copied(), 30.0, 384, 288);
-    }
-    let mut detector = Detector::default();
-    let mut found = Vec::with_capacity(64);
-    let mut time = |roi: [Option<Roi>; 2]| {
-        (0..iters)
-            .map(|_| {
-                let t0 = std::time::Instant::now();
-                for k in 0..2 {
-                    found.clear();
-                    detector.detect(&pair[k], roi[k], &mut found);
-                }
-                std::hint::black_box(&found);
-                t0.elapsed().as_secs_f64() * 1e6
-            })
-            .collect::<Vec<_>>()
-    };
-    let (median, p99) = percentiles(time([None; 2]));
-    let (roi_median, roi_p99) = percentiles(time(rois));
-    let doc = serde_json::json!({
-        "name": "detect", "iters": iters, "median_us": median, "p99_us": p99,
-        "roi_median_us": roi_median, "roi_p99_us": roi_p99,
-    });
-    if json {
-        println!("{doc}");
-    } else {
-        eprintln!("detect (stereo pair, full frame): median {median:.1} us, p99 {p99:.1} us");
-        eprintln!(
-            "detect (stereo pair, LED ROI):    median {roi_median:.1} us, p99 {roi_p99:.1} us"
-        );
-    }
-    Ok(())
-}
-
-fn bench_fusion(iters: usize, json: bool) -> Result<()> {
-    use rand::SeedableRng;
-    use vservo_fusion::{Filter, FilterConfig, Variant, synthetic};
-    anyhow::ensure!(iters > 0, "--iters must be at least 1");
-    let mut world = World::new(&Preset::Table1.scenario(), 1)?;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let z = synthetic::measure(&mut world, &mut rng, 0.3, [false; 2]);
-    let start = synthetic::initial_state(&world, &z).context("the gripper is not in view")?;
-    let mut filter = Filter::new(Variant::Hybrid, FilterConfig::default(), start)?;
-    let (mut update, mut predict) = (Vec::with_capacity(iters), Vec::with_capacity(iters));
-    let mut iterations = 0u64;
-    for _ in 0..iters {
-        world.step(&synthetic::wander(world.t));
-        let z = synthetic::measure(&mut world, &mut rng, 0.3, [false; 2]);
-        anyhow::ensure!(
-            z.visible() == [LED_COUNT; 2],
-            "the benchmark stream lost sight of an LED at t = {:.2} s",
-            world.t
-        );
-        let geometry = synthetic::geometry(&world);
-        let t0 = std::time::Instant::now();
-        filter.predict(vservo_sim::FRAME_DT_S)?;
-        let t1 = std::time::Instant::now();
-        let report = filter.update(&geometry, &z)?;
-        let t2 = std::time::Instant::now();
-        std::hint::black_box(&report);
-        iterations += u64::from(report.iterations);
-        predict.push((t1 - t0).as_secs_f64() * 1e6);
-        update.push((t2 - t1).as_secs_f64() * 1e6);
-    }
-    let (median, p99) = percentiles(update);
-    let (predict_median, _) = percentiles(predict);
-    let mean_iterations = iterations as f64 / iters as f64;
-    let doc = serde_json::json!({
-        "name": "fusion", "iters": iters, "median_us": median, "p99_us": p99,
-        "predict_median_us": predict_median, "mean_gauss_newton_iterations": mean_iterations,
-    });
-    if json {
-        println!("{doc}");
-    } else {
-        eprintln!(
-            "fusion update (12 LED images + kinematic pose, {mean_iterations:.2} iterations): median {median:.1} us, p99 {p99:.1} us; predict median {predict_median:.1} us"
-        );
-    }
-    Ok(())
-}
-
-fn bench_record(iters: usize, json: bool) -> Result<()> {
-    use vservo_recorder::{Recording, Sample};
-    use vservo_schemas::codec::{IMAGE_SCHEMA, encode_image};
-    use vservo_schemas::messages::{ImageHeader, TaskSpec};
-    anyhow::ensure!(iters > 0, "--iters must be at least 1");
-    let mut world = World::new(&Preset::Table1.scenario(), 1)?;
-    let mut renderer = Renderer::new(1);
-    // Eight frames of fresh pixel noise, cycled: more than zstd's window, so
-    // no frame compresses against an earlier copy of itself.
-    let pairs: Vec<_> = (0..8)
-        .map(|k| {
-            world.set_time(k as f64 * vservo_sim::FRAME_DT_S);
-            [CameraSide::Left, CameraSide::Right].map(|side| {
-                let mut image = image::RgbImage::new(1, 1);
-                world.render(&mut renderer, side, &mut image);
-                (side, image)
-            })
-        })
-        .collect();
-    let spec = TaskSpec {
-        id: "bench".into(),
-        controller: vservo_schemas::messages::Controller::Hybrid,
-        scenario: Preset::Table1.scenario(),
-        seed: 1,
-        clock: Default::default(),
-        services: Vec::new(),
-        recording: None,
-        worker: None,
-    };
-    // A frame's small messages, at their real sizes: the supervisor's status
-    // and a full estimate with its covariance.
-    let json_payload = vec![b' '; 6 * 1024];
-    let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
-    let dir = std::env::temp_dir().join(format!("vservo-bench-record-{}", std::process::id()));
-    let path = dir.join("bench.mcap");
-    let mut rec = Recording::create(&path, &spec)?;
-    let (mut buf, mut bytes_in) = (Vec::new(), 0u64);
-    let mut per_frame = Vec::with_capacity(iters);
-    let t0 = std::time::Instant::now();
-    for frame in 0..iters as u64 {
-        let t1 = std::time::Instant::now();
-        for (side, image) in &pairs[frame as usize % pairs.len()] {
-            let header = ImageHeader {
-                frame,
-                t: frame as f64 * vservo_sim::FRAME_DT_S,
-                side: *side,
-                width: image.width(),
-                height: image.height(),
-                gaze: [0.0; 2],
-                lit: [true; LED_COUNT],
-            };
-            encode_image(&header, image.as_raw(), &mut buf);
-            bytes_in += buf.len() as u64;
-            rec.write(&Sample {
-                key: keys.image(*side),
-                schema: Some(IMAGE_SCHEMA.into()),
-                payload: buf.clone().into(),
-                log_time: vservo_recorder::now_ns(),
-            })?;
-        }
-        for key in [
-            "status",
-            "fusion/estimate",
-            "sim/truth",
-            "vision/leds/left",
-            "vision/leds/right",
-        ] {
-            bytes_in += json_payload.len() as u64;
-            rec.write(&Sample {
-                key: format!("vservo/bench/{key}"),
-                schema: None,
-                payload: json_payload.clone().into(),
-                log_time: vservo_recorder::now_ns(),
-            })?;
-        }
-        per_frame.push(t1.elapsed().as_secs_f64() * 1e6);
-    }
-    let recorded = rec.finish()?;
-    let seconds = t0.elapsed().as_secs_f64();
-    let _ = std::fs::remove_dir_all(&dir);
-    let (median, p99) = percentiles(per_frame);
-    let mb_s = bytes_in as f64 / 1e6 / seconds;
-    let doc = serde_json::json!({
-        "name": "record", "iters": iters, "median_us": median, "p99_us": p99,
-        "input_mb_per_s": mb_s, "frames_per_s": iters as f64 / seconds,
-        "input_bytes": bytes_in, "file_bytes": recorded.bytes,
-    });
-    if json {
-        println!("{doc}");
-    } else {
-        eprintln!(
-            "recorder: {mb_s:.1} MB/s in ({:.0} frames/s, 25 needed), median {median:.0} us a frame; file {:.1}% of the input",
-            iters as f64 / seconds,
-            100.0 * recorded.bytes as f64 / bytes_in as f64
-        );
-    }
-    Ok(())
-}
-
-/// The HTTP API's settings (when `api` is among the services).
-#[derive(clap::Args, Debug)]
-struct HttpArgs {
-    /// Address of the HTTP API.
-    #[arg(long, env = "VSERVO_HTTP", default_value = "127.0.0.1:8080")]
-    http: String,
-    /// Tasks that run at once; more wait in the queue.
-    #[arg(long, env = "VSERVO_MAX_RUNNING", default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..))]
-    max_running: u16,
-    /// Tasks that may wait; past that a new task is answered 429.
-    #[arg(long, env = "VSERVO_QUEUE", default_value_t = 64)]
-    queue: u16,
-    /// HTTP connections served at once; more wait in the kernel's backlog.
-    #[arg(long, env = "VSERVO_MAX_CONNECTIONS", default_value_t = 256, value_parser = clap::value_parser!(u16).range(1..))]
-    max_connections: u16,
-    /// Seconds a client has to send a request's headers, and then its body;
-    /// a slower one is cut off (headers) or answered 408 (body).
-    #[arg(long, env = "VSERVO_HEADER_TIMEOUT_S", default_value_t = 10.0, value_parser = positive_seconds)]
-    header_timeout_s: f64,
-    #[arg(long, env = "VSERVO_BODY_TIMEOUT_S", default_value_t = 10.0, value_parser = positive_seconds)]
-    body_timeout_s: f64,
-    /// A file holding the bearer token that POST and DELETE must carry;
-    /// required when --http binds beyond loopback.
-    #[arg(long, env = "VSERVO_TOKEN_FILE")]
-    token_file: Option<PathBuf>,
-    /// Ended tasks kept: listed, with their result and recording files in
-    /// the recordings folder. The oldest beyond it are deleted.
-    #[arg(long, env = "VSERVO_RETAIN_TASKS", default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..))]
-    retain_tasks: u32,
-    /// Ended tasks older than this many days are deleted too.
-    #[arg(long, env = "VSERVO_RETAIN_DAYS", value_parser = positive_days)]
-    retain_days: Option<f64>,
-}
-
-/// A retention age in days: a number in (0, 36500].
-fn positive_days(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number of days"))?;
-    (v > 0.0 && v <= 36500.0)
-        .then_some(v)
-        .ok_or_else(|| format!("{v} days is out of range: give more than 0 and at most 36500"))
-}
-
-/// A timeout in seconds: a number in (0, 3600].
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
-    (v > 0.0 && v <= 3600.0)
-        .then_some(v)
-        .ok_or_else(|| format!("{v} s is out of range: give more than 0 and at most 3600"))
-}
-
-impl HttpArgs {
-    fn token(&self) -> Result<Option<String>> {
-        let Some(path) = &self.token_file else {
-            let loopback = self
-                .http
-                .parse::<std::net::SocketAddr>()
-                .map(|a| a.ip().is_loopback())
-                .unwrap_or(self.http.starts_with("localhost:"));
-            anyhow::ensure!(
-                loopback,
-                "refusing to serve the API on {} without --token-file: anyone who can reach it \
-                 could start and cancel tasks (bind 127.0.0.1, or give a token file)",
-                self.http
-            );
-            return Ok(None);
-        };
-        let token = std::fs::read_to_string(path)
-            .with_context(|| format!("reading the token file {}", path.display()))?
-            .trim()
-            .to_string();
-        anyhow::ensure!(
-            token.len() >= 16 && token.is_ascii() && !token.contains(char::is_whitespace),
-            "the token in {} must be at least 16 printable characters on one line",
-            path.display()
-        );
-        Ok(Some(token))
-    }
-}
-
-/// A worker id unique on the network in practice: the host and the process.
-fn default_worker_id() -> String {
-    let host = std::fs::read_to_string("/etc/hostname")
-        .ok()
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_default();
-    let host: String = host
-        .trim()
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
-        .collect();
-    match host.is_empty() {
-        true => format!("worker-{}", std::process::id()),
-        false => format!("{host}-{}", std::process::id()),
-    }
-}
-
-fn up(
-    http: &HttpArgs,
-    services: &[Service],
-    recordings: &std::path::Path,
-    worker: Option<String>,
-    foxglove: Option<&str>,
-    mut zenoh: vservo_bus::ZenohArgs,
-) -> Result<()> {
-    let names = stack::distinct(services);
-    if let Some(id) = &worker {
-        anyhow::ensure!(
-            vservo_schemas::keys::valid_task_id(id),
-            "--worker `{id}` must be 1 to 64 of A-Z, a-z, 0-9, _ and -"
-        );
-        anyhow::ensure!(
-            stack::is_worker(&names),
-            "--worker needs the whole pipeline in --services ({})",
-            vservo_schemas::messages::Service::list(&vservo_supervisor::TASK_SERVICES)
-        );
-    }
-    if zenoh.listen.is_empty() && zenoh.connect.is_empty() && zenoh.zenoh_config.is_none() {
-        zenoh.listen.push("tcp/127.0.0.1:7447".into());
-    }
-    std::fs::create_dir_all(recordings)
-        .with_context(|| format!("creating the recordings folder {}", recordings.display()))?;
-    let token = match names.contains(&Service::Api) {
-        true => http.token()?,
-        false => None,
-    };
-    let config = zenoh.config()?;
-    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    runtime.block_on(async {
-        let session = vservo_bus::open(config).await?;
-        // A stack with the whole pipeline is a worker: experiments find it
-        // by its token and hand it trials. Its recorder keeps to unassigned
-        // tasks, as an experiment records its trials itself.
-        let worker = stack::is_worker(&names).then(|| worker.unwrap_or_else(default_worker_id));
-        let placement = match &worker {
-            Some(id) => vservo_bus::Placement::Worker(id.as_str().into()),
-            None => vservo_bus::Placement::Shared,
-        };
-        let _token = match &worker {
-            Some(id) => Some(vservo_bus::declare_worker(&session, id).await?),
-            None => None,
-        };
-        let mut running = stack::spawn(
-            &session,
-            &names,
-            recordings,
-            &placement,
-            &vservo_bus::Placement::Shared,
-        );
-        if let Some(addr) = foxglove {
-            let port = vservo_recorder::live::serve(session.clone(), addr).await?;
-            let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
-            eprintln!("vservo up: Foxglove live view on ws://{host}:{port}");
-        }
-        if names.contains(&Service::Api) {
-            let limits = vservo_api::Limits {
-                running: http.max_running.into(),
-                queued: http.queue.into(),
-                connections: http.max_connections.into(),
-                header_timeout: std::time::Duration::from_secs_f64(http.header_timeout_s),
-                body_timeout: std::time::Duration::from_secs_f64(http.body_timeout_s),
-                retain_tasks: http.retain_tasks as usize,
-                retain_age: http
-                    .retain_days
-                    .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0)),
-            };
-            let api = vservo_api::Api::new(
-                session.clone(),
-                names.clone(),
-                recordings.to_path_buf(),
-                limits,
-                token,
-            );
-            let (addr, server) = vservo_api::bind(api, &http.http).await?;
-            eprintln!("vservo up: dashboard on http://{addr}/");
-            eprintln!("vservo up: HTTP API on http://{addr}/api/v1");
-            running.push(server);
-        }
-        let endpoints: Vec<String> = zenoh.listen.iter().chain(&zenoh.connect).cloned().collect();
-        let role = worker
-            .as_ref()
-            .map(|id| format!(" as worker {id}"))
-            .unwrap_or_default();
-        eprintln!(
-            "vservo up: running {}{role} (Zenoh {}); Ctrl-C stops",
-            Service::list(&names),
-            endpoints.join(" ")
-        );
-        let stopped = until_stopped(running).await;
-        let open = tokio::task::spawn_blocking(|| {
-            vservo_recorder::finish_all(std::time::Duration::from_secs(10))
-        })
-        .await
-        .unwrap_or(0);
-        if open > 0 {
-            eprintln!("vservo up: {open} recording(s) could not be finished in time");
-        }
-        stopped
-    })
-}
-
-/// Resolves on SIGINT or SIGTERM.
-async fn shutdown() -> Result<()> {
-    #[cfg(unix)]
-    {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-            .context("installing the SIGTERM handler")?;
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term.recv() => {}
-        }
-    }
-    #[cfg(not(unix))]
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
-    Ok(())
-}
-
-/// Waits for SIGINT/SIGTERM, or for the first service to end (with its
-/// error, if it failed).
-async fn until_stopped(running: Vec<tokio::task::JoinHandle<Result<()>>>) -> Result<()> {
-    let mut set = tokio::task::JoinSet::new();
-    for handle in running {
-        set.spawn(handle);
-    }
-    tokio::select! {
-        r = shutdown() => r,
-        Some(ended) = set.join_next() => match ended {
-            Ok(Ok(Ok(()))) => Ok(()),
-            Ok(Ok(Err(e))) => Err(e.context("a service stopped")),
-            Ok(Err(e)) | Err(e) => Err(anyhow::anyhow!("a service panicked: {e}")),
-        },
-    }
-}
-
-/// A progress line over the task's sim time, on stderr when it is a
-/// terminal (so nothing is drawn into logs, pipes or tests).
-fn progress_line(spec: &vservo_schemas::messages::TaskSpec) -> Option<indicatif::ProgressBar> {
-    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-        return None;
-    }
-    let bar = indicatif::ProgressBar::new((spec.scenario.max_time_s * 100.0) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:24} {msg}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
-    Some(bar)
-}
-
-/// One status as the progress line shows it.
-fn status_line(s: &vservo_schemas::messages::Status) -> String {
-    let or_dash = |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
-    format!(
-        "t {:.2} s  e_T {} mm  e_theta {} rad  LEDs {}/{}  {}",
-        s.t,
-        or_dash(s.e_t_mm, 2),
-        or_dash(s.e_theta_rad, 4),
-        s.visible[0],
-        s.visible[1],
-        s.gating
-    )
-}
-
-/// Runs `spec` on every service in this process, over one isolated Zenoh
-/// session, and returns its result once the recording (if any) is complete.
-pub(crate) fn embedded_task(
-    spec: &vservo_schemas::messages::TaskSpec,
-    on_status: impl FnMut(&vservo_schemas::messages::Status),
-) -> Result<vservo_schemas::messages::TaskResult> {
-    use vservo_schemas::messages::Recorded;
-    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    runtime.block_on(async {
-        let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
-        let shared = vservo_bus::Placement::Shared;
-        // The recorder writes only inside its folder: the one --record names.
-        let path = spec.recording.as_deref().map(std::path::Path::new);
-        let folder = path
-            .and_then(|p| p.parent())
-            .filter(|p| !p.as_os_str().is_empty())
-            .unwrap_or(std::path::Path::new("."));
-        let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
-        let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
-        let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
-        let result = vservo_supervisor::follow(&session, spec, on_status).await?;
-        // The file is complete once the recorder says so.
-        while spec.recording.is_some() {
-            let msg = recorded
-                .next(vservo_recorder::IDLE)
-                .await
-                .context("the recorder did not finish the file")?;
-            if let Ok(r) = msg.decode::<Recorded>() {
-                tracing::info!(path = %r.path, messages = r.messages, bytes = r.bytes, "recorded");
-                if let Some(e) = &r.error {
-                    eprintln!(
-                        "vservo run: warning: the recording {} stopped short ({e}); it holds the first {} messages",
-                        r.path, r.messages
-                    );
-                }
-                break;
-            }
-        }
-        anyhow::Ok(result)
-    })
-}
-
-fn run_embedded(
-    controller: Controller,
-    scenario: &str,
-    seed: u64,
-    clock: Clock,
-    record: Option<&std::path::Path>,
-    json: bool,
-) -> Result<()> {
-    use vservo_schemas::messages::TaskSpec;
-    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
-    if record.is_some() {
-        services.push(vservo_recorder::NAME);
-    }
-    let spec = TaskSpec {
-        recording: record.map(|p| p.display().to_string()),
-        worker: None,
-        id: vservo_schemas::keys::new_task_id(),
-        controller,
-        scenario: Scenario::load(scenario)?,
-        seed,
-        clock,
-        services,
-    };
-    // The services refuse a spec that fails its check; say why here instead.
-    vservo_schemas::check::Check::check(&spec).context("--record")?;
-    let progress = progress_line(&spec);
-    let result = embedded_task(&spec, |s| {
-        if let Some(bar) = &progress {
-            bar.set_position((s.t * 100.0) as u64);
-            bar.set_message(status_line(s));
-        }
-    });
-    if let Some(bar) = progress {
-        bar.finish_and_clear();
-    }
-    let result = result?;
-    if json {
-        println!("{}", serde_json::to_string(&result)?);
-    } else {
-        let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
-        println!(
-            "{} {}: {:?} after {:.2} s ({} frames); e_T {} mm, e_theta {} rad (true {} mm, {} rad); K1 {}{}",
-            result.controller.name(),
-            result.id,
-            result.state,
-            result.sim_time_s,
-            result.frames,
-            f(result.e_t_mm, 2),
-            f(result.e_theta_rad, 4),
-            f(result.true_e_t_mm, 2),
-            f(result.true_e_theta_rad, 4),
-            f(result.k1, 4),
-            result
-                .error
-                .as_ref()
-                .map(|e| format!("; {e}"))
-                .unwrap_or_default()
-        );
-    }
-    if result.state != vservo_schemas::messages::TaskState::Converged {
-        return Err(NotConverged.into());
-    }
-    Ok(())
 }

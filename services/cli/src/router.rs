@@ -20,7 +20,7 @@ pub fn run(zenoh: &vservo_bus::ZenohArgs) -> Result<()> {
             "vservo router: routing on {} (Ctrl-C stops)",
             args.listen.join(", ")
         );
-        super::shutdown().await?;
+        crate::up::shutdown().await?;
         session
             .close()
             .await

@@ -1,0 +1,143 @@
+//! `vservo run`: one task on the embedded stack.
+
+use anyhow::{Context, Result};
+use vservo_schemas::Scenario;
+use vservo_schemas::messages::{Clock, Controller};
+
+use crate::{NotConverged, stack};
+
+/// A progress line over the task's sim time, on stderr when it is a
+/// terminal (so nothing is drawn into logs, pipes or tests).
+fn progress_line(spec: &vservo_schemas::messages::TaskSpec) -> Option<indicatif::ProgressBar> {
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new((spec.scenario.max_time_s * 100.0) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:24} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    Some(bar)
+}
+
+/// One status as the progress line shows it.
+fn status_line(s: &vservo_schemas::messages::Status) -> String {
+    let or_dash = |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
+    format!(
+        "t {:.2} s  e_T {} mm  e_theta {} rad  LEDs {}/{}  {}",
+        s.t,
+        or_dash(s.e_t_mm, 2),
+        or_dash(s.e_theta_rad, 4),
+        s.visible[0],
+        s.visible[1],
+        s.gating
+    )
+}
+
+/// Runs `spec` on every service in this process, over one isolated Zenoh
+/// session, and returns its result once the recording (if any) is complete.
+pub(crate) fn embedded_task(
+    spec: &vservo_schemas::messages::TaskSpec,
+    on_status: impl FnMut(&vservo_schemas::messages::Status),
+) -> Result<vservo_schemas::messages::TaskResult> {
+    use vservo_schemas::messages::Recorded;
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    runtime.block_on(async {
+        let session = vservo_bus::open(vservo_bus::isolated_config()?).await?;
+        let shared = vservo_bus::Placement::Shared;
+        // The recorder writes only inside its folder: the one --record names.
+        let path = spec.recording.as_deref().map(std::path::Path::new);
+        let folder = path
+            .and_then(|p| p.parent())
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
+        let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
+        let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
+        let result = vservo_supervisor::follow(&session, spec, on_status).await?;
+        // The file is complete once the recorder says so.
+        while spec.recording.is_some() {
+            let msg = recorded
+                .next(vservo_recorder::IDLE)
+                .await
+                .context("the recorder did not finish the file")?;
+            if let Ok(r) = msg.decode::<Recorded>() {
+                tracing::info!(path = %r.path, messages = r.messages, bytes = r.bytes, "recorded");
+                if let Some(e) = &r.error {
+                    eprintln!(
+                        "vservo run: warning: the recording {} stopped short ({e}); it holds the first {} messages",
+                        r.path, r.messages
+                    );
+                }
+                break;
+            }
+        }
+        anyhow::Ok(result)
+    })
+}
+
+pub(crate) fn run(
+    controller: Controller,
+    scenario: &str,
+    seed: u64,
+    clock: Clock,
+    record: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    use vservo_schemas::messages::TaskSpec;
+    let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
+    if record.is_some() {
+        services.push(vservo_recorder::NAME);
+    }
+    let spec = TaskSpec {
+        recording: record.map(|p| p.display().to_string()),
+        worker: None,
+        id: vservo_schemas::keys::new_task_id(),
+        controller,
+        scenario: Scenario::load(scenario)?,
+        seed,
+        clock,
+        services,
+    };
+    // The services refuse a spec that fails its check; say why here instead.
+    vservo_schemas::check::Check::check(&spec).context("--record")?;
+    let progress = progress_line(&spec);
+    let result = embedded_task(&spec, |s| {
+        if let Some(bar) = &progress {
+            bar.set_position((s.t * 100.0) as u64);
+            bar.set_message(status_line(s));
+        }
+    });
+    if let Some(bar) = progress {
+        bar.finish_and_clear();
+    }
+    let result = result?;
+    if json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
+        println!(
+            "{} {}: {:?} after {:.2} s ({} frames); e_T {} mm, e_theta {} rad (true {} mm, {} rad); K1 {}{}",
+            result.controller.name(),
+            result.id,
+            result.state,
+            result.sim_time_s,
+            result.frames,
+            f(result.e_t_mm, 2),
+            f(result.e_theta_rad, 4),
+            f(result.true_e_t_mm, 2),
+            f(result.true_e_theta_rad, 4),
+            f(result.k1, 4),
+            result
+                .error
+                .as_ref()
+                .map(|e| format!("; {e}"))
+                .unwrap_or_default()
+        );
+    }
+    if result.state != vservo_schemas::messages::TaskState::Converged {
+        return Err(NotConverged.into());
+    }
+    Ok(())
+}
