@@ -1,12 +1,13 @@
 //! The task's own checks that a converged claim must pass: the estimator
 //! never vouches for itself. A claim is doubted when the estimate rests on
 //! no calibrated view of the gripper, when the filter's innovations leave
-//! their χ² band, or when the cameras measure a larger error than the
-//! controller believes.
+//! their χ² band, when a calibration correction strays beyond what its prior
+//! allows, or when the cameras measure a larger error than the controller
+//! believes.
 
 use std::collections::VecDeque;
 
-use vservo_fusion::chi_square_band;
+use vservo_fusion::{FilterConfig, chi_square_band};
 use vservo_schemas::messages::{Controller, Estimate, Gating};
 
 /// Frames over which the innovations are judged.
@@ -25,6 +26,13 @@ pub const CALIBRATING_FRAMES: u32 = 25;
 /// frames took K1 from 1.21 to 1.17, and one camera then converged 6 mm
 /// truly off).
 pub const SETTLED_FRAMES: u32 = 75;
+/// Prior σs a calibration correction may stray from its prior mean (0) by.
+/// δf's prior says the focal length is good to some 2 %; an estimate 3 σ
+/// out has traded depth for focal length with K1 and δν (a campaign scene:
+/// δf at +0.068 ± 0.0025 for a true +0.013, the cameras, looking through
+/// it, measuring 0.004 rad where the grasp was 0.060 rad off). The
+/// measurement looks through the corrections, so it cannot catch this.
+pub const PLAUSIBLE_SIGMAS: f64 = 3.0;
 /// Frames within which ECL, which has nothing but vision, must have seen
 /// the gripper.
 const VISION_RECENT_FRAMES: u64 = 10;
@@ -45,6 +53,9 @@ pub struct Checks {
     /// Stereo frames since the innovations were last out of band.
     consistent_stereo_frames: u32,
     init_found: bool,
+    /// The last estimate's focal-length correction δf.
+    focal: f64,
+    focal_limit: f64,
 }
 
 impl Checks {
@@ -56,6 +67,8 @@ impl Checks {
             stereo_frames: 0,
             consistent_stereo_frames: 0,
             init_found: false,
+            focal: 0.0,
+            focal_limit: PLAUSIBLE_SIGMAS * FilterConfig::default().focal_sigma,
         }
     }
 
@@ -78,6 +91,7 @@ impl Checks {
     }
 
     pub fn observe(&mut self, e: &Estimate) {
+        self.focal = e.focal_correction.filter(|f| f.is_finite()).unwrap_or(0.0);
         if e.dof > 0 && e.nis.is_finite() {
             self.nis
                 .push_back((e.nis, chi_square_band(e.dof, NIS_COVERAGE).1));
@@ -100,16 +114,23 @@ impl Checks {
     }
 
     /// What is wrong with the estimate now, whatever the controller
-    /// claims: its innovations out of their χ² band over the window.
+    /// claims: its innovations out of their χ² band over the window, or a
+    /// calibration correction beyond its prior's plausible range.
     pub fn inconsistency(&self) -> Option<String> {
         let out = self.nis.iter().filter(|(nis, hi)| nis > hi).count();
-        (self.nis.len() >= NIS_WINDOW / 2 && out as f64 > NIS_OUT_SHARE * self.nis.len() as f64)
-            .then(|| {
-                format!(
-                    "the filter's innovations left their 99 % χ² band in {out} of the last {} frames: its measurements disagree with it",
-                    self.nis.len()
-                )
-            })
+        if self.nis.len() >= NIS_WINDOW / 2 && out as f64 > NIS_OUT_SHARE * self.nis.len() as f64 {
+            return Some(format!(
+                "the filter's innovations left their 99 % χ² band in {out} of the last {} frames: its measurements disagree with it",
+                self.nis.len()
+            ));
+        }
+        (self.focal.abs() > self.focal_limit).then(|| {
+            format!(
+                "the focal-length correction {:+.3} lies beyond {PLAUSIBLE_SIGMAS} σ of its prior ({:.3}): the estimate has traded depth for focal length",
+                self.focal,
+                self.focal_limit / PLAUSIBLE_SIGMAS
+            )
+        })
     }
 
     /// Why a converged claim at `frame` cannot be trusted, if it cannot;
@@ -220,6 +241,33 @@ mod tests {
                 .contains("9.4 mm")
         );
         assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
+    }
+
+    #[test]
+    fn a_focal_correction_beyond_its_prior_doubts_the_claim() {
+        let mut c = Checks::new(Controller::HybridVerge);
+        c.initialised(true, 0);
+        let mut e = estimate(0, Gating::Stereo, 24.0, 24);
+        for (f, focal, doubted) in [
+            (0, 0.03, false),
+            (1, -0.059, false),
+            (2, 0.068, true),
+            (3, -0.07, true),
+            (4, 0.01, false),
+        ] {
+            e.frame = f;
+            e.focal_correction = Some(focal);
+            c.observe(&e);
+            let why = c.doubt(f, Some((0.001, 0.004)));
+            assert_eq!(why.is_some(), doubted, "{focal}: {why:?}");
+            if doubted {
+                assert!(why.unwrap().contains("focal-length correction"));
+                assert!(
+                    !c.settled(),
+                    "an implausible estimate does not count as settled"
+                );
+            }
+        }
     }
 
     #[test]
