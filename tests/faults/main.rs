@@ -302,6 +302,12 @@ fn sigterm_finishes_the_recording_of_a_running_task() {
 
 /// The trials of an experiment's results.json, by name, without what
 /// depends on where and when they ran.
+/// A lockstep task that runs its whole 30 s (ECL creeps on table1 to the time
+/// limit, 750 frames, some 4 s of wall time), so a kill at frame 20 always
+/// lands mid-task: a hybrid task is over in 0.6 s.
+static LONG_TASK: std::sync::LazyLock<serde_json::Value> =
+    std::sync::LazyLock::new(|| json!({"seed": 1, "controller": "ecl"}));
+
 #[test]
 fn killing_the_supervisor_fails_the_task_within_2_s_and_frees_its_slot() {
     let _alone = common::exclusive();
@@ -317,7 +323,7 @@ fn killing_the_supervisor_fails_the_task_within_2_s_and_frees_its_slot() {
         "127.0.0.1:0",
     ]);
     let mut supervisor = Up::start(&["--services", "supervisor", "--connect", &zenoh]);
-    let id = post_task(&up, &json!({"seed": 3}));
+    let id = post_task(&up, &LONG_TASK);
     common::reach(&up, &id, 20);
     supervisor.child.kill().unwrap();
     supervisor.child.wait().unwrap();
@@ -536,7 +542,7 @@ fn killing_each_service_in_turn_fails_its_task_within_2_s_naming_it_and_the_next
             "127.0.0.1:0",
         ]);
         let mut victim = Up::start(&["--services", alone, "--connect", &zenoh]);
-        let id = post_task(&up, &json!({"seed": 3}));
+        let id = post_task(&up, &LONG_TASK);
         common::reach(&up, &id, 20);
         victim.child.kill().unwrap();
         victim.child.wait().unwrap();

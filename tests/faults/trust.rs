@@ -190,9 +190,10 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
     drop((rogue_s, bare));
     // zenoh-link-tls 1.10.2 drops a TLS link now and then ("TX task failed:
     // handshake not complete"), failing the task loudly; such a task is run
-    // again, at most twice. One that ends is judged whole.
+    // again, at most four times (under the fault tier's load, one in three
+    // tries dropped). One that ends is judged whole.
     let mut split = serde_json::Value::Null;
-    for attempt in 0..3 {
+    for attempt in 0..5 {
         split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
         let why = split["error"].as_str().unwrap_or("");
         if !(why.contains("link to it went down") || why.starts_with("stalled")) {
