@@ -133,6 +133,20 @@ const GLOW_SIGMAS: f64 = 3.0;
 /// Search margin around a marker's last image position (px): the head turns
 /// by about 11 px a frame at most.
 const MARKER_MARGIN_PX: f64 = 40.0;
+/// Two markers' blobs closer than their radii and this in one image may
+/// overlap there: the farther disc is then cut by the nearer, and its blob,
+/// the smaller, is no view of it (a campaign scene: B behind A in the right
+/// image of the first view, taken as whole since it was the largest so far,
+/// turned the target 0.08 rad for the rest of the task). The margin covers
+/// the anti-aliased rims and a pixel of noise.
+const OVERLAP_MARGIN_PX: f64 = 3.0;
+/// The two markers are discs of one size, so whole, their on-axis areas
+/// times their depths² agree. A marker whose views all fall short of this
+/// share of its twin's was never seen whole, though each view was the
+/// largest of its own (a campaign scene: A, under the gripper from the
+/// start, seen only cut, put the grasp 8 mm off while the cameras measured
+/// 0.7 mm through the same views).
+const TWIN_SHARE: f64 = 0.85;
 
 impl Default for ObjectTracker {
     fn default() -> Self {
@@ -225,10 +239,23 @@ impl ObjectTracker {
         w_h_c: &Isometry3<f64>,
         gripper: Option<&GripperBelief>,
     ) -> ObjectView {
+        let mut blobs: [[Option<(Candidate, OnAxis)>; 2]; 2] = [[None; 2]; 2];
+        for (m, per_camera) in blobs.iter_mut().enumerate() {
+            for (k, blob) in per_camera.iter_mut().enumerate() {
+                *blob = self.marker(m, k, images[k], &cameras[k].intrinsics);
+            }
+        }
+        for k in 0..2 {
+            if let (Some((a, _)), Some((b, _))) = (blobs[0][k], blobs[1][k])
+                && overlap(&a, &b)
+            {
+                let cut = usize::from(b.area_px < a.area_px);
+                blobs[cut][k] = None;
+            }
+        }
         let mut seen = [None; 2];
         for (m, slot) in seen.iter_mut().enumerate() {
-            let l = self.marker(m, 0, images[0], &cameras[0].intrinsics);
-            let r = self.marker(m, 1, images[1], &cameras[1].intrinsics);
+            let [l, r] = blobs[m];
             // Both cameras see a marker from nearly the same distance (a
             // tenth apart at most), so a whole marker has nearly the same
             // area in both.
@@ -262,6 +289,19 @@ impl ObjectTracker {
                 w_h_c: *w_h_c,
             });
         }
+        // Views smaller than the largest of either marker, both sized
+        // through today's cameras, were cut.
+        let mut reference = [0.0f64; 2];
+        for v in self.views.iter().flatten() {
+            if let Some(n) = sized(v, cameras) {
+                reference = [0, 1].map(|k| reference[k].max(n[k]));
+            }
+        }
+        for memory in &mut self.views {
+            memory.retain(|v| {
+                sized(v, cameras).is_some_and(|n| (0..2).all(|k| n[k] >= TWIN_SHARE * reference[k]))
+            });
+        }
         // The remembered views triangulated through today's cameras, so a
         // verge correction moves the target with the gripper's LEDs.
         let mut smoothed = [None; 2];
@@ -286,6 +326,23 @@ impl ObjectTracker {
             w_h_o,
         }
     }
+}
+
+/// A view's on-axis area in each image times the marker's depth² there,
+/// triangulated through `cameras`: the same for both markers, when whole.
+fn sized(v: &View, cameras: &[Camera; 2]) -> Option<[f64; 2]> {
+    let [l, r] = v.blobs.map(|c| Point2::new(c.x, c.y));
+    let p = triangulate(&cameras[0], &cameras[1], &v.w_h_c, &l, &r)?;
+    Some([0, 1].map(|k| {
+        let z = ((v.w_h_c * cameras[k].c_h_cam).inverse() * p).z;
+        v.on_axis[k].area_px * z * z
+    }))
+}
+
+/// Whether two blobs' discs, as their boxes give their radii, may overlap.
+fn overlap(a: &Candidate, b: &Candidate) -> bool {
+    let radius = |c: &Candidate| c.size_px[0].max(c.size_px[1]) as f64 / 2.0;
+    (a.x - b.x).hypot(a.y - b.y) < radius(a) + radius(b) + OVERLAP_MARGIN_PX
 }
 
 #[cfg(test)]
@@ -338,6 +395,22 @@ mod tests {
                 .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
                 .is_some()
         );
+    }
+
+    #[test]
+    fn markers_whose_discs_touch_in_an_image_overlap_and_apart_do_not() {
+        let blob = |x: f64, y: f64, d: u32| Candidate {
+            x,
+            y,
+            area_px: d * d * 3 / 4,
+            size_px: [d, d],
+        };
+        // The campaign scene's right image: B 7.3 px from A, both 9 px wide.
+        assert!(overlap(&blob(191.6, 143.5, 9), &blob(188.1, 137.1, 9)));
+        // Cut to a crescent, B's blob is smaller and further: still caught.
+        assert!(overlap(&blob(191.6, 143.5, 9), &blob(187.0, 134.5, 6)));
+        // Discs apart by more than their rims and a pixel of noise.
+        assert!(!overlap(&blob(191.6, 143.5, 9), &blob(178.0, 143.5, 9)));
     }
 
     #[test]
