@@ -111,7 +111,8 @@ async fn connected(session: &Session, within: Duration) -> bool {
 
 #[test]
 fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm() {
-    let _cores = crate::common::shared();
+    // Alone: under load, its TLS links dropped in five tries of five.
+    let _alone = crate::common::exclusive();
     let dir = std::env::temp_dir().join(format!("vservo-pki-{}", std::process::id()));
     let pki = Pki::new(&dir, "vservo");
     let (sensing, brain, eyes, stranger) = (
@@ -189,11 +190,11 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
 
     drop((rogue_s, bare));
     // zenoh-link-tls 1.10.2 drops a TLS link now and then ("TX task failed:
-    // handshake not complete"), failing the task loudly; such a task is run
-    // again, at most four times (under the fault tier's load, one in three
-    // tries dropped). One that ends is judged whole.
+    // handshake not complete"), failing the task loudly, the more often the
+    // faster a lockstep task runs (one try in three, alone); such a task is
+    // run again, at most seven times. One that ends is judged whole.
     let mut split = serde_json::Value::Null;
-    for attempt in 0..5 {
+    for attempt in 0..8 {
         split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
         let why = split["error"].as_str().unwrap_or("");
         if !(why.contains("link to it went down") || why.starts_with("stalled")) {

@@ -180,6 +180,11 @@ impl ZenohArgs {
                 set(&mut config, "listen/endpoints", self.listen.clone().into())?;
                 set(&mut config, "scouting/gossip/enabled", false.into())?;
             }
+            // Shared memory would carry the images beside the authenticated,
+            // encrypted link, readable by whoever may open the segment; and
+            // with it on, the TLS link dropped in every try of the fault
+            // test's task (five of five), against one in three without.
+            set(&mut config, "transport/shared_memory/enabled", false.into())?;
             for (path, what) in [(ca, "--tls-ca"), (cert, "--tls-cert"), (key, "--tls-key")] {
                 if !path.is_file() {
                     anyhow::bail!("{what} {}: no such file", path.display());
