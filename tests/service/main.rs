@@ -559,6 +559,44 @@ fn honest(r: &Value) {
 }
 
 #[test]
+fn a_marker_cut_by_the_other_marker_is_no_view_and_the_task_fails_loudly() {
+    // Seed 8675309's scene 134: B behind A in the right image of the first
+    // view, taken for whole, turned the target 0.087 rad; the task converged
+    // 4.7 mm truly off while the cameras measured 0.8 mm through that view.
+    let r = campaign_scene("markers-overlap.json", 2371847402);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    assert!(r["error"].as_str().unwrap().contains("not found"), "{r}");
+}
+
+#[test]
+fn a_marker_only_ever_seen_cut_is_not_found_rather_than_trusted() {
+    // Seed 8675309's scene 38: A under the gripper from the start, seen only
+    // cut; the task converged 8.2 mm and 0.12 rad truly off, measured 0.7 mm.
+    let r = campaign_scene("cut-marker.json", 2439761648);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    assert!(r["error"].as_str().unwrap().contains("marker A"), "{r}");
+}
+
+#[test]
+fn a_focal_correction_run_beyond_its_prior_doubts_the_claim() {
+    // Seed 20261215's scene 30: the A-B line along the line of sight, the
+    // right camera covered from 6.8 s; δf ran to +0.068 (truly +0.013) and
+    // the task converged 0.060 rad truly off on one camera.
+    let r = campaign_scene("focal-valley.json", 2203526576);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    assert!(
+        r["error"]
+            .as_str()
+            .unwrap()
+            .contains("focal-length correction"),
+        "{r}"
+    );
+}
+
+#[test]
 fn a_gripper_that_hides_a_marker_at_the_start_rises_clear_and_converges() {
     // Campaign scene 13: the start hides a target marker from a camera; the
     // gripper rises on its estimate until both markers are seen whole.
