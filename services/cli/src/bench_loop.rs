@@ -8,8 +8,7 @@
 //! This process's session (listening) holds the sim and the clock; a `vservo
 //! up` child (connected) holds vision, fusion, control and supervisor.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -88,32 +87,23 @@ fn start_rest(endpoint: &str, transport: Transport) -> Result<Rest> {
         &cfg,
         format!("{{transport: {{shared_memory: {{enabled: {shm}}}}}}}"),
     )?;
-    let mut child = Command::new(std::env::current_exe()?)
-        .current_dir(&dir)
-        .args(["up", "--http", "127.0.0.1:0", "--connect", endpoint])
-        .args(["--services", "vision,fusion,control,supervisor"])
-        .arg("--zenoh-config")
-        .arg(&cfg)
-        .env("VSERVO_LOG", "error")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("starting vservo up")?;
-    let stderr = child.stderr.take().context("vservo up's stderr")?;
-    let mut lines = BufReader::new(stderr).lines();
-    let mut running = false;
-    for line in lines.by_ref() {
-        if line?.starts_with("vservo up: running") {
-            running = true;
-            break;
-        }
-    }
-    // Keep draining its stderr so that it never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    let rest = Rest { child, dir };
-    ensure!(running, "the benchmark's vservo up stopped before it ran");
-    Ok(rest)
+    let spawned = crate::bench_soak::spawn_up(
+        &dir,
+        &[
+            "--http".into(),
+            "127.0.0.1:0".into(),
+            "--connect".into(),
+            endpoint.into(),
+            "--services".into(),
+            "vision,fusion,control,supervisor".into(),
+            "--zenoh-config".into(),
+            cfg.display().to_string(),
+        ],
+    );
+    let (child, _) = spawned.inspect_err(|_| {
+        let _ = std::fs::remove_dir_all(&dir);
+    })?;
+    Ok(Rest { child, dir })
 }
 
 /// Per-frame loop times (µs) of lockstep tasks until `iters` frames are in.

@@ -30,13 +30,40 @@ fn start(concurrency: usize, retain: usize) -> Result<Up> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
+    let (child, url) = spawn_up(
+        &dir,
+        &[
+            "--http".into(),
+            "127.0.0.1:0".into(),
+            "--listen".into(),
+            format!("tcp/127.0.0.1:{port}"),
+            "--max-running".into(),
+            concurrency.to_string(),
+            "--queue".into(),
+            (2 * concurrency).to_string(),
+            "--retain-tasks".into(),
+            retain.to_string(),
+        ],
+    )?;
+    let up = Up {
+        child,
+        dir,
+        url: url.unwrap_or_default(),
+    };
+    anyhow::ensure!(
+        !up.url.is_empty(),
+        "vservo up did not say where its HTTP API is"
+    );
+    Ok(up)
+}
+
+/// Starts `vservo up ARGS` of this executable in `dir`, quiet but for its
+/// errors, and returns once it runs, with its HTTP API's URL if it said one.
+pub(crate) fn spawn_up(dir: &std::path::Path, args: &[String]) -> Result<(Child, Option<String>)> {
     let mut child = Command::new(std::env::current_exe()?)
-        .current_dir(&dir)
-        .args(["up", "--http", "127.0.0.1:0", "--listen"])
-        .arg(format!("tcp/127.0.0.1:{port}"))
-        .args(["--max-running", &concurrency.to_string()])
-        .args(["--queue", &(2 * concurrency).to_string()])
-        .args(["--retain-tasks", &retain.to_string()])
+        .current_dir(dir)
+        .arg("up")
+        .args(args)
         .env("VSERVO_LOG", "error")
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -45,20 +72,25 @@ fn start(concurrency: usize, retain: usize) -> Result<Up> {
         .context("starting vservo up")?;
     let stderr = child.stderr.take().context("vservo up's stderr")?;
     let mut lines = BufReader::new(stderr).lines();
-    let mut url = None;
+    let (mut url, mut running) = (None, false);
     for line in lines.by_ref() {
         let line = line?;
         if let Some(rest) = line.strip_prefix("vservo up: HTTP API on ") {
             url = Some(rest.trim().to_string());
         }
         if line.starts_with("vservo up: running") {
+            running = true;
             break;
         }
     }
     // Keep draining its stderr so that it never blocks on a full pipe.
     std::thread::spawn(move || for _ in lines {});
-    let url = url.context("vservo up did not say where its HTTP API is")?;
-    Ok(Up { child, dir, url })
+    if !running {
+        let _ = child.kill();
+        let _ = child.wait();
+        anyhow::bail!("vservo up stopped before it ran");
+    }
+    Ok((child, url))
 }
 
 /// The process's resident memory (KiB) and open file descriptors.
