@@ -293,27 +293,23 @@ impl ObjectTracker {
         // through today's cameras, were cut.
         let mut reference = [0.0f64; 2];
         for v in self.views.iter().flatten() {
-            if let Some(n) = sized(v, cameras) {
+            if let Some((_, n)) = sized(v, cameras) {
                 reference = [0, 1].map(|k| reference[k].max(n[k]));
             }
         }
-        for memory in &mut self.views {
-            memory.retain(|v| {
-                sized(v, cameras).is_some_and(|n| (0..2).all(|k| n[k] >= TWIN_SHARE * reference[k]))
-            });
-        }
-        // The remembered views triangulated through today's cameras, so a
-        // verge correction moves the target with the gripper's LEDs.
+        // The views kept, triangulated through today's cameras, so a verge
+        // correction moves the target with the gripper's LEDs.
         let mut smoothed = [None; 2];
-        for (m, slot) in smoothed.iter_mut().enumerate() {
+        for (memory, slot) in self.views.iter_mut().zip(&mut smoothed) {
             let (mut sum, mut n) = (nalgebra::Vector3::zeros(), 0);
-            for v in &self.views[m] {
-                let [l, r] = v.blobs.map(|c| Point2::new(c.x, c.y));
-                if let Some(p) = triangulate(&cameras[0], &cameras[1], &v.w_h_c, &l, &r) {
+            memory.retain(|v| match sized(v, cameras) {
+                Some((p, size)) if (0..2).all(|k| size[k] >= TWIN_SHARE * reference[k]) => {
                     sum += p.coords;
                     n += 1;
+                    true
                 }
-            }
+                _ => false,
+            });
             *slot = (n > 0).then(|| Point3::from(sum / n as f64));
         }
         let w_h_o = match smoothed {
@@ -328,15 +324,16 @@ impl ObjectTracker {
     }
 }
 
-/// A view's on-axis area in each image times the marker's depth² there,
-/// triangulated through `cameras`: the same for both markers, when whole.
-fn sized(v: &View, cameras: &[Camera; 2]) -> Option<[f64; 2]> {
+/// A view triangulated through `cameras`, and its on-axis area in each image
+/// times the marker's depth² there: the same for both markers, when whole.
+fn sized(v: &View, cameras: &[Camera; 2]) -> Option<(Point3<f64>, [f64; 2])> {
     let [l, r] = v.blobs.map(|c| Point2::new(c.x, c.y));
     let p = triangulate(&cameras[0], &cameras[1], &v.w_h_c, &l, &r)?;
-    Some([0, 1].map(|k| {
+    let size = [0, 1].map(|k| {
         let z = ((v.w_h_c * cameras[k].c_h_cam).inverse() * p).z;
         v.on_axis[k].area_px * z * z
-    }))
+    });
+    Some((p, size))
 }
 
 /// Whether two blobs' discs, as their boxes give their radii, may overlap.
