@@ -570,13 +570,44 @@ fn a_marker_cut_by_the_other_marker_is_no_view_and_the_task_fails_loudly() {
 }
 
 #[test]
-fn a_marker_only_ever_seen_cut_is_not_found_rather_than_trusted() {
-    // Seed 8675309's scene 38: A under the gripper from the start, seen only
-    // cut; the task converged 8.2 mm and 0.12 rad truly off, measured 0.7 mm.
-    let r = campaign_scene("cut-marker.json", 2439761648);
+fn a_marker_under_the_grippers_glow_from_the_start_is_found_true() {
+    // Seed 8675309's scene 38: A under the gripper from the start. Against
+    // red as a rival the LEDs' glow ate A's rim in every view: the task
+    // converged 8.2 mm and 0.12 rad truly off, measured 0.7 mm; the rule
+    // that refuses views smaller than the twin's then failed it loudly.
+    // Green over blue alone sees A whole and true.
+    let r = campaign_scene("glow-over-marker.json", 2439761648);
     honest(&r);
-    assert_eq!(r["state"], "failed", "{r}");
-    assert!(r["error"].as_str().unwrap().contains("marker A"), "{r}");
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}
+
+#[test]
+fn markers_a_distractors_glow_overlaps_keep_their_centres_and_the_task_converges() {
+    // Seed 8675309's scene 78: distractors overlap A in the left image and B
+    // in both, in every view. Against red as a rival their glow ate one
+    // side of each marker, moved the disparities, turned A-B by 0.12 rad,
+    // and the task converged on one camera 5.6 mm and 0.119 rad truly off
+    // while the stereo frames had measured 0.005 rad.
+    let r = campaign_scene("distractors-over-markers.json", 723143946);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.02, "{r}");
+}
+
+#[test]
+fn an_led_a_distractor_touches_leaves_the_set_and_the_task_converges() {
+    // Seed 1's scene 14: near the goal a distractor grows into G5's blob in
+    // the left image and pulls its centre 1 px; the filter settled 2.5 mm
+    // off and the cameras, through the same blob, measured 0.050 rad, so
+    // the task failed. Without that LED both are right.
+    let r = campaign_scene("distractor-touches-led.json", 694885329);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "e_theta_rad") < 0.02, "{r}");
 }
 
 #[test]

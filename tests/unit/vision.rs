@@ -144,6 +144,23 @@ fn judge(
     }
 }
 
+/// Associated LEDs whose blob's centre lies 1 to 3 px from where the LED
+/// truly projects: not another light, but grown into one (a distractor
+/// touching it), or cut by an obstacle.
+fn pulled_off(
+    assoc: &[vservo_vision::Association],
+    found: &[Candidate],
+    truth: &CameraTruth,
+) -> usize {
+    assoc
+        .iter()
+        .filter(|a| {
+            let c = found[a.candidate];
+            truth.leds[a.led].is_some_and(|[u, v]| (1.0..=3.0).contains(&(c.x - u).hypot(c.y - v)))
+        })
+        .count()
+}
+
 #[test]
 fn global_matching_in_clutter_is_right_and_never_wrong() {
     let mut base = crate::calibrated_table1();
@@ -153,11 +170,21 @@ fn global_matching_in_clutter_is_right_and_never_wrong() {
     let mut detector = Detector::default();
     let matcher = Matcher::default();
     let (mut frames, mut eligible, mut right, mut wrong, mut none) = (0, 0, 0, 0, 0);
+    // The rules against blobs grown into a neighbour or cut, as loose as
+    // they once were, to count what the tighter ones catch and cost.
+    let unruled = Matcher {
+        span_excess_px: u32::MAX,
+        area_ratio: 2.2,
+        ..Matcher::default()
+    };
+    let (mut pulled, mut pulled_unruled, mut good_lost, mut good) = (0, 0, 0, 0);
     let mut found = Vec::new();
     let mut seed = 0;
     while frames < 1000 {
         seed += 1;
         let mut s = random_start(&mut rng, &base);
+        // The campaign's range of image noise.
+        s.noise.pixel_sigma_px = rng.range(0.0, 6.0);
         // Half the frames have an obstacle somewhere on one image.
         if rng.next() < 0.5 {
             let (x0, y0) = (rng.range(0.0, 300.0), rng.range(0.0, 220.0));
@@ -208,7 +235,18 @@ fn global_matching_in_clutter_is_right_and_never_wrong() {
             found.clear();
             let roi = Roi::around(predicted.iter().flatten().copied(), 30.0, 384, 288);
             detector.detect(&img, roi, &mut found);
-            let outcome = judge(&matcher.associate(&predicted, &found), &found, &truth);
+            let assoc = matcher.associate(&predicted, &found);
+            let loose = unruled.associate(&predicted, &found);
+            pulled += pulled_off(&assoc, &found, &truth);
+            pulled_unruled += pulled_off(&loose, &found, &truth);
+            for a in &loose {
+                let c = found[a.candidate];
+                if truth.leds[a.led].is_some_and(|[u, v]| (c.x - u).hypot(c.y - v) < 1.0) {
+                    good += 1;
+                    good_lost += usize::from(!assoc.contains(a));
+                }
+            }
+            let outcome = judge(&assoc, &found, &truth);
             let visible = truth.visible.iter().filter(|&&v| v).count();
             match outcome {
                 Outcome::Wrong => wrong += 1,
@@ -225,7 +263,19 @@ fn global_matching_in_clutter_is_right_and_never_wrong() {
     eprintln!(
         "{frames} frames, {eligible} with >= 3 LEDs: right {right_rate:.4}, wrong {wrong_rate:.4} ({wrong}), none {none}"
     );
+    eprintln!(
+        "LEDs pulled 1 to 3 px off: {pulled} ({pulled_unruled} with the loose rules); \
+         LEDs within 1 px left out: {good_lost} of {good}"
+    );
     assert!(eligible >= 700, "{eligible}");
+    assert!(
+        pulled * 4 <= pulled_unruled.max(1),
+        "{pulled} LEDs pulled off, {pulled_unruled} with the loose rules"
+    );
+    assert!(
+        good_lost * 100 <= good,
+        "{good_lost} of {good} LEDs within 1 px left out"
+    );
     assert!(
         right_rate >= 0.99,
         "right in {right_rate:.4} of frames with >= 3 LEDs visible"

@@ -32,6 +32,11 @@ pub struct Matcher {
     /// larger or smaller than the set's median area is a merge with something
     /// else, or a sliver of a hidden LED, and leaves the set.
     pub area_ratio: f64,
+    /// A member whose blob's box is this many pixels wider or taller than
+    /// the set's median box has grown into a neighbour (a distractor touching
+    /// it): its centre lies between the two, a pixel or more off, too little
+    /// for the area to tell.
+    pub span_excess_px: u32,
 }
 
 impl Default for Matcher {
@@ -41,7 +46,8 @@ impl Default for Matcher {
             tol_px: 1.5,
             tol_rel: 0.04,
             min_set: 3,
-            area_ratio: 2.2,
+            area_ratio: 1.6,
+            span_excess_px: 2,
         }
     }
 }
@@ -110,18 +116,23 @@ impl Matcher {
             return Vec::new();
         };
         // Fixed-size buffers: associating allocates only its answer.
-        let mut areas = [u32::MAX; LED_COUNT];
+        let span = |c: &Candidate| c.size_px[0].max(c.size_px[1]);
+        let (mut areas, mut spans) = ([u32::MAX; LED_COUNT], [u32::MAX; LED_COUNT]);
         let mut n = 0;
         for &l in set.iter().flatten() {
-            areas[n] = candidates[l].area_px;
+            (areas[n], spans[n]) = (candidates[l].area_px, span(&candidates[l]));
             n += 1;
         }
         areas[..n].sort_unstable();
-        if let Some(&median) = areas[..n].get(n / 2) {
+        spans[..n].sort_unstable();
+        if let (Some(&median), Some(&median_span)) = (areas[..n].get(n / 2), spans[..n].get(n / 2))
+        {
             for slot in &mut set {
                 if let Some(l) = *slot {
                     let r = candidates[l].area_px as f64 / median as f64;
-                    if r > self.area_ratio || r < 1.0 / self.area_ratio {
+                    let s = span(&candidates[l]);
+                    let grown = s >= median_span.saturating_add(self.span_excess_px);
+                    if r > self.area_ratio || r < 1.0 / self.area_ratio || grown {
                         *slot = None;
                     }
                 }

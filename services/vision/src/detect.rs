@@ -64,14 +64,17 @@ impl Roi {
 }
 
 /// The colour filter. A pixel has the filter's colour when that channel
-/// exceeds both others by `seed_margin` (red for the LEDs; green and blue for
-/// the target markers); the centre of mass weighs every pixel of the blob's
-/// neighbourhood by how far its dominance exceeds `floor`, so that the faint
-/// rim counts and the centre stays unbiased.
+/// exceeds its rivals by `seed_margin` (red over green and blue for the
+/// LEDs; green over blue and blue over green for the target markers); the
+/// centre of mass weighs every pixel of the blob's neighbourhood by how far
+/// its dominance exceeds `floor`, so that the faint rim counts and the
+/// centre stays unbiased.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ColourFilter {
     /// 0 red, 1 green, 2 blue.
     pub channel: usize,
+    /// The channels it must exceed (one twice for a single rival).
+    pub rivals: [usize; 2],
     pub seed_margin: i16,
     pub floor: i16,
     /// Blobs smaller than this are noise.
@@ -84,6 +87,7 @@ impl Default for ColourFilter {
     fn default() -> Self {
         Self {
             channel: 0,
+            rivals: [1, 2],
             seed_margin: 45,
             floor: 8,
             min_area_px: 2,
@@ -93,15 +97,30 @@ impl Default for ColourFilter {
 }
 
 impl ColourFilter {
-    /// A target marker's filter: green (A) or blue (B) discs of a few dozen pixels.
+    /// A target marker's filter: green (A) or blue (B) discs of a few dozen
+    /// pixels. Red is no rival: an LED's or a distractor's glow adds red to
+    /// a marker's rim on one side, which against red as a rival would eat
+    /// that side and move the centre, on a different side in each image (a
+    /// campaign scene: a distractor's core 1.6 px into A's disc moved A's
+    /// centre by 0.7 px, its depth by 4 mm, and turned A–B by 0.12 rad).
+    /// Their glow carries a sixth as much green and blue as red, which
+    /// barely moves green over blue.
     pub fn marker(channel: usize) -> Self {
+        let other = 3 - channel;
         Self {
             channel,
+            rivals: [other, other],
             seed_margin: 60,
             floor: 20,
             min_area_px: 6,
             rim_px: 1,
         }
+    }
+
+    /// How far a pixel's channel exceeds the larger of its rivals.
+    #[inline]
+    fn dominance(&self, p: &[u8]) -> i16 {
+        p[self.channel] as i16 - (p[self.rivals[0]].max(p[self.rivals[1]]) as i16)
     }
 }
 
@@ -115,13 +134,6 @@ pub struct Detector {
     stack: Vec<u32>,
     /// The rows of the region holding a pixel of the colour.
     rows: Vec<u32>,
-}
-
-/// How far channel `c` of a pixel exceeds the larger of the other two.
-#[inline]
-fn dominance(p: &[u8], c: usize) -> i16 {
-    let (a, b) = ((c + 1) % 3, (c + 2) % 3);
-    p[c] as i16 - (p[a].max(p[b]) as i16)
 }
 
 impl Detector {
@@ -152,7 +164,7 @@ impl Detector {
         // Rows without a pixel of the colour are most of a frame: a pass the
         // compiler vectorises finds them, and only the others are marked.
         self.rows.clear();
-        let (c, a, b) = (f.channel, (f.channel + 1) % 3, (f.channel + 2) % 3);
+        let (c, [a, b]) = (f.channel, f.rivals);
         let (positive, margin) = (f.seed_margin > 0, f.seed_margin.clamp(0, 255) as u8);
         let (xa, xb) = (roi.x0 as usize, roi.x1 as usize);
         for y in roi.y0..roi.y1 {
@@ -164,7 +176,7 @@ impl Detector {
                 if positive {
                     p[c].saturating_sub(p[a].max(p[b])) >= margin
                 } else {
-                    dominance(p, c) >= f.seed_margin
+                    f.dominance(p) >= f.seed_margin
                 }
             };
             // Bytes side by side bound the dominance from above (red and green
@@ -215,8 +227,7 @@ impl Detector {
                 for yy in y0..y1 {
                     for xx in x0..x1 {
                         let i = (yy * w + xx) as usize;
-                        let wgt =
-                            (dominance(&raw[3 * i..3 * i + 3], f.channel) - f.floor).max(0) as i64;
+                        let wgt = (f.dominance(&raw[3 * i..3 * i + 3]) - f.floor).max(0) as i64;
                         sw += wgt;
                         sx += wgt * xx as i64;
                         sy += wgt * yy as i64;
@@ -267,14 +278,23 @@ mod tests {
     use super::*;
 
     /// The row test skips a row only where no pixel can seed: over every
-    /// pixel there is, a seed passes the byte-pair bound the row test uses.
+    /// pixel there is, a seed passes the byte-pair bound the row test uses,
+    /// for each colour against both others, and for the markers' filters.
     #[test]
     fn the_row_test_never_skips_a_seed() {
-        for c in 0..3 {
+        let filters = (0..3)
+            .map(|channel| ColourFilter {
+                channel,
+                rivals: [(channel + 1) % 3, (channel + 2) % 3],
+                ..ColourFilter::default()
+            })
+            .chain([1, 2].map(ColourFilter::marker));
+        for f in filters {
+            let c = f.channel;
             for margin in [1u8, 45, 60, 200] {
                 for v in 0..1u32 << 24 {
                     let p = [(v >> 16) as u8, (v >> 8) as u8, v as u8];
-                    if dominance(&p, c) < margin as i16 {
+                    if f.dominance(&p) < margin as i16 {
                         continue;
                     }
                     let bound = if c == 2 {

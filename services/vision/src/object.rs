@@ -145,7 +145,8 @@ const OVERLAP_MARGIN_PX: f64 = 3.0;
 /// share of its twin's was never seen whole, though each view was the
 /// largest of its own (a campaign scene: A, under the gripper from the
 /// start, seen only cut, put the grasp 8 mm off while the cameras measured
-/// 0.7 mm through the same views).
+/// 0.7 mm through the same views; the LEDs' glow cut it, with red then a
+/// rival of the markers' colours, but a finger may as well).
 const TWIN_SHARE: f64 = 0.85;
 
 impl Default for ObjectTracker {
@@ -392,6 +393,65 @@ mod tests {
                 .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
                 .is_some()
         );
+    }
+
+    #[test]
+    fn red_glow_over_a_markers_rim_leaves_its_centre() {
+        // Marker B as the renderer draws it at the target's range: radius
+        // 4.5 px, its rim anti-aliased (4x4 samples a pixel), on the
+        // backdrop's grey; and a spot like a distractor's, as bright as an
+        // LED's peak (150, 24, 18 added), σ 4 px, its core 3 px into the
+        // disc. In the campaign scene's images (σ 5 px of noise) such a spot
+        // moved A's centre by 0.7 px against red as a rival, and by 0.02 px
+        // without.
+        let (cx, cy, r) = (30.3, 30.6, 4.5);
+        let draw = |spot: bool| {
+            RgbImage::from_fn(64, 64, |x, y| {
+                let inside = (0..16)
+                    .filter(|k| {
+                        let (sx, sy) = ((k % 4) as f64 + 0.5, (k / 4) as f64 + 0.5);
+                        let (dx, dy) = (
+                            x as f64 + sx / 4.0 - 0.5 - cx,
+                            y as f64 + sy / 4.0 - 0.5 - cy,
+                        );
+                        dx * dx + dy * dy <= r * r
+                    })
+                    .count() as f64
+                    / 16.0;
+                let g = if spot {
+                    let d2 = (x as f64 - cx - 7.0).powi(2) + (y as f64 - cy).powi(2);
+                    (-d2 / (2.0 * 4.0 * 4.0)).exp()
+                } else {
+                    0.0
+                };
+                let px = [[66.0, 49.0, 150.0], [72.0, 87.0, 24.0], [67.0, 212.0, 18.0]].map(
+                    |[bg, marker, peak]: [f64; 3]| {
+                        (bg + (marker - bg) * inside + peak * g).round().min(255.0) as u8
+                    },
+                );
+                image::Rgb(px)
+            })
+        };
+        let (clean, tinted) = (draw(false), draw(true));
+        let centre = |filter: ColourFilter, img: &RgbImage| {
+            let mut found = Vec::new();
+            Detector::new(filter).detect(img, None, &mut found);
+            found[0]
+        };
+        let marker = ColourFilter::marker(2);
+        let moved = |f| centre(f, &tinted).x - centre(f, &clean).x;
+        // Against red as a rival, as the LEDs' filter has it, it moves.
+        let red_rival = ColourFilter {
+            rivals: [0, 1],
+            ..marker
+        };
+        eprintln!(
+            "moved {:.3} px, {:.3} with red a rival",
+            moved(marker),
+            moved(red_rival)
+        );
+        assert!(moved(marker).abs() < 0.05, "moved {}", moved(marker));
+        assert!(moved(red_rival) < -0.3, "moved {}", moved(red_rival));
     }
 
     #[test]
