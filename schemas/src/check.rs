@@ -3,6 +3,7 @@
 //! vservo itself sends, so they refuse only the absurd: sizes that would
 //! exhaust memory, ids that would name files, values no geometry has.
 
+use crate::config::{ControlConfig, FilterConfig};
 use crate::keys::valid_task_id;
 use crate::messages::*;
 
@@ -25,6 +26,16 @@ const MAX_SERVICES: usize = 16;
 const MAX_COVARIANCE: usize = 32 * 32;
 /// Largest image side (px).
 pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+impl Invalid {
+    /// The same failure, its field inside `outer`.
+    fn within(self, outer: &str) -> Invalid {
+        Invalid {
+            field: format!("{outer}.{}", self.field),
+            ..self
+        }
+    }
+}
 
 /// A message's own check; the default accepts what serde accepted.
 pub trait Check {
@@ -122,6 +133,91 @@ fn twist(field: &str, t: &Twist) -> Result<(), Invalid> {
     values(&format!("{field}.v"), &t.v)
 }
 
+/// `x` in (lo, hi] when `open`, else in [lo, hi].
+fn within(field: &str, x: f64, lo: f64, hi: f64, open: bool) -> Result<(), Invalid> {
+    let inside = x.is_finite() && x <= hi && if open { x > lo } else { x >= lo };
+    if inside {
+        Ok(())
+    } else {
+        let low = if open { "(" } else { "[" };
+        fail(
+            field,
+            format!("must be a number in {low}{lo}, {hi}], got {x}"),
+        )
+    }
+}
+
+fn count(field: &str, n: u32, lo: u32, hi: u32) -> Result<(), Invalid> {
+    if (lo..=hi).contains(&n) {
+        Ok(())
+    } else {
+        fail(field, format!("must be from {lo} to {hi}, got {n}"))
+    }
+}
+
+/// The arm's and head's limits a task may set: the simulated Puma's joints
+/// reach about 0.5 m/s and 2 rad/s at the tool; the head turns at 5 rad/s.
+impl Check for ControlConfig {
+    fn check(&self) -> Result<(), Invalid> {
+        within("k_rotation", self.k_rotation, 0.0, 10.0, true)?;
+        within("k_translation", self.k_translation, 0.0, 10.0, true)?;
+        within("max_speed_m_s", self.max_speed_m_s, 0.0, 0.5, true)?;
+        within("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.0, true)?;
+        within("done_m", self.done_m, 0.0, 0.1, true)?;
+        within("done_rad", self.done_rad, 0.0, 0.5, true)?;
+        count("settle_frames", self.settle_frames, 1, 1000)?;
+        within("gaze_switch_m", self.gaze_switch_m, 0.0, 10.0, false)?;
+        within("gaze_rate_rad_s", self.gaze_rate_rad_s, 0.0, 5.0, true)?;
+        within("clear_height_m", self.clear_height_m, 0.0, 1.0, false)?;
+        within("clear_speed_m_s", self.clear_speed_m_s, 0.0, 0.5, true)?;
+        for (i, &x) in self.home_w_m.iter().enumerate() {
+            within(&format!("home_w_m[{i}]"), x, -10.0, 10.0, false)?;
+        }
+        for (i, &x) in self.search_rad.iter().enumerate() {
+            within(&format!("search_rad[{i}]"), x, 0.0, 1.0, false)?;
+        }
+        count("search_after_frames", self.search_after_frames, 0, 100_000)?;
+        count("search_dwell_frames", self.search_dwell_frames, 1, 10_000)
+    }
+}
+
+impl Check for FilterConfig {
+    fn check(&self) -> Result<(), Invalid> {
+        let positive = [
+            ("pixel_sigma_px", self.pixel_sigma_px),
+            ("kinematic_sigma_m", self.kinematic_sigma_m),
+            ("kinematic_sigma_rad", self.kinematic_sigma_rad),
+            ("step_tolerance", self.step_tolerance),
+            ("verge_sigma_rad", self.verge_sigma_rad),
+            ("verge_observable_rad", self.verge_observable_rad),
+            ("focal_sigma", self.focal_sigma),
+        ];
+        for (field, x) in positive {
+            within(field, x, 0.0, MAX_VALUE, true)?;
+        }
+        let non_negative = [
+            ("acceleration_sigma", self.acceleration_sigma),
+            (
+                "angular_acceleration_sigma",
+                self.angular_acceleration_sigma,
+            ),
+            ("hand_eye_walk_m", self.hand_eye_walk_m),
+            ("hand_eye_walk_rad", self.hand_eye_walk_rad),
+            ("scale_walk", self.scale_walk),
+            ("verge_walk_rad", self.verge_walk_rad),
+            ("focal_walk", self.focal_walk),
+        ];
+        for (field, x) in non_negative {
+            within(field, x, 0.0, MAX_VALUE, false)?;
+        }
+        for (i, &x) in self.initial_sigma.iter().enumerate() {
+            within(&format!("initial_sigma[{i}]"), x, 0.0, MAX_VALUE, true)?;
+        }
+        // Each iteration is a solve per frame: more would miss the frame.
+        count("max_iterations", self.max_iterations, 1, 50)
+    }
+}
+
 impl Check for TaskSpec {
     fn check(&self) -> Result<(), Invalid> {
         id("id", &self.id)?;
@@ -136,6 +232,8 @@ impl Check for TaskSpec {
             },
         })?;
         names("services", &self.services)?;
+        self.control.check().map_err(|e| e.within("control"))?;
+        self.filter.check().map_err(|e| e.within("filter"))?;
         if let Some(r) = &self.recording {
             text("recording", r)?;
             if r.contains('\0') || !r.ends_with(".mcap") {
@@ -358,6 +456,8 @@ mod tests {
             services: vec![Service::Sim, Service::Vision],
             recording: None,
             worker: None,
+            control: Default::default(),
+            filter: Default::default(),
         })
         .unwrap()
     }
@@ -395,6 +495,76 @@ mod tests {
         let occlusion = v["scenario"]["occlusions"][0].clone();
         v["scenario"]["occlusions"] = serde_json::Value::Array(vec![occlusion; 65]);
         assert!(refused(v).contains("scenario.occlusions"));
+    }
+
+    #[test]
+    fn a_specs_settings_take_defaults_where_absent_and_are_bounded() {
+        // A spec of before the settings decodes with the defaults.
+        let mut v = spec();
+        v.as_object_mut().unwrap().remove("control");
+        v.as_object_mut().unwrap().remove("filter");
+        let old = decode::<TaskSpec>(&serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(old.control, ControlConfig::default());
+        assert_eq!(old.filter, FilterConfig::default());
+        // A partial object changes only what it names.
+        let mut v = spec();
+        v["control"] = serde_json::json!({"k_translation": 0.5});
+        let some = decode::<TaskSpec>(&serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(some.control.k_translation, 0.5);
+        assert_eq!(some.control.k_rotation, ControlConfig::default().k_rotation);
+        for (section, field, bad, named) in [
+            (
+                "control",
+                "max_speed_m_s",
+                serde_json::json!(3.0),
+                "control.max_speed_m_s",
+            ),
+            (
+                "control",
+                "k_rotation",
+                serde_json::json!(0.0),
+                "control.k_rotation",
+            ),
+            (
+                "control",
+                "settle_frames",
+                serde_json::json!(0),
+                "control.settle_frames",
+            ),
+            (
+                "control",
+                "home_w_m",
+                serde_json::json!([0.0, 1e9, 0.0]),
+                "control.home_w_m[1]",
+            ),
+            (
+                "filter",
+                "pixel_sigma_px",
+                serde_json::json!(-1.0),
+                "filter.pixel_sigma_px",
+            ),
+            (
+                "filter",
+                "max_iterations",
+                serde_json::json!(1000),
+                "filter.max_iterations",
+            ),
+            (
+                "filter",
+                "initial_sigma",
+                serde_json::json!([1, 1, 1, 0, 1, 1, 1]),
+                "filter.initial_sigma[3]",
+            ),
+        ] {
+            let mut v = spec();
+            v[section] = serde_json::json!({ field: bad });
+            let why = refused(v);
+            assert!(why.contains(named), "{field}: {why}");
+        }
+        // A field no setting has is refused by name.
+        let mut v = spec();
+        v["filter"] = serde_json::json!({"pixel_sigma": 1.0});
+        assert!(refused(v).contains("pixel_sigma"));
     }
 
     #[test]

@@ -4,6 +4,7 @@
 
 pub mod check;
 pub mod codec;
+pub mod config;
 pub mod keys;
 pub mod messages;
 pub mod scenario;
@@ -15,10 +16,22 @@ pub use scenario::{
 
 /// The JSON Schemas vservo publishes, by file name under `schemas/json/`.
 pub fn json_schemas() -> Vec<(String, serde_json::Value)> {
-    let mut all = vec![(
-        "scenario.schema.json".to_string(),
-        serde_json::to_value(schemars::schema_for!(Scenario)).expect("schema serialises"),
-    )];
+    let mut all = vec![
+        (
+            "scenario.schema.json".to_string(),
+            serde_json::to_value(schemars::schema_for!(Scenario)).expect("schema serialises"),
+        ),
+        (
+            "control.schema.json".to_string(),
+            serde_json::to_value(schemars::schema_for!(config::ControlConfig))
+                .expect("schema serialises"),
+        ),
+        (
+            "filter.schema.json".to_string(),
+            serde_json::to_value(schemars::schema_for!(config::FilterConfig))
+                .expect("schema serialises"),
+        ),
+    ];
     for (name, schema) in codec::message_schemas() {
         all.push((format!("{name}.schema.json"), schema));
     }

@@ -6,6 +6,7 @@ use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vect
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::config::{ControlConfig, FilterConfig};
 use crate::scenario::{CameraSide, Scenario};
 
 /// A point or vector (m).
@@ -276,6 +277,14 @@ pub struct TaskSpec {
     /// itself as one); null: whichever stack takes unassigned tasks.
     #[serde(default)]
     pub worker: Option<String>,
+    /// The controller's gains, limits and search; absent fields take the
+    /// defaults.
+    #[serde(default)]
+    pub control: ControlConfig,
+    /// The fusion filter's noises and iterations; absent fields take the
+    /// defaults.
+    #[serde(default)]
+    pub filter: FilterConfig,
 }
 
 /// `vservo/<task>/start`: every service is ready; the initialisation may begin.

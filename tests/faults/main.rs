@@ -162,6 +162,8 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         services: [&vservo_supervisor::TASK_SERVICES[..], &[Service::Record]].concat(),
         recording: None,
         worker: None,
+        control: Default::default(),
+        filter: Default::default(),
     })
     .unwrap();
     spec["scenario"]["distractors"] = 4_000_000_000u64.into();

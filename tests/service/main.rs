@@ -7,7 +7,7 @@ mod experiment;
 
 use std::time::{Duration, Instant};
 
-use common::{Up, free_port, post_task, run_embedded, wait_task, without_id, zenoh_to};
+use common::{Up, VSERVO, free_port, post_task, run_embedded, wait_task, without_id, zenoh_to};
 use serde_json::Value;
 use vservo_bus::Inbox;
 use vservo_schemas::keys::task_of;
@@ -94,6 +94,54 @@ fn the_same_seed_gives_bit_identical_results() {
     // Another seed changes the noise, so the figures differ.
     let c = without_id(run_embedded(&["--controller", "hybrid", "--seed", "8"]));
     assert_ne!(a["e_t_mm"], c["e_t_mm"]);
+}
+
+#[test]
+fn settings_files_reach_the_controller_and_the_filter() {
+    let dir = std::env::temp_dir().join(format!("vservo-settings-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let (empty, loose, one_step, bad) = (
+        file("empty.json", "{}"),
+        file("loose.json", r#"{"done_m": 0.004, "settle_frames": 3}"#),
+        file("one-step.json", r#"{"max_iterations": 1}"#),
+        file("bad.json", r#"{"k_rotation": -1}"#),
+    );
+    let base = ["--seed", "1"];
+    let plain = without_id(run_embedded(&base));
+    // Defaults written out are the defaults: bit-identical.
+    let with = |flag: &str, path: &str| {
+        let mut args = base.to_vec();
+        args.extend([flag, path]);
+        without_id(run_embedded(&args))
+    };
+    assert_eq!(with("--control", &empty), plain);
+    assert_eq!(with("--filter", &empty), plain);
+    // A looser termination ends the task sooner; one Gauss-Newton step
+    // changes the estimates.
+    let sooner = with("--control", &loose);
+    assert_eq!(sooner["state"], "converged", "{sooner}");
+    assert!(
+        sooner["frames"].as_u64() < plain["frames"].as_u64(),
+        "{sooner} against {plain}"
+    );
+    let stepped = with("--filter", &one_step);
+    assert_ne!(stepped["k1"], plain["k1"], "{stepped}");
+    // A bad value is refused by name before anything runs.
+    let out = std::process::Command::new(VSERVO)
+        .args(["run", "--control", &bad])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("k_rotation"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -157,6 +157,20 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
             "max_time_s",
         ),
         (r#"{"scenario": {"wind": 3}}"#, json_type, 422, "wind"),
+        (
+            r#"{"control": {"max_speed_m_s": 5}}"#,
+            json_type,
+            422,
+            "control.max_speed_m_s",
+        ),
+        (
+            r#"{"filter": {"initial_sigma": [1, 1, 1, 1, 1, 1, -1]}}"#,
+            json_type,
+            422,
+            "filter.initial_sigma[6]",
+        ),
+        (r#"{"control": {"gain": 2}}"#, json_type, 400, "gain"),
+        (r#"{"filter": []}"#, json_type, 400, "filter"),
         (r#"{"seed": 1}"#, "text/plain", 415, "JSON"),
         (&big, json_type, 413, "bytes"),
     ];

@@ -424,12 +424,14 @@ fn nis_and_nees_are_consistent_over_long_runs() {
         angular_acceleration_sigma: 0.03,
         ..FilterConfig::default()
     };
-    let q = config
-        .process_noise(FRAME_DT_S, Variant::HybridVerge)
+    let q = vservo_fusion::process_noise(&config, FRAME_DT_S, Variant::HybridVerge)
         .cholesky()
         .unwrap()
         .l();
-    let p0 = config.initial_covariance().cholesky().unwrap().l();
+    let p0 = vservo_fusion::initial_covariance(&config)
+        .cholesky()
+        .unwrap()
+        .l();
     let (runs, frames) = (20, 100);
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let (mut nis, mut nees, mut inside, mut dof) = (Vec::new(), Vec::new(), 0, 0);
@@ -791,7 +793,7 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     let scenario = crate::calibrated_table1();
     let mut stream = Stream::new(&scenario, 11, 0.3);
     let mut filter = stream.tied_filter(Variant::HybridVerge);
-    let mut checks = Checks::new(Controller::HybridVerge);
+    let mut checks = Checks::new(Controller::HybridVerge, &FilterConfig::default());
     checks.initialised(true, 0);
     let frame = std::cell::Cell::new(0);
     let step = |filter: &mut Filter, stream: &mut Stream, checks: &mut Checks, swap: bool| {

@@ -170,11 +170,10 @@ fn global_matching_in_clutter_is_right_and_never_wrong() {
     let mut detector = Detector::default();
     let matcher = Matcher::default();
     let (mut frames, mut eligible, mut right, mut wrong, mut none) = (0, 0, 0, 0, 0);
-    // The rules against blobs grown into a neighbour or cut, as loose as
-    // they once were, to count what the tighter ones catch and cost.
+    // The rule against blobs grown into a neighbour, off, to count what it
+    // catches and costs.
     let unruled = Matcher {
         span_excess_px: u32::MAX,
-        area_ratio: 2.2,
         ..Matcher::default()
     };
     let (mut pulled, mut pulled_unruled, mut good_lost, mut good) = (0, 0, 0, 0);
@@ -264,13 +263,13 @@ fn global_matching_in_clutter_is_right_and_never_wrong() {
         "{frames} frames, {eligible} with >= 3 LEDs: right {right_rate:.4}, wrong {wrong_rate:.4} ({wrong}), none {none}"
     );
     eprintln!(
-        "LEDs pulled 1 to 3 px off: {pulled} ({pulled_unruled} with the loose rules); \
+        "LEDs pulled 1 to 3 px off: {pulled} ({pulled_unruled} without the box rule); \
          LEDs within 1 px left out: {good_lost} of {good}"
     );
     assert!(eligible >= 700, "{eligible}");
     assert!(
         pulled * 4 <= pulled_unruled.max(1),
-        "{pulled} LEDs pulled off, {pulled_unruled} with the loose rules"
+        "{pulled} LEDs pulled off, {pulled_unruled} without the box rule"
     );
     assert!(
         good_lost * 100 <= good,

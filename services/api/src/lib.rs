@@ -33,7 +33,9 @@ use serde_json::Value;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, broadcast, mpsc};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 use vservo_bus::zenoh::Session;
+use vservo_schemas::check::Check;
 use vservo_schemas::codec::encode;
+use vservo_schemas::config::{ControlConfig, FilterConfig};
 use vservo_schemas::keys::{TaskKeys, new_task_id, valid_task_id};
 use vservo_schemas::messages::{
     Clock, Controller, Service, Status, TaskResult, TaskSpec, TaskState,
@@ -73,6 +75,47 @@ pub struct TaskRequest {
     /// Default `lockstep`.
     #[serde(default)]
     clock: Clock,
+    /// The controller's gains, limits and search
+    /// (`schemas/json/control.schema.json`); absent fields take the defaults.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    control: Option<Value>,
+    /// The fusion filter's noises and iterations
+    /// (`schemas/json/filter.schema.json`); absent fields take the defaults.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    filter: Option<Value>,
+}
+
+/// One settings object of a request: absent, the defaults; not an object
+/// or a wrong field, 400; out of bounds, 422; each naming the field.
+fn setting<T: serde::de::DeserializeOwned + Default + Check>(
+    section: &str,
+    value: Option<&Value>,
+) -> Result<T, ApiError> {
+    let Some(value) = value else {
+        return Ok(T::default());
+    };
+    if !value.is_object() {
+        return Err(ApiError::bad_request(format!(
+            "`{section}` must be an object of settings"
+        )));
+    }
+    let settings: T = serde_path_to_error::deserialize(value).map_err(|e| {
+        let at = match e.path().to_string() {
+            root if root == "." => section.to_string(),
+            path => format!("{section}.{path}"),
+        };
+        ApiError::bad_request(format!("`{at}`: {}", e.inner()))
+    })?;
+    settings.check().map_err(|e| {
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_settings",
+            format!("`{section}.{}` {}", e.field, e.message),
+        )
+    })?;
+    Ok(settings)
 }
 
 fn default_controller() -> Controller {
@@ -508,7 +551,7 @@ fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result
         .map_err(|e| ApiError::bad_request(format!("the body is not valid JSON: {e}")))?;
     if !value.is_object() {
         return Err(ApiError::bad_request(
-            "the body must be a JSON object: {\"controller\", \"scenario\", \"seed\", \"clock\"}",
+            "the body must be a JSON object: {\"controller\", \"scenario\", \"seed\", \"clock\", \"control\", \"filter\"}",
         ));
     }
     Ok(value)
@@ -523,7 +566,7 @@ fn read_body(body: Result<Bytes, BytesRejection>, headers: &HeaderMap) -> Result
         (status = 413, body = ErrorBody, description = "the body is too large"),
         (status = 403, body = ErrorBody, description = "a page of another site (its Origin), or a Host that is not loopback on a server without a token"),
         (status = 415, body = ErrorBody, description = "not sent as JSON"),
-        (status = 422, body = ErrorBody, description = "the scenario is invalid"),
+        (status = 422, body = ErrorBody, description = "the scenario or a setting (`control`, `filter`) is invalid"),
         (status = 429, body = ErrorBody, description = "the queue is full; retry later"),
         (status = 503, body = ErrorBody, description = "the server is shutting down"),
     ),
@@ -536,6 +579,8 @@ async fn create(
     let value = read_body(body, &headers)?;
     let request: TaskRequest = serde_path_to_error::deserialize(value)
         .map_err(|e| ApiError::bad_request(format!("`{}`: {}", e.path(), e.inner())))?;
+    let control: ControlConfig = setting("control", request.control.as_ref())?;
+    let filter: FilterConfig = setting("filter", request.filter.as_ref())?;
     let id = new_task_id();
     let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     services.push(Service::Record);
@@ -553,6 +598,8 @@ async fn create(
         clock: request.clock,
         services,
         worker: None,
+        control,
+        filter,
     };
     let result = queued(&spec);
     {

@@ -124,6 +124,8 @@ async fn servo_loop(a: &Session, iters: usize) -> Result<(Vec<f64>, usize)> {
             services: vservo_supervisor::TASK_SERVICES.to_vec(),
             recording: None,
             worker: None,
+            control: Default::default(),
+            filter: Default::default(),
         };
         let keys = TaskKeys::new(&spec.id);
         let marks: Marks = Arc::default();

@@ -34,6 +34,8 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
         services: Vec::new(),
         recording: None,
         worker: None,
+        control: Default::default(),
+        filter: Default::default(),
     };
     // A frame's small messages, at their real sizes: the supervisor's status
     // and a full estimate with its covariance.

@@ -117,6 +117,8 @@ pub fn run(
                     .to_string()
             }),
             worker: None,
+            control: Default::default(),
+            filter: Default::default(),
             id: vservo_schemas::keys::new_task_id(),
             controller,
             scenario: parsed.clone(),

@@ -56,6 +56,14 @@ enum Command {
         /// Record the task to this MCAP file.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// The controller's gains and limits, a JSON object of
+        /// `schemas/json/control.schema.json` (absent fields: defaults).
+        #[arg(long, value_name = "FILE.json")]
+        control: Option<PathBuf>,
+        /// The filter's noises, a JSON object of
+        /// `schemas/json/filter.schema.json` (absent fields: defaults).
+        #[arg(long, value_name = "FILE.json")]
+        filter: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -451,8 +459,19 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             clock,
             record,
+            control,
+            filter,
             json,
-        } => run::run(controller, &scenario, seed, clock, record.as_deref(), json)?,
+        } => run::run(run::RunArgs {
+            controller,
+            scenario: &scenario,
+            seed,
+            clock,
+            record: record.as_deref(),
+            control: control.as_deref(),
+            filter: filter.as_deref(),
+            json,
+        })?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
         } => bench_detect::run(iters, json)?,

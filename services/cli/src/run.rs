@@ -1,7 +1,10 @@
 //! `vservo run`: one task on the embedded stack.
 
+use std::path::Path;
+
 use anyhow::{Context, Result};
 use vservo_schemas::Scenario;
+use vservo_schemas::check::Check;
 use vservo_schemas::messages::{Clock, Controller};
 
 use crate::{NotConverged, stack};
@@ -77,15 +80,49 @@ pub(crate) fn embedded_task(
     })
 }
 
-pub(crate) fn run(
-    controller: Controller,
-    scenario: &str,
-    seed: u64,
-    clock: Clock,
-    record: Option<&std::path::Path>,
-    json: bool,
-) -> Result<()> {
+pub(crate) struct RunArgs<'a> {
+    pub controller: Controller,
+    pub scenario: &'a str,
+    pub seed: u64,
+    pub clock: Clock,
+    pub record: Option<&'a Path>,
+    pub control: Option<&'a Path>,
+    pub filter: Option<&'a Path>,
+    pub json: bool,
+}
+
+/// A settings file (`--control`, `--filter`): a JSON object whose absent
+/// fields take the defaults; the error names the flag, file and field.
+fn settings<T: serde::de::DeserializeOwned + Default + Check>(
+    flag: &str,
+    path: Option<&Path>,
+) -> Result<T> {
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{flag}: reading {}", path.display()))?;
+    let mut de = serde_json::Deserializer::from_str(&text);
+    let value: T = serde_path_to_error::deserialize(&mut de)
+        .map_err(|e| anyhow::anyhow!("{flag} {}: `{}`: {}", path.display(), e.path(), e.inner()))?;
+    value
+        .check()
+        .map_err(|e| anyhow::anyhow!("{flag} {}: {e}", path.display()))?;
+    Ok(value)
+}
+
+pub(crate) fn run(args: RunArgs) -> Result<()> {
     use vservo_schemas::messages::TaskSpec;
+    let RunArgs {
+        controller,
+        scenario,
+        seed,
+        clock,
+        record,
+        control,
+        filter,
+        json,
+    } = args;
     let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     if record.is_some() {
         services.push(vservo_recorder::NAME);
@@ -93,6 +130,8 @@ pub(crate) fn run(
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),
         worker: None,
+        control: settings("--control", control)?,
+        filter: settings("--filter", filter)?,
         id: vservo_schemas::keys::new_task_id(),
         controller,
         scenario: Scenario::load(scenario)?,
@@ -101,7 +140,7 @@ pub(crate) fn run(
         services,
     };
     // The services refuse a spec that fails its check; say why here instead.
-    vservo_schemas::check::Check::check(&spec).context("--record")?;
+    spec.check().context("--record")?;
     let progress = progress_line(&spec);
     let result = embedded_task(&spec, |s| {
         if let Some(bar) = &progress {

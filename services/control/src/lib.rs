@@ -4,66 +4,10 @@
 pub mod service;
 
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
-use serde::{Deserialize, Serialize};
 use vservo_geometry::{Screw, angle_axis};
 use vservo_sim::FRAME_DT_S;
 
-/// Gains, limits and termination of the controller.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(default, deny_unknown_fields)]
-pub struct ControlConfig {
-    /// k1 of eq. 2 (1/s): rotation.
-    pub k_rotation: f64,
-    /// k2 of eq. 3 (1/s): translation.
-    pub k_translation: f64,
-    /// Speed limits of the grasp frame (m/s, rad/s); a faster screw is scaled down whole.
-    pub max_speed_m_s: f64,
-    pub max_rate_rad_s: f64,
-    /// The task is done when |ᴳT_O| and ᴳθ_O stay under these for `settle_frames`.
-    pub done_m: f64,
-    pub done_rad: f64,
-    pub settle_frames: u32,
-    /// Above this estimated error the head tracks the object alone (m).
-    pub gaze_switch_m: f64,
-    /// Head speed limit (rad/s).
-    pub gaze_rate_rad_s: f64,
-    /// With no target in sight the gripper rises this far at this speed
-    /// (m, m/s), in case it hides a marker.
-    pub clear_height_m: f64,
-    pub clear_speed_m_s: f64,
-    /// Where the head looks for a target it has not found (W, m): the
-    /// middle of the workspace, a configuration, not where any target is.
-    pub home_w_m: [f64; 3],
-    /// Searching for a target not found: after `search_after_frames`, the
-    /// gaze steps round home by offsets of this size (pan, tilt; rad),
-    /// `search_dwell_frames` each.
-    pub search_rad: [f64; 2],
-    pub search_after_frames: u32,
-    pub search_dwell_frames: u32,
-}
-
-impl Default for ControlConfig {
-    fn default() -> Self {
-        Self {
-            k_rotation: 0.8,
-            k_translation: 0.8,
-            max_speed_m_s: 0.1,
-            max_rate_rad_s: 0.4,
-            done_m: 0.001,
-            done_rad: 0.01,
-            settle_frames: 10,
-            gaze_switch_m: 0.05,
-            gaze_rate_rad_s: 0.6,
-            clear_height_m: 0.2,
-            clear_speed_m_s: 0.08,
-            home_w_m: [0.05, 0.30, 0.60],
-            // About 60 and 50 px of image at the default 450 px focal length.
-            search_rad: [0.14, 0.11],
-            search_after_frames: 25,
-            search_dwell_frames: 20,
-        }
-    }
-}
+pub use vservo_schemas::config::ControlConfig;
 
 /// Eq. 1: ᴳH_O = (ᵂH_E · ᴱH_G)⁻¹ · ᵂH_O, the control error.
 pub fn control_error(

@@ -10,9 +10,7 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 
-use crate::{
-    Clearing, ControlConfig, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo,
-};
+use crate::{Clearing, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Control;
 /// An estimate this many frames behind the images, or this many frames
@@ -25,7 +23,7 @@ pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let config = ControlConfig::default();
+    let config = spec.control;
     let e_h_g = Gripper::default().e_h_g();
     let mut inbox = Inbox::subscribe(
         &session,

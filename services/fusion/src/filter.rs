@@ -8,6 +8,9 @@ use std::sync::OnceLock;
 use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 use vservo_sim::LED_COUNT;
+
+use vservo_schemas::check::Check;
+pub use vservo_schemas::config::FilterConfig;
 use vservo_vision::{CameraView, project_led_jacobian};
 
 use crate::model::{Reading, kinematic_residual, predicted_kinematic_pose};
@@ -70,171 +73,52 @@ impl Variant {
     }
 }
 
-/// Noise and iteration settings. Defaults suit the simulated robot.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(default, deny_unknown_fields)]
-pub struct FilterConfig {
-    /// σ of an LED's image position (px).
-    pub pixel_sigma_px: f64,
-    /// σ of the kinematic pose's position (m) and orientation (rad).
-    pub kinematic_sigma_m: f64,
-    pub kinematic_sigma_rad: f64,
-    /// White-noise acceleration of the constant-velocity model: linear
-    /// (m/s^1.5) and angular (rad/s^1.5).
-    pub acceleration_sigma: f64,
-    pub angular_acceleration_sigma: f64,
-    /// Random walk of the hand-eye transform, the slowly varying bias between
-    /// kinematic and visual pose (m/√s, rad/√s), and of K1 (1/√s).
-    pub hand_eye_walk_m: f64,
-    pub hand_eye_walk_rad: f64,
-    pub scale_walk: f64,
-    /// Initial σ of pose (m, rad), velocity (m/s, rad/s), hand-eye (m, rad) and K1.
-    pub initial_sigma: [f64; 7],
-    /// `hybrid-verge`: initial σ of δν (rad), its random walk (rad/√s), and
-    /// the σ (rad) that one frame's LEDs must pin δν to, given every other
-    /// state, for δν to take part; weaker frames leave it as it is.
-    pub verge_sigma_rad: f64,
-    pub verge_walk_rad: f64,
-    pub verge_observable_rad: f64,
-    /// `hybrid-verge`: initial σ of δf, the relative focal-length
-    /// correction (a calibrated focal length good to some 2 %: wider, the
-    /// first frames traded δν for δf, seed 1's s0050 −0.087 for +0.006),
-    /// and its random walk (1/√s). No single frame pins δf below some 0.03,
-    /// but the frames of a motion do, so δf takes part in every stereo
-    /// frame the estimate explains.
-    pub focal_sigma: f64,
-    pub focal_walk: f64,
-    /// Gauss-Newton iterations stop when the step's Mahalanobis length² falls
-    /// below `step_tolerance`, or after `max_iterations`.
-    pub max_iterations: u32,
-    pub step_tolerance: f64,
+/// The diagonal initial covariance from a config's `initial_sigma`.
+pub fn initial_covariance(config: &FilterConfig) -> Covariance {
+    let s = config.initial_sigma;
+    let blocks = [(POS, s[0]), (ROT, s[1]), (VEL, s[2]), (OMEGA, s[3])];
+    let blocks = blocks
+        .into_iter()
+        .chain([(HAND_EYE_POS, s[4]), (HAND_EYE_ROT, s[5])]);
+    let mut p = Covariance::zeros();
+    for (start, sigma) in blocks {
+        for k in start..start + 3 {
+            p[(k, k)] = sigma * sigma;
+        }
+    }
+    p[(SCALE, SCALE)] = s[6] * s[6];
+    p[(VERGE, VERGE)] = config.verge_sigma_rad.powi(2);
+    p[(FOCAL, FOCAL)] = config.focal_sigma.powi(2);
+    p
 }
 
-impl Default for FilterConfig {
-    fn default() -> Self {
-        Self {
-            pixel_sigma_px: 0.3,
-            kinematic_sigma_m: 0.001,
-            kinematic_sigma_rad: 0.002,
-            acceleration_sigma: 0.3,
-            angular_acceleration_sigma: 1.0,
-            hand_eye_walk_m: 5e-4,
-            hand_eye_walk_rad: 1e-3,
-            scale_walk: 1e-3,
-            initial_sigma: [0.005, 0.02, 0.05, 0.1, 0.02, 0.03, 0.05],
-            verge_sigma_rad: 0.1,
-            verge_walk_rad: 1e-3,
-            verge_observable_rad: 0.05,
-            focal_sigma: 0.02,
-            focal_walk: 1e-4,
-            max_iterations: 5,
-            step_tolerance: 1e-4,
+/// Discrete process noise of a config over `dt` (white-noise acceleration).
+pub fn process_noise(config: &FilterConfig, dt: f64, variant: Variant) -> Covariance {
+    let mut q = Covariance::zeros();
+    for (pos, vel, sigma) in [
+        (POS, VEL, config.acceleration_sigma),
+        (ROT, OMEGA, config.angular_acceleration_sigma),
+    ] {
+        let s2 = sigma * sigma;
+        for k in 0..3 {
+            q[(pos + k, pos + k)] = s2 * dt.powi(3) / 3.0;
+            q[(pos + k, vel + k)] = s2 * dt * dt / 2.0;
+            q[(vel + k, pos + k)] = s2 * dt * dt / 2.0;
+            q[(vel + k, vel + k)] = s2 * dt;
         }
     }
-}
-
-impl FilterConfig {
-    /// Checks every field; the error names the first bad one.
-    pub fn validate(&self) -> Result<(), FusionError> {
-        let positive = [
-            ("pixel_sigma_px", self.pixel_sigma_px),
-            ("kinematic_sigma_m", self.kinematic_sigma_m),
-            ("kinematic_sigma_rad", self.kinematic_sigma_rad),
-            ("step_tolerance", self.step_tolerance),
-            ("verge_sigma_rad", self.verge_sigma_rad),
-            ("verge_observable_rad", self.verge_observable_rad),
-            ("focal_sigma", self.focal_sigma),
-        ];
-        let non_negative = [
-            ("acceleration_sigma", self.acceleration_sigma),
-            (
-                "angular_acceleration_sigma",
-                self.angular_acceleration_sigma,
-            ),
-            ("hand_eye_walk_m", self.hand_eye_walk_m),
-            ("hand_eye_walk_rad", self.hand_eye_walk_rad),
-            ("scale_walk", self.scale_walk),
-            ("verge_walk_rad", self.verge_walk_rad),
-            ("focal_walk", self.focal_walk),
-        ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(FusionError::Config {
-                    field,
-                    reason: "must be a positive number",
-                });
-            }
-        }
-        for (field, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(FusionError::Config {
-                    field,
-                    reason: "must be zero or positive",
-                });
-            }
-        }
-        if !self.initial_sigma.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err(FusionError::Config {
-                field: "initial_sigma",
-                reason: "every entry must be a positive number",
-            });
-        }
-        if self.max_iterations == 0 {
-            return Err(FusionError::Config {
-                field: "max_iterations",
-                reason: "must be at least 1",
-            });
-        }
-        Ok(())
+    if variant == Variant::HybridVerge {
+        q[(VERGE, VERGE)] = config.verge_walk_rad.powi(2) * dt;
+        q[(FOCAL, FOCAL)] = config.focal_walk.powi(2) * dt;
     }
-
-    /// The diagonal initial covariance from `initial_sigma`.
-    pub fn initial_covariance(&self) -> Covariance {
-        let s = self.initial_sigma;
-        let blocks = [(POS, s[0]), (ROT, s[1]), (VEL, s[2]), (OMEGA, s[3])];
-        let blocks = blocks
-            .into_iter()
-            .chain([(HAND_EYE_POS, s[4]), (HAND_EYE_ROT, s[5])]);
-        let mut p = Covariance::zeros();
-        for (start, sigma) in blocks {
-            for k in start..start + 3 {
-                p[(k, k)] = sigma * sigma;
-            }
+    if variant.calibrates() {
+        for k in 0..3 {
+            q[(HAND_EYE_POS + k, HAND_EYE_POS + k)] = config.hand_eye_walk_m.powi(2) * dt;
+            q[(HAND_EYE_ROT + k, HAND_EYE_ROT + k)] = config.hand_eye_walk_rad.powi(2) * dt;
         }
-        p[(SCALE, SCALE)] = s[6] * s[6];
-        p[(VERGE, VERGE)] = self.verge_sigma_rad.powi(2);
-        p[(FOCAL, FOCAL)] = self.focal_sigma.powi(2);
-        p
+        q[(SCALE, SCALE)] = config.scale_walk.powi(2) * dt;
     }
-
-    /// Discrete process noise over `dt` (white-noise acceleration).
-    pub fn process_noise(&self, dt: f64, variant: Variant) -> Covariance {
-        let mut q = Covariance::zeros();
-        for (pos, vel, sigma) in [
-            (POS, VEL, self.acceleration_sigma),
-            (ROT, OMEGA, self.angular_acceleration_sigma),
-        ] {
-            let s2 = sigma * sigma;
-            for k in 0..3 {
-                q[(pos + k, pos + k)] = s2 * dt.powi(3) / 3.0;
-                q[(pos + k, vel + k)] = s2 * dt * dt / 2.0;
-                q[(vel + k, pos + k)] = s2 * dt * dt / 2.0;
-                q[(vel + k, vel + k)] = s2 * dt;
-            }
-        }
-        if variant == Variant::HybridVerge {
-            q[(VERGE, VERGE)] = self.verge_walk_rad.powi(2) * dt;
-            q[(FOCAL, FOCAL)] = self.focal_walk.powi(2) * dt;
-        }
-        if variant.calibrates() {
-            for k in 0..3 {
-                q[(HAND_EYE_POS + k, HAND_EYE_POS + k)] = self.hand_eye_walk_m.powi(2) * dt;
-                q[(HAND_EYE_ROT + k, HAND_EYE_ROT + k)] = self.hand_eye_walk_rad.powi(2) * dt;
-            }
-            q[(SCALE, SCALE)] = self.scale_walk.powi(2) * dt;
-        }
-        q
-    }
+    q
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -246,10 +130,7 @@ pub enum FusionError {
     #[error("the time step {0} s is not a finite number in [0, 60]; the estimate is unchanged")]
     BadTimeStep(f64),
     #[error("filter config field `{field}` {reason}")]
-    Config {
-        field: &'static str,
-        reason: &'static str,
-    },
+    Config { field: String, reason: String },
     #[error(
         "the covariance is no longer positive definite; the estimate is unchanged, re-initialise the filter"
     )]
@@ -456,7 +337,10 @@ impl Filter {
     /// A filter at `state` with the configured initial covariance. ECL keeps
     /// K1 = 1.
     pub fn new(variant: Variant, config: FilterConfig, state: State) -> Result<Self, FusionError> {
-        config.validate()?;
+        config.check().map_err(|e| FusionError::Config {
+            field: e.field,
+            reason: e.message,
+        })?;
         let mut state = state;
         if variant == Variant::Ecl {
             state.k1 = 1.0;
@@ -475,7 +359,7 @@ impl Filter {
             variant,
             config,
             state,
-            covariance: config.initial_covariance(),
+            covariance: initial_covariance(&config),
             tie_pending: [false; 2],
         })
     }
@@ -580,7 +464,7 @@ impl Filter {
         let f = transition(&self.state, dt);
         self.state = self.state.predicted(dt);
         self.covariance =
-            f * self.covariance * f.transpose() + self.config.process_noise(dt, self.variant);
+            f * self.covariance * f.transpose() + process_noise(&self.config, dt, self.variant);
         Ok(())
     }
 

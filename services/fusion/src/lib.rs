@@ -14,6 +14,6 @@ pub mod synthetic;
 pub use eol::Eol;
 pub use filter::{
     Filter, FilterConfig, FusionError, Gating, Measurements, StereoGeometry, UpdateReport, Variant,
-    chi_square_band,
+    chi_square_band, initial_covariance, process_noise,
 };
 pub use state::{State, Tangent};

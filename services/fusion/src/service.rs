@@ -19,7 +19,7 @@ use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
 use vservo_vision::CameraView;
 
 use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
-use crate::{Eol, Filter, FilterConfig, Measurements, State, StereoGeometry, Variant};
+use crate::{Eol, Filter, Measurements, State, StereoGeometry, Variant};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Fusion;
 
@@ -99,16 +99,17 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
                 verge: 0.0,
                 focal: 0.0,
             };
-            (state, FilterConfig::default())
+            (state, spec.filter)
         }
         None => {
             if spec.controller == Controller::Ecl {
                 bail!("ECL needs the gripper in view: {}", init.message);
             }
-            let mut config = FilterConfig::default();
+            let mut config = spec.filter;
             // The prior is off by centimetres; so is a pose seen through it.
-            config.initial_sigma[0] = 0.05;
-            config.initial_sigma[1] = 0.05;
+            for s in &mut config.initial_sigma[..2] {
+                *s = s.max(0.05);
+            }
             let state = State {
                 w_h_e: pose_from_kinematics(&prior, b_h_e, reading(1.0)),
                 velocity: Default::default(),

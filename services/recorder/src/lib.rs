@@ -931,6 +931,8 @@ mod tests {
             services: vec![NAME],
             recording: recording.map(String::from),
             worker: None,
+            control: Default::default(),
+            filter: Default::default(),
         }
     }
 

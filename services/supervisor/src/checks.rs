@@ -59,7 +59,8 @@ pub struct Checks {
 }
 
 impl Checks {
-    pub fn new(controller: Controller) -> Checks {
+    /// `filter`: the task's, whose prior on δf bounds a plausible correction.
+    pub fn new(controller: Controller, filter: &FilterConfig) -> Checks {
         Checks {
             controller,
             nis: VecDeque::with_capacity(NIS_WINDOW + 1),
@@ -68,7 +69,7 @@ impl Checks {
             consistent_stereo_frames: 0,
             init_found: false,
             focal: 0.0,
-            focal_limit: PLAUSIBLE_SIGMAS * FilterConfig::default().focal_sigma,
+            focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
         }
     }
 
@@ -201,7 +202,7 @@ mod tests {
 
     #[test]
     fn a_claim_on_kinematics_alone_is_doubted_until_the_cameras_calibrate() {
-        let mut c = Checks::new(Controller::Hybrid);
+        let mut c = Checks::new(Controller::Hybrid, &FilterConfig::default());
         for f in 0..100 {
             c.observe(&estimate(f, Gating::Kinematic, 5.0, 6));
         }
@@ -210,7 +211,7 @@ mod tests {
             c.observe(&estimate(f, Gating::Stereo, 30.0, 30));
         }
         assert_eq!(c.doubt(125, Some((0.001, 0.005))), None);
-        let mut eol = Checks::new(Controller::Eol);
+        let mut eol = Checks::new(Controller::Eol, &FilterConfig::default());
         assert!(eol.doubt(1, None).is_some());
         eol.initialised(true, 0);
         assert_eq!(eol.doubt(1, None), None);
@@ -218,7 +219,7 @@ mod tests {
 
     #[test]
     fn innovations_out_of_band_or_a_measured_error_doubt_the_claim() {
-        let mut c = Checks::new(Controller::HybridVerge);
+        let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
         c.initialised(true, 0);
         // 2.5 times the innovation variance the filter expects.
         for f in 0..NIS_WINDOW as u64 {
@@ -245,7 +246,7 @@ mod tests {
 
     #[test]
     fn a_focal_correction_beyond_its_prior_doubts_the_claim() {
-        let mut c = Checks::new(Controller::HybridVerge);
+        let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
         c.initialised(true, 0);
         let mut e = estimate(0, Gating::Stereo, 24.0, 24);
         for (f, focal, doubted) in [
@@ -272,7 +273,7 @@ mod tests {
 
     #[test]
     fn one_camera_may_carry_on_only_after_consistent_stereo_frames() {
-        let mut c = Checks::new(Controller::HybridVerge);
+        let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
         c.initialised(true, 0);
         let mut f = 0;
         let mut feed = |c: &mut Checks, n: u32, nis: f64| {

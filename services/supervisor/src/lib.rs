@@ -279,7 +279,7 @@ impl Supervisor {
         let rig =
             StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
         Supervisor {
-            checks: Checks::new(spec.controller),
+            checks: Checks::new(spec.controller, &spec.filter),
             rig,
             cams: rig.cameras(),
             e_g: Gripper::default().e_g(),

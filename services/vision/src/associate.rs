@@ -46,7 +46,7 @@ impl Default for Matcher {
             tol_px: 1.5,
             tol_rel: 0.04,
             min_set: 3,
-            area_ratio: 1.6,
+            area_ratio: 2.2,
             span_excess_px: 2,
         }
     }

@@ -415,6 +415,8 @@ fn spec_of(trial: &Trial, id: &str, worker: &str, file: Option<&Path>) -> TaskSp
         services,
         recording: file.map(|f| f.display().to_string()),
         worker: Some(worker.to_string()),
+        control: Default::default(),
+        filter: Default::default(),
     }
 }
 
