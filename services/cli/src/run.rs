@@ -55,7 +55,15 @@ pub(crate) fn embedded_task(
             .and_then(|p| p.parent())
             .filter(|p| !p.as_os_str().is_empty())
             .unwrap_or(std::path::Path::new("."));
-        let _services = stack::spawn(&session, &spec.services, folder, &shared, &shared);
+        let recorders = vservo_recorder::Recorders::default();
+        let _services = stack::spawn(
+            &session,
+            &spec.services,
+            folder,
+            &shared,
+            &shared,
+            &recorders,
+        );
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
         let result = vservo_supervisor::follow(&session, spec, on_status).await?;

@@ -28,15 +28,16 @@ pub fn is_worker(names: &[Service]) -> bool {
 }
 
 /// Starts the pipeline services among `names` on `session`, taking the
-/// tasks `placement` takes, the recorder writing into `recordings` and taking
-/// the tasks `recorder` takes (the API is started by its caller, which knows
-/// the address).
+/// tasks `placement` takes, the recorder writing into `recordings`, taking
+/// the tasks `recorder` takes and counting its files in `recorders` (the API
+/// is started by its caller, which knows the address).
 pub fn spawn(
     session: &Session,
     names: &[Service],
     recordings: &std::path::Path,
     placement: &Placement,
     recorder: &Placement,
+    recorders: &vservo_recorder::Recorders,
 ) -> Vec<JoinHandle<Result<()>>> {
     names
         .iter()
@@ -48,11 +49,14 @@ pub fn spawn(
                 Service::Fusion => tokio::spawn(vservo_fusion::service::serve(s, p)),
                 Service::Control => tokio::spawn(vservo_control::service::serve(s, p)),
                 Service::Supervisor => tokio::spawn(vservo_supervisor::serve(s, p)),
-                Service::Record => tokio::spawn(vservo_recorder::serve(
-                    s,
-                    recordings.to_path_buf(),
-                    recorder.clone(),
-                )),
+                Service::Record => {
+                    let (recorders, dir, r) = (
+                        recorders.clone(),
+                        recordings.to_path_buf(),
+                        recorder.clone(),
+                    );
+                    tokio::spawn(async move { recorders.serve(s, dir, r).await })
+                }
                 Service::Api => return None,
             })
         })

@@ -152,12 +152,14 @@ pub(crate) fn run(
             Some(id) => Some(vservo_bus::declare_worker(&session, id).await?),
             None => None,
         };
+        let recorders = vservo_recorder::Recorders::default();
         let mut running = stack::spawn(
             &session,
             &names,
             recordings,
             &placement,
             &vservo_bus::Placement::Shared,
+            &recorders,
         );
         if let Some(addr) = foxglove {
             let port = vservo_recorder::live::serve(session.clone(), addr).await?;
@@ -199,8 +201,8 @@ pub(crate) fn run(
             endpoints.join(" ")
         );
         let stopped = until_stopped(running).await;
-        let open = tokio::task::spawn_blocking(|| {
-            vservo_recorder::finish_all(std::time::Duration::from_secs(10))
+        let open = tokio::task::spawn_blocking(move || {
+            recorders.finish_all(std::time::Duration::from_secs(10))
         })
         .await
         .unwrap_or(0);

@@ -148,19 +148,28 @@ async fn sweep(
         std::process::id() & 0xffff
     );
     // This process records its own trials, wherever they run.
+    let recorders = vservo_recorder::Recorders::default();
     crate::stack::spawn(
         session,
         &[vservo_schemas::messages::Service::Record],
         recordings,
         &Placement::Shared,
         &Placement::Owned(format!("{prefix}-").into()),
+        &recorders,
     );
     let (tx, mut events) = mpsc::unbounded_channel();
     for k in 0..options.local {
         let id = format!("{prefix}-local{k}");
         let names = vservo_supervisor::TASK_SERVICES;
         let placement = Placement::Worker(id.as_str().into());
-        crate::stack::spawn(session, &names, recordings, &placement, &Placement::Shared);
+        crate::stack::spawn(
+            session,
+            &names,
+            recordings,
+            &placement,
+            &Placement::Shared,
+            &recorders,
+        );
         let _ = tx.send(WorkerEvent::Up(id));
     }
     let _watch = session

@@ -1,0 +1,387 @@
+//! How samples become channels: one per Zenoh key with its schema, and
+//! the derived Foxglove ones (`/tf`, the cameras' images, LEDs and
+//! calibration, `/status`).
+
+use std::collections::{BTreeMap, HashMap};
+
+use anyhow::{Context, Result};
+use bytes::Bytes;
+use foxglove::Encode;
+use foxglove::messages::{
+    CameraCalibration, CircleAnnotation, Color, ImageAnnotations, Point2, RawImage, TextAnnotation,
+    Timestamp,
+};
+use serde::Deserialize;
+use vservo_schemas::codec::Message;
+use vservo_schemas::codec::{self, IMAGE_SCHEMA};
+use vservo_schemas::messages::{
+    Estimate, FrameTransform, FrameTransforms, GroundTruth, ImageHeader, LedMeasurement,
+};
+use vservo_schemas::scenario::CameraSide;
+
+use crate::*;
+
+/// How samples become channels (a channel per key, and the derived Foxglove
+/// ones), over any sink.
+pub struct Layout<S: Sink> {
+    pub(crate) sink: S,
+    channels: HashMap<String, (u32, u32)>,
+    json_schemas: HashMap<&'static str, serde_json::Value>,
+    pub(crate) messages: u64,
+    /// The true cameras, for `/tf` and the calibrations.
+    cameras: [vservo_sim::Camera; 2],
+    /// Reused for every derived Foxglove message.
+    scratch: Vec<u8>,
+}
+
+/// The derived channel of frame transforms for Foxglove's 3D panel.
+pub const TF_TOPIC: &str = "/tf";
+/// The task's status under a name that does not hold its id.
+pub const STATUS_TOPIC: &str = "/status";
+
+#[derive(Deserialize)]
+pub(crate) struct SimTime {
+    t: Option<f64>,
+}
+
+/// The schema part of a Zenoh encoding, `application/json;vservo.Status`.
+pub(crate) fn schema_of(encoding: &str) -> Option<String> {
+    encoding
+        .split_once(';')
+        .map(|(_, s)| s.to_string())
+        .filter(|s| !s.is_empty())
+}
+
+impl<S: Sink> Layout<S> {
+    pub fn new(sink: S, head: &vservo_schemas::HeadSetup) -> Self {
+        Layout {
+            sink,
+            channels: HashMap::new(),
+            json_schemas: codec::message_schemas().into_iter().collect(),
+            messages: 0,
+            cameras: vservo_sim::StereoRig::from_setup(head).cameras(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// The true cameras of a (new) task's head.
+    pub fn set_head(&mut self, head: &vservo_schemas::HeadSetup) {
+        self.cameras = vservo_sim::StereoRig::from_setup(head).cameras();
+    }
+
+    /// A known channel's id and next sequence number.
+    fn next_of(&mut self, key: &str) -> Option<(u32, u32)> {
+        self.channels.get_mut(key).map(|c| {
+            c.1 += 1;
+            *c
+        })
+    }
+
+    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u32, u32)> {
+        if let Some(c) = self.next_of(key) {
+            return Ok(c);
+        }
+        let name = schema.unwrap_or("");
+        let json = self
+            .json_schemas
+            .get(name)
+            .map(serde_json::to_vec)
+            .transpose()?;
+        let encoding = if json.is_some() {
+            "json"
+        } else if name == IMAGE_SCHEMA {
+            "vservo.image"
+        } else {
+            "application/octet-stream"
+        };
+        let mut meta = BTreeMap::new();
+        if !name.is_empty() {
+            meta.insert("schema".to_string(), name.to_string());
+        }
+        let schema = json.as_deref().map(|data| SchemaDef {
+            name,
+            encoding: "jsonschema",
+            data,
+        });
+        let id = self.sink.channel(key, schema, encoding, &meta)?;
+        self.channels.insert(key.to_string(), (id, 0));
+        Ok((id, 0))
+    }
+
+    fn put(
+        &mut self,
+        key: &str,
+        schema: Option<&str>,
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let channel = self.channel(key, schema)?;
+        self.put_on(channel, payload, log_time, publish_time)
+    }
+
+    fn put_on(
+        &mut self,
+        (channel, sequence): (u32, u32),
+        payload: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        self.sink
+            .log(channel, sequence, payload, log_time, publish_time)?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes a Foxglove message on a derived channel.
+    fn put_foxglove<T: Encode>(
+        &mut self,
+        topic: &str,
+        message: &T,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let channel = match self.next_of(topic) {
+            Some(c) => c,
+            None => {
+                let schema = T::get_schema().context("a Foxglove message without a schema")?;
+                let schema = SchemaDef {
+                    name: &schema.name,
+                    encoding: &schema.encoding,
+                    data: &schema.data,
+                };
+                let id = self.sink.channel(
+                    topic,
+                    Some(schema),
+                    &T::get_message_encoding(),
+                    &Default::default(),
+                )?;
+                self.channels.insert(topic.to_string(), (id, 0));
+                (id, 0)
+            }
+        };
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.clear();
+        message
+            .encode(&mut scratch)
+            .map_err(|e| anyhow::anyhow!("encoding {topic}: {e}"))?;
+        let written = self.put_on(channel, &scratch, log_time, publish_time);
+        self.scratch = scratch;
+        written
+    }
+
+    /// Writes one sample; publish time is its sim time where it has one.
+    pub fn write(&mut self, s: &Sample) -> Result<()> {
+        let image = (s.schema.as_deref() == Some(IMAGE_SCHEMA))
+            .then(|| codec::decode_image(&s.payload).ok())
+            .flatten();
+        let t = if let Some((h, _)) = &image {
+            Some(h.t)
+        } else {
+            serde_json::from_slice::<SimTime>(&s.payload)
+                .ok()
+                .and_then(|x| x.t)
+        };
+        let publish_time = t
+            .filter(|t| t.is_finite() && *t >= 0.0)
+            .map_or(s.log_time, |t| (t * 1e9) as u64);
+        self.put(
+            &s.key,
+            s.schema.as_deref(),
+            &s.payload,
+            s.log_time,
+            publish_time,
+        )?;
+        if let Some(tf) = self.transforms(s) {
+            let schema = Some(<FrameTransforms as Message>::SCHEMA);
+            self.put(
+                TF_TOPIC,
+                schema,
+                &codec::encode(&tf),
+                s.log_time,
+                publish_time,
+            )?;
+        }
+        if s.key.ends_with("/status") {
+            // Under a fixed name too, so a layout's plots work for any task.
+            self.put(
+                STATUS_TOPIC,
+                s.schema.as_deref(),
+                &s.payload,
+                s.log_time,
+                publish_time,
+            )?;
+        }
+        if let Some((h, rgb)) = image {
+            // The pixels are shared with the sample, not copied.
+            let offset = rgb.as_ptr() as usize - s.payload.as_ptr() as usize;
+            let data = s.payload.slice(offset..offset + rgb.len());
+            self.write_camera(&h, data, s.log_time, publish_time)?;
+        } else if s.key.contains("/vision/leds/")
+            && let Ok(m) = codec::decode::<LedMeasurement>(&s.payload)
+        {
+            let topic = format!("/camera/{}/leds", m.side.name());
+            self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
+        }
+        Ok(())
+    }
+
+    /// An image as Foxglove's RawImage, with its true camera's calibration.
+    fn write_camera(
+        &mut self,
+        h: &ImageHeader,
+        data: Bytes,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<()> {
+        let side = h.side.name();
+        let frame_id = frame_of(h.side).to_string();
+        let timestamp = Some(sim_timestamp(h.t));
+        let image = RawImage {
+            timestamp,
+            frame_id: frame_id.clone(),
+            width: h.width,
+            height: h.height,
+            encoding: "rgb8".into(),
+            step: 3 * h.width,
+            data,
+        };
+        self.put_foxglove(
+            &format!("/camera/{side}/image"),
+            &image,
+            log_time,
+            publish_time,
+        )?;
+        let i = &self.cameras[h.side as usize].intrinsics;
+        let k = vec![i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0];
+        let calibration = CameraCalibration {
+            timestamp,
+            frame_id,
+            width: i.width,
+            height: i.height,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            p: vec![
+                i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            k,
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        };
+        self.put_foxglove(
+            &format!("/camera/{side}/calibration"),
+            &calibration,
+            log_time,
+            publish_time,
+        )
+    }
+
+    /// The frames a sample places: the true W, B, E, G, O from ground truth;
+    /// C, L, R from an image's gaze; the estimated E and B from an estimate.
+    fn transforms(&self, s: &Sample) -> Option<FrameTransforms> {
+        let tf = |t: f64, child: &str, h: &nalgebra::Isometry3<f64>| {
+            FrameTransform::new(t, "W", child, h)
+        };
+        let transforms = if s.key.ends_with("/sim/truth") {
+            let g: GroundTruth = codec::decode(&s.payload).ok()?;
+            vec![
+                tf(g.t, "B", &g.b_h_w.isometry()?.inverse()),
+                tf(g.t, "E", &g.w_h_e.isometry()?),
+                tf(g.t, "G", &g.w_h_g.isometry()?),
+                tf(g.t, "O", &g.w_h_o.isometry()?),
+            ]
+        } else if s.key.ends_with("/sim/image/left") {
+            let (h, _) = codec::decode_image(&s.payload).ok()?;
+            let w_h_c = vservo_sim::Gaze {
+                pan: h.gaze[0],
+                tilt: h.gaze[1],
+            }
+            .w_h_c();
+            vec![
+                tf(h.t, "C", &w_h_c),
+                FrameTransform::new(
+                    h.t,
+                    "C",
+                    frame_of(CameraSide::Left),
+                    &self.cameras[0].c_h_cam,
+                ),
+                FrameTransform::new(
+                    h.t,
+                    "C",
+                    frame_of(CameraSide::Right),
+                    &self.cameras[1].c_h_cam,
+                ),
+            ]
+        } else if s.key.ends_with("/fusion/estimate") {
+            let e: Estimate = codec::decode(&s.payload).ok()?;
+            vec![
+                tf(e.t, "E_estimated", &e.w_h_e.isometry()?),
+                tf(e.t, "B_estimated", &e.b_h_w.isometry()?.inverse()),
+            ]
+        } else {
+            return None;
+        };
+        Some(FrameTransforms { transforms })
+    }
+}
+
+/// The camera's frame in `/tf`.
+pub(crate) fn frame_of(side: CameraSide) -> &'static str {
+    match side {
+        CameraSide::Left => "L",
+        CameraSide::Right => "R",
+    }
+}
+
+/// Sim time as a Foxglove timestamp; the same one on an image and its LEDs,
+/// so the Image panel pairs them.
+pub(crate) fn sim_timestamp(t: f64) -> Timestamp {
+    Timestamp::saturating_from_epoch_secs_f64(t)
+}
+
+/// The detected LEDs, circled and numbered as in the gripper model.
+pub(crate) fn led_annotations(m: &LedMeasurement) -> ImageAnnotations {
+    let timestamp = Some(sim_timestamp(m.t));
+    let green = Some(Color {
+        r: 0.1,
+        g: 1.0,
+        b: 0.2,
+        a: 1.0,
+    });
+    // Foxglove's pixel origin is the corner of the first pixel, ours its centre.
+    let at = |p: &[f64; 2], dy: f64| {
+        Some(Point2 {
+            x: p[0] + 0.5,
+            y: p[1] + 0.5 + dy,
+        })
+    };
+    let seen = || {
+        m.leds
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.map(|p| (i, p)))
+    };
+    ImageAnnotations {
+        timestamp,
+        circles: seen()
+            .map(|(_, p)| CircleAnnotation {
+                timestamp,
+                position: at(&p, 0.0),
+                diameter: 9.0,
+                thickness: 1.5,
+                outline_color: green,
+                ..Default::default()
+            })
+            .collect(),
+        texts: seen()
+            .map(|(i, p)| TextAnnotation {
+                timestamp,
+                position: at(&p, -7.0),
+                text: (i + 1).to_string(),
+                font_size: 10.0,
+                text_color: green,
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    }
+}
