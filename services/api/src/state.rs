@@ -13,7 +13,6 @@ use vservo_schemas::messages::{Service, Status, TaskResult, TaskSpec, TaskState}
 
 use crate::view::View;
 
-
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Api;
 /// Request bodies above this are refused with 413.
 pub const BODY_LIMIT: usize = 256 * 1024;
