@@ -659,6 +659,20 @@ fn an_led_a_distractor_touches_leaves_the_set_and_the_task_converges() {
 }
 
 #[test]
+fn a_focal_correction_that_strayed_and_came_back_still_doubts_the_claim() {
+    // Seed 777's scene 40: δf ran to +0.080 (truly +0.002) and came back to
+    // +0.040; the task converged 4.21 mm and 0.072 rad truly off while the
+    // cameras measured 0.30 mm and 0.008 rad through the same corrections.
+    let r = campaign_scene("focal-came-back.json", 128472246);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    assert!(
+        r["error"].as_str().unwrap().contains("at most +0.080"),
+        "{r}"
+    );
+}
+
+#[test]
 fn a_focal_correction_run_beyond_its_prior_doubts_the_claim() {
     // Seed 20261215's scene 30: the A-B line along the line of sight, the
     // right camera covered from 6.8 s; δf ran to +0.068 (truly +0.013) and

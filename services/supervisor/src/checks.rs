@@ -53,9 +53,11 @@ pub struct Checks {
     /// Stereo frames since the innovations were last out of band.
     consistent_stereo_frames: u32,
     init_found: bool,
-    /// The last estimate's focal-length correction δf.
+    /// The last estimate's focal-length correction δf, and the farthest it
+    /// has strayed beyond `focal_limit` since the filter last started.
     focal: f64,
     focal_limit: f64,
+    focal_strayed: Option<f64>,
 }
 
 impl Checks {
@@ -70,6 +72,7 @@ impl Checks {
             init_found: false,
             focal: 0.0,
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
+            focal_strayed: None,
         }
     }
 
@@ -79,6 +82,7 @@ impl Checks {
     pub fn initialised(&mut self, found: bool, epoch: u32) {
         self.init_found |= found;
         if found && epoch > 0 {
+            self.focal_strayed = None;
             self.nis.clear();
             self.stereo_frames = 0;
             self.consistent_stereo_frames = 0;
@@ -93,6 +97,13 @@ impl Checks {
 
     pub fn observe(&mut self, e: &Estimate) {
         self.focal = e.focal_correction.filter(|f| f.is_finite()).unwrap_or(0.0);
+        if self.focal.abs() > self.focal_limit
+            && self
+                .focal_strayed
+                .is_none_or(|f| self.focal.abs() > f.abs())
+        {
+            self.focal_strayed = Some(self.focal);
+        }
         if e.dof > 0 && e.nis.is_finite() {
             self.nis
                 .push_back((e.nis, chi_square_band(e.dof, NIS_COVERAGE).1));
@@ -125,9 +136,14 @@ impl Checks {
                 self.nis.len()
             ));
         }
-        (self.focal.abs() > self.focal_limit).then(|| {
+        // The depth a stray δf traded stays in K1, δν and the hand-eye
+        // transform when δf comes back (a campaign scene: δf at +0.080 for
+        // a true +0.002, back to +0.040 by the end, where the task converged
+        // 0.072 rad truly off and the cameras measured 0.008): only a fresh
+        // start of the filter clears it.
+        self.focal_strayed.map(|strayed| {
             format!(
-                "the focal-length correction {:+.3} lies beyond {PLAUSIBLE_SIGMAS} σ of its prior ({:.3}): the estimate has traded depth for focal length",
+                "the focal-length correction {:+.3} (at most {strayed:+.3}) has strayed beyond {PLAUSIBLE_SIGMAS} σ of its prior ({:.3}): the estimate has traded depth for focal length",
                 self.focal,
                 self.focal_limit / PLAUSIBLE_SIGMAS
             )
@@ -245,7 +261,7 @@ mod tests {
     }
 
     #[test]
-    fn a_focal_correction_beyond_its_prior_doubts_the_claim() {
+    fn a_focal_correction_beyond_its_prior_doubts_the_claim_until_a_fresh_start() {
         let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
         c.initialised(true, 0);
         let mut e = estimate(0, Gating::Stereo, 24.0, 24);
@@ -254,7 +270,8 @@ mod tests {
             (1, -0.059, false),
             (2, 0.068, true),
             (3, -0.07, true),
-            (4, 0.01, false),
+            // Back inside, the depth it traded stays.
+            (4, 0.01, true),
         ] {
             e.frame = f;
             e.focal_correction = Some(focal);
@@ -269,6 +286,12 @@ mod tests {
                 );
             }
         }
+        assert!(c.doubt(4, None).unwrap().contains("at most -0.070"));
+        // A re-initialisation starts the filter afresh.
+        c.initialised(true, 1);
+        e.frame = 5;
+        c.observe(&e);
+        assert_eq!(c.doubt(5, Some((0.001, 0.004))), None);
     }
 
     #[test]
