@@ -25,7 +25,7 @@ mod up;
 
 use clap::{Parser, Subcommand};
 use vservo_schemas::Preset;
-use vservo_schemas::messages::{Clock, Controller, Service};
+use vservo_schemas::messages::{Controller, Service};
 
 #[derive(Parser)]
 #[command(
@@ -42,31 +42,7 @@ struct Cli {
 enum Command {
     /// Run one servo task on the embedded stack (every service in this
     /// process, talking over Zenoh) and print its result.
-    Run {
-        #[arg(long, value_enum, default_value_t = Controller::Hybrid)]
-        controller: Controller,
-        /// A preset (table1, occlusion) or a scenario .json file.
-        #[arg(long, default_value = "table1")]
-        scenario: String,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// lockstep (deterministic) or realtime (25 Hz wall clock).
-        #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
-        clock: Clock,
-        /// Record the task to this MCAP file.
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// The controller's gains and limits, a JSON object of
-        /// `schemas/json/control.schema.json` (absent fields: defaults).
-        #[arg(long, value_name = "FILE.json")]
-        control: Option<PathBuf>,
-        /// The filter's noises, a JSON object of
-        /// `schemas/json/filter.schema.json` (absent fields: defaults).
-        #[arg(long, value_name = "FILE.json")]
-        filter: Option<PathBuf>,
-        #[arg(long)]
-        json: bool,
-    },
+    Run(run::RunArgs),
     /// Run a long-lived stack: all services, or a subset so that the stack
     /// can be split over processes and machines that share Zenoh.
     Up {
@@ -453,25 +429,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Detect { image, predict } => detect::run(&image, predict.as_deref())?,
         Command::Completions { shell } => completions::run(shell),
-        Command::Run {
-            controller,
-            scenario,
-            seed,
-            clock,
-            record,
-            control,
-            filter,
-            json,
-        } => run::run(run::RunArgs {
-            controller,
-            scenario: &scenario,
-            seed,
-            clock,
-            record: record.as_deref(),
-            control: control.as_deref(),
-            filter: filter.as_deref(),
-            json,
-        })?,
+        Command::Run(args) => run::run(args)?,
         Command::Bench {
             command: BenchCommand::Detect { iters, json },
         } => bench_detect::run(iters, json)?,

@@ -1,6 +1,6 @@
 //! `vservo run`: one task on the embedded stack.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use vservo_schemas::Scenario;
@@ -88,15 +88,31 @@ pub(crate) fn embedded_task(
     })
 }
 
-pub(crate) struct RunArgs<'a> {
-    pub controller: Controller,
-    pub scenario: &'a str,
-    pub seed: u64,
-    pub clock: Clock,
-    pub record: Option<&'a Path>,
-    pub control: Option<&'a Path>,
-    pub filter: Option<&'a Path>,
-    pub json: bool,
+#[derive(clap::Args)]
+pub(crate) struct RunArgs {
+    #[arg(long, value_enum, default_value_t = Controller::Hybrid)]
+    controller: Controller,
+    /// A preset (table1, occlusion) or a scenario .json file.
+    #[arg(long, default_value = "table1")]
+    scenario: String,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// lockstep (deterministic) or realtime (25 Hz wall clock).
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    clock: Clock,
+    /// Record the task to this MCAP file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// The controller's gains and limits, a JSON object of
+    /// `schemas/json/control.schema.json` (absent fields: defaults).
+    #[arg(long, value_name = "FILE.json")]
+    control: Option<PathBuf>,
+    /// The filter's noises, a JSON object of
+    /// `schemas/json/filter.schema.json` (absent fields: defaults).
+    #[arg(long, value_name = "FILE.json")]
+    filter: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
 }
 
 /// A settings file (`--control`, `--filter`): a JSON object whose absent
@@ -131,6 +147,7 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
         filter,
         json,
     } = args;
+    let record = record.as_deref();
     let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     if record.is_some() {
         services.push(vservo_recorder::NAME);
@@ -138,11 +155,11 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),
         worker: None,
-        control: settings("--control", control)?,
-        filter: settings("--filter", filter)?,
+        control: settings("--control", control.as_deref())?,
+        filter: settings("--filter", filter.as_deref())?,
         id: vservo_schemas::keys::new_task_id(),
         controller,
-        scenario: Scenario::load(scenario)?,
+        scenario: Scenario::load(&scenario)?,
         seed,
         clock,
         services,
