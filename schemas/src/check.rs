@@ -323,6 +323,13 @@ impl Check for InitResult {
         if let Some(p) = &self.w_h_e {
             pose("w_h_e", p)?;
         }
+        if let Some(k) = self.k1 {
+            within("k1", k, 0.0, f64::MAX, true)?;
+        }
+        if let Some([verge, focal]) = self.camera_correction {
+            within("camera_correction[0]", verge, -0.5, 0.5, false)?;
+            within("camera_correction[1]", focal, -0.9, 0.9, true)?;
+        }
         text("message", &self.message)
     }
 }

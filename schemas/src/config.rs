@@ -32,9 +32,10 @@ pub struct ControlConfig {
     /// Where the head looks for a target it has not found (W, m): the
     /// middle of the workspace, a configuration, not where any target is.
     pub home_w_m: [f64; 3],
-    /// Searching for a target not found: after `search_after_frames`, the
-    /// gaze steps round home by offsets of this size (pan, tilt; rad),
-    /// `search_dwell_frames` each.
+    /// Searching for a target not found, or for a gripper one camera has
+    /// lost near the target: after `search_after_frames`, the gaze steps
+    /// round home, or round where it looks, by offsets of this size (pan,
+    /// tilt; rad), `search_dwell_frames` each.
     pub search_rad: [f64; 2],
     pub search_after_frames: u32,
     pub search_dwell_frames: u32,

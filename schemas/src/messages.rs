@@ -399,6 +399,12 @@ pub struct InitResult {
     /// estimator from it. Only found re-initialisations are published.
     #[serde(default)]
     pub epoch: u32,
+    /// The verge and focal-length corrections (δν, δf) the procedure saw
+    /// through. A re-initialisation for a gripper lost keeps the cameras the
+    /// estimate had learnt, and the estimator carries them on; null: the
+    /// calibrated cameras, and the estimator learns them afresh.
+    #[serde(default)]
+    pub camera_correction: Option<[f64; 2]>,
 }
 
 /// `vservo/<task>/fault`: a service could not go on with the task.

@@ -690,6 +690,46 @@ fn a_focal_correction_run_beyond_its_prior_doubts_the_claim() {
 }
 
 #[test]
+fn an_occluder_over_the_grasp_in_one_camera_is_dodged_by_turning_the_head() {
+    // Seed 1's scene 106: something fixed in the left image covers the
+    // grasp from 0.26 s on. With the head held the task settled 2.2 mm off
+    // and failed, the left camera seeing 0 LEDs; turning the head by the
+    // near ring's offsets shows the gripper to both cameras again.
+    let r = campaign_scene("occluder-over-grasp.json", 2436687303);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert_eq!(r["measured_by"], "stereo", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}
+
+#[test]
+fn a_gripper_lost_under_an_occluder_is_found_again_through_the_cameras_learnt() {
+    // Seed 1's scene 196: a band across the right image hides the gripper
+    // near the goal. The re-initialisation that followed threw away the
+    // verge and focal corrections the filter had learnt (K1 0.86 to 0.63),
+    // and the task timed out 12 mm truly off. Kept, it converges.
+    let r = campaign_scene("lost-under-occluder.json", 3122829909);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}
+
+#[test]
+fn a_camera_covered_to_the_end_fails_naming_it_without_waiting_out_the_clock() {
+    // Seed 1's scene 64: the right camera covered whole from 3.1 s on. No
+    // turn of the head helps; after one round of them the task fails,
+    // before its 30 s, saying which camera cannot confirm the grasp.
+    let r = campaign_scene("camera-covered-to-the-end.json", 2693611737);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    let error = r["error"].as_str().unwrap();
+    assert!(error.contains("the right camera sees 0 LEDs"), "{r}");
+    assert!(f(&r, "sim_time_s") < 25.0, "{r}");
+}
+
+#[test]
 fn a_gripper_that_hides_a_marker_at_the_start_rises_clear_and_converges() {
     // Campaign scene 13: the start hides a target marker from a camera; the
     // gripper rises on its estimate until both markers are seen whole.

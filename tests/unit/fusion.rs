@@ -794,7 +794,7 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     let mut stream = Stream::new(&scenario, 11, 0.3);
     let mut filter = stream.tied_filter(Variant::HybridVerge);
     let mut checks = Checks::new(Controller::HybridVerge, &FilterConfig::default());
-    checks.initialised(true, 0);
+    checks.initialised(true, 0, false);
     let frame = std::cell::Cell::new(0);
     let step = |filter: &mut Filter, stream: &mut Stream, checks: &mut Checks, swap: bool| {
         frame.set(frame.get() + 1);
@@ -835,7 +835,7 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     // LED's identity) restarts the filter, which is consistent again.
     let again = stream.initial_state();
     let mut filter = Filter::new(Variant::HybridVerge, FilterConfig::default(), again).unwrap();
-    checks.initialised(true, 1);
+    checks.initialised(true, 1, false);
     for _ in 0..50 {
         step(&mut filter, &mut stream, &mut checks, false);
     }

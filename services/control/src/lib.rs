@@ -128,6 +128,9 @@ const SEARCH_STEPS: [[f64; 2]; 16] = [
     [-2.0, 2.0],
 ];
 
+/// The near ring's offsets, the first of `SEARCH_STEPS`.
+const NEAR_STEPS: usize = 8;
+
 /// Active vision for a target not yet seen whole by both cameras: a marker
 /// hidden from one camera by something fixed in its image (a smudge, a
 /// cable, a nearer object) may come out from behind it when the head turns,
@@ -147,6 +150,44 @@ impl Searching {
         };
         let k = (since / config.search_dwell_frames.max(1)) as usize % SEARCH_STEPS.len();
         [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i])
+    }
+}
+
+/// Active vision for a gripper lost near the target by a camera: something
+/// fixed in that camera's image (a smudge, a cable, a nearer object) may
+/// cover the grasp there, and a turn of the head moves the grasp elsewhere
+/// in both images. After `search_after_frames` near the target without a
+/// stereo view of the gripper, the gaze steps through the search offsets,
+/// `search_dwell_frames` each, and holds the one where both cameras see it.
+/// Only the near ring: the target was seen from the gaze before, and its
+/// depth error turns with the head, so a far turn would cost the grasp
+/// what it gained in view. After one round it looks where it would again:
+/// a camera covered whole is not dodged, and the task should not wander
+/// while it waits.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Dodging {
+    blind: u32,
+    /// The offset held: 0 for none, else 1 + its index in `SEARCH_STEPS`,
+    /// one of the first `NEAR_STEPS`.
+    held: usize,
+}
+
+impl Dodging {
+    /// This frame's gaze offset (pan, tilt; rad). `blind`: the gripper is
+    /// near the target and not seen by both cameras this frame.
+    pub fn step(&mut self, config: &ControlConfig, blind: bool) -> [f64; 2] {
+        self.blind = if blind { self.blind + 1 } else { 0 };
+        let dwell = config.search_dwell_frames.max(1);
+        if let Some(since) = self.blind.checked_sub(config.search_after_frames)
+            && since % dwell == 0
+        {
+            let round = since / dwell >= NEAR_STEPS as u32;
+            self.held = if round { 0 } else { self.held % NEAR_STEPS + 1 };
+        }
+        match self.held.checked_sub(1) {
+            Some(k) => [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i]),
+            None => [0.0; 2],
+        }
     }
 }
 
@@ -224,6 +265,38 @@ mod tests {
         }));
         // Then round again.
         assert_eq!(search.step(&config), offsets[0]);
+    }
+
+    #[test]
+    fn dodging_waits_steps_while_blind_and_holds_what_sees() {
+        let config = ControlConfig::default();
+        let mut dodge = Dodging::default();
+        for _ in 0..config.search_after_frames - 1 {
+            assert_eq!(dodge.step(&config, true), [0.0, 0.0]);
+        }
+        // Blind long enough: the first offset, then the next after a dwell.
+        let first = dodge.step(&config, true);
+        assert_ne!(first, [0.0, 0.0]);
+        for _ in 1..config.search_dwell_frames {
+            assert_eq!(dodge.step(&config, true), first);
+        }
+        let second = dodge.step(&config, true);
+        assert_ne!(second, first);
+        // Both cameras see it: the offset holds, however long.
+        for _ in 0..10 * config.search_dwell_frames {
+            assert_eq!(dodge.step(&config, false), second);
+        }
+        // A short loss does not move the head; a long one moves on.
+        for _ in 0..config.search_after_frames - 1 {
+            assert_eq!(dodge.step(&config, true), second);
+        }
+        let third = dodge.step(&config, true);
+        assert!(third != second && third != first, "{third:?}");
+        // Blind for a whole round: back to no offset, and it stays there.
+        for _ in 0..(NEAR_STEPS as u32 + 3) * config.search_dwell_frames {
+            dodge.step(&config, true);
+        }
+        assert_eq!(dodge.step(&config, true), [0.0, 0.0]);
     }
 
     #[test]

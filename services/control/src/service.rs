@@ -10,7 +10,7 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 
-use crate::{Clearing, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo};
+use crate::{Clearing, Dodging, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Control;
 /// An estimate this many frames behind the images, or this many frames
@@ -35,6 +35,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut settling = Settling::default();
     let mut clearing = Clearing::default();
     let mut searching = Searching::default();
+    let mut dodging = Dodging::default();
+    // EOL never looks for the gripper.
+    let sees_gripper = spec.controller != Controller::Eol;
     let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
     let mut done_through = None;
     let mut unmeasured = 0;
@@ -92,7 +95,11 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     Some(&grasp),
                     c.error_m,
                 );
+                let blind =
+                    sees_gripper && c.error_m < config.gaze_switch_m && e.gating != Gating::Stereo;
+                let offset = dodging.step(&config, blind);
                 let target = Gaze::looking_at(&look);
+                let target = [target.pan + offset[0], target.tilt + offset[1]];
                 let s = c.e_screw;
                 (
                     ControlScrew {
@@ -107,7 +114,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                         converged,
                         stale: false,
                     },
-                    gaze_step(&config, gaze_now, [target.pan, target.tilt], FRAME_DT_S),
+                    gaze_step(&config, gaze_now, target, FRAME_DT_S),
                 )
             }
             // No target yet: the gripper may be hiding a marker, so it

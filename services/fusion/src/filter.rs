@@ -380,6 +380,15 @@ impl Filter {
         &self.covariance
     }
 
+    /// The camera corrections' variances of `earlier`, a filter on the same
+    /// cameras, in place of the prior's: a re-initialisation that kept the
+    /// cameras keeps what they are known to.
+    pub fn carry_camera_variance(&mut self, earlier: &Filter) {
+        for i in [VERGE, FOCAL] {
+            self.covariance[(i, i)] = earlier.covariance[(i, i)];
+        }
+    }
+
     /// hybrid-verge: the start holds δν and δf at their values (a fit, or
     /// kinematics that know nothing of them), so the first frame each
     /// enters ties the estimate to it (`tied_to`). Not for a start whose

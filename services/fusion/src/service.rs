@@ -91,13 +91,14 @@ fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<E
     let (state, config) = match found {
         Some(w_h_e) => {
             let k1 = init.k1.unwrap_or(1.0);
+            let [verge, focal] = init.camera_correction.unwrap_or_default();
             let state = State {
                 w_h_e,
                 velocity: Default::default(),
                 b_h_w: hand_eye_from(&w_h_e, b_h_e, reading(k1)),
                 k1,
-                verge: 0.0,
-                focal: 0.0,
+                verge,
+                focal,
             };
             (state, spec.filter)
         }
@@ -336,13 +337,25 @@ impl Fusion {
             dropped(&keys.kinematics(), &"a degenerate kinematic pose");
             return Ok(None);
         };
-        if self.epoch != Some(init.epoch) {
-            self.estimator = None;
-            self.epoch = Some(init.epoch);
-        }
+        let earlier = match self.epoch != Some(init.epoch) {
+            true => {
+                self.epoch = Some(init.epoch);
+                self.estimator.take()
+            }
+            false => None,
+        };
         let estimator = match &mut self.estimator {
             Some(e) => e,
-            None => self.estimator.insert(start(&self.spec, init, &b_h_e)?),
+            None => {
+                let mut fresh = start(&self.spec, init, &b_h_e)?;
+                if init.camera_correction.is_some()
+                    && let (Estimator::Filter(new), Some(Estimator::Filter(old))) =
+                        (&mut fresh, &earlier)
+                {
+                    new.carry_camera_variance(old);
+                }
+                self.estimator.insert(fresh)
+            }
         };
         let gaze = pending.leds[0].as_ref().expect("complete").gaze;
         let geometry = StereoGeometry {
@@ -361,5 +374,57 @@ impl Fusion {
                 Ok(None)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> TaskSpec {
+        TaskSpec {
+            id: "t1".into(),
+            controller: Controller::HybridVerge,
+            scenario: vservo_schemas::Preset::Table1.scenario(),
+            seed: 1,
+            clock: Clock::Lockstep,
+            services: vec![NAME],
+            recording: None,
+            worker: None,
+            control: Default::default(),
+            filter: Default::default(),
+        }
+    }
+
+    fn init(epoch: u32, camera_correction: Option<[f64; 2]>) -> InitResult {
+        InitResult {
+            frame: 100,
+            t: 4.0,
+            gaze: [0.1, 0.3],
+            found: true,
+            w_h_e: Some(Pose::from(&Isometry3::translation(0.05, 0.3, 0.55))),
+            k1: Some(0.9),
+            rms_px: Some(0.3),
+            frames: 12,
+            message: "gripper found again".into(),
+            epoch,
+            camera_correction,
+        }
+    }
+
+    fn camera_of(e: &Estimator) -> (f64, f64) {
+        match e {
+            Estimator::Filter(f) => (f.state().verge, f.state().focal),
+            Estimator::Eol(_) => panic!("a filter"),
+        }
+    }
+
+    #[test]
+    fn a_restart_that_kept_the_cameras_starts_from_their_corrections() {
+        let b_h_e = Isometry3::translation(0.4, 0.1, 0.3);
+        let fresh = start(&spec(), &init(1, None), &b_h_e).unwrap();
+        assert_eq!(camera_of(&fresh), (0.0, 0.0));
+        let kept = start(&spec(), &init(1, Some([-0.04, 0.012])), &b_h_e).unwrap();
+        assert_eq!(camera_of(&kept), (-0.04, 0.012));
     }
 }

@@ -78,11 +78,14 @@ impl Checks {
 
     /// An initialisation's outcome: whether it saw and identified the
     /// gripper. A re-initialisation that did restarts the filter, so its
-    /// innovations are judged afresh.
-    pub fn initialised(&mut self, found: bool, epoch: u32) {
+    /// innovations are judged afresh; unless it `kept_cameras`, its focal
+    /// length too.
+    pub fn initialised(&mut self, found: bool, epoch: u32, kept_cameras: bool) {
         self.init_found |= found;
         if found && epoch > 0 {
-            self.focal_strayed = None;
+            if !kept_cameras {
+                self.focal_strayed = None;
+            }
             self.nis.clear();
             self.stereo_frames = 0;
             self.consistent_stereo_frames = 0;
@@ -229,14 +232,14 @@ mod tests {
         assert_eq!(c.doubt(125, Some((0.001, 0.005))), None);
         let mut eol = Checks::new(Controller::Eol, &FilterConfig::default());
         assert!(eol.doubt(1, None).is_some());
-        eol.initialised(true, 0);
+        eol.initialised(true, 0, false);
         assert_eq!(eol.doubt(1, None), None);
     }
 
     #[test]
     fn innovations_out_of_band_or_a_measured_error_doubt_the_claim() {
         let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
-        c.initialised(true, 0);
+        c.initialised(true, 0, false);
         // 2.5 times the innovation variance the filter expects.
         for f in 0..NIS_WINDOW as u64 {
             c.observe(&estimate(f, Gating::Stereo, 75.0, 30));
@@ -263,7 +266,7 @@ mod tests {
     #[test]
     fn a_focal_correction_beyond_its_prior_doubts_the_claim_until_a_fresh_start() {
         let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
-        c.initialised(true, 0);
+        c.initialised(true, 0, false);
         let mut e = estimate(0, Gating::Stereo, 24.0, 24);
         for (f, focal, doubted) in [
             (0, 0.03, false),
@@ -288,7 +291,7 @@ mod tests {
         }
         assert!(c.doubt(4, None).unwrap().contains("at most -0.070"));
         // A re-initialisation starts the filter afresh.
-        c.initialised(true, 1);
+        c.initialised(true, 1, false);
         e.frame = 5;
         c.observe(&e);
         assert_eq!(c.doubt(5, Some((0.001, 0.004))), None);
@@ -297,7 +300,7 @@ mod tests {
     #[test]
     fn one_camera_may_carry_on_only_after_consistent_stereo_frames() {
         let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
-        c.initialised(true, 0);
+        c.initialised(true, 0, false);
         let mut f = 0;
         let mut feed = |c: &mut Checks, n: u32, nis: f64| {
             for _ in 0..n {

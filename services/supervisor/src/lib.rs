@@ -268,6 +268,10 @@ struct Supervisor {
     checks: Checks,
     /// Frames in a row that the controller claimed convergence while a check doubted it.
     doubted: u32,
+    /// Frames that the controller claimed convergence which the cameras
+    /// could not measure, since they last did: the head turning to find
+    /// the gripper interrupts the claim, and must not restart the count.
+    unconfirmed: u32,
     /// Frames in a row without an object frame from vision.
     targetless: u32,
     /// The last frame whose estimate agreed with the cameras' measurement.
@@ -289,6 +293,7 @@ impl Supervisor {
             k1: None,
             frames: 0,
             doubted: 0,
+            unconfirmed: 0,
             targetless: 0,
             agreed_frame: None,
         }
@@ -396,40 +401,49 @@ impl Supervisor {
         self.checks.observe(estimate);
         // A converged claim stands only when the checks agree and the
         // cameras confirm it now.
-        let doubt = screw
+        let checked = screw
             .converged
-            .then(|| {
-                self.checks
-                    .doubt(truth.frame, measured)
-                    .map(|d| (d, DOUBT_FRAMES))
-                    .or_else(|| {
-                        now.as_ref()
-                            .err()
-                            .filter(|_| !self.vouched(estimate))
-                            .map(|why| {
-                                (
-                                    format!("the cameras cannot confirm it: {why}"),
-                                    UNCONFIRMED_FRAMES,
-                                )
-                            })
-                    })
-            })
+            .then(|| self.checks.doubt(truth.frame, measured))
             .flatten();
-        self.doubted = if doubt.is_some() { self.doubted + 1 } else { 0 };
-        let (state, error) = if screw.converged && doubt.is_none() {
+        let unconfirmed = match &now {
+            Err(why) if screw.converged && checked.is_none() && !self.vouched(estimate) => {
+                Some(format!("the cameras cannot confirm it: {why}"))
+            }
+            _ => None,
+        };
+        self.doubted = if checked.is_some() {
+            self.doubted + 1
+        } else {
+            0
+        };
+        self.unconfirmed = match (&now, &unconfirmed) {
+            (Ok(_), _) => 0,
+            (Err(_), Some(_)) => self.unconfirmed + 1,
+            (Err(_), None) => self.unconfirmed,
+        };
+        let failed = match (&checked, &unconfirmed) {
+            (Some(doubt), _) if self.doubted >= DOUBT_FRAMES => Some((doubt, self.doubted)),
+            (_, Some(doubt)) if self.unconfirmed >= UNCONFIRMED_FRAMES => {
+                Some((doubt, self.unconfirmed))
+            }
+            _ => None,
+        };
+        let (state, error) = if screw.converged && checked.is_none() && unconfirmed.is_none() {
             (TaskState::Converged, None)
-        } else if let Some((doubt, _)) = doubt.filter(|(_, patience)| self.doubted >= *patience) {
+        } else if let Some((doubt, frames)) = failed {
             (
                 TaskState::Failed,
                 Some(format!(
-                    "the controller settled on its estimate for {} frames, but {doubt}",
-                    self.doubted
+                    "the controller settled on its estimate for {frames} frames, but {doubt}"
                 )),
             )
         } else if let Some(missing) = self.targetless(p) {
             (TaskState::Failed, Some(missing))
         } else if truth.t >= self.spec.scenario.max_time_s {
-            (TaskState::TimedOut, Some(timed_out(truth, screw)))
+            (
+                TaskState::TimedOut,
+                Some(timed_out(truth, screw, now.as_ref().err())),
+            )
         } else {
             (TaskState::Running, None)
         };
@@ -555,7 +569,7 @@ impl Supervisor {
 
 /// Why a task ran out of time: what the controller still saw, and what
 /// held the arm back.
-fn timed_out(truth: &GroundTruth, screw: &ControlScrew) -> String {
+fn timed_out(truth: &GroundTruth, screw: &ControlScrew, unmeasured: Option<&String>) -> String {
     let t = truth.t;
     let why = match (screw.error_m, screw.error_rad) {
         (Some(m), Some(r)) => format!(
@@ -564,6 +578,10 @@ fn timed_out(truth: &GroundTruth, screw: &ControlScrew) -> String {
         ),
         _ if screw.stale => format!("timed out after {t:.2} s with no estimate to servo on"),
         _ => format!("timed out after {t:.2} s without a target to servo to"),
+    };
+    let why = match unmeasured {
+        Some(blind) => format!("{why}; the cameras could not measure it: {blind}"),
+        None => why,
     };
     match &truth.saturation {
         Some(held) => format!("{why}; the arm was held back: {held}"),
@@ -686,7 +704,11 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             }
             if msg.key == keys.init() {
                 match msg.decode::<InitResult>() {
-                    Ok(init) => sup.checks.initialised(init.found, init.epoch),
+                    Ok(init) => sup.checks.initialised(
+                        init.found,
+                        init.epoch,
+                        init.camera_correction.is_some(),
+                    ),
                     Err(e) => dropped(&msg.key, &e),
                 }
             }
@@ -793,7 +815,8 @@ pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>
         .filter(|(_, p)| p.missing().is_empty())
         .map(|(frame, p)| {
             while let Some(init) = inits.next_if(|i| i.frame <= frame) {
-                sup.checks.initialised(init.found, init.epoch);
+                sup.checks
+                    .initialised(init.found, init.epoch, init.camera_correction.is_some());
             }
             let s = sup.status(&p);
             sup.last = Some(s.clone());

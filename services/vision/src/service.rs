@@ -107,7 +107,7 @@ fn initialisation(
         gripper.as_ref(),
     );
     Ok(match outcome {
-        Ok(init) => found(&init, 0, 0.0, 0, "gripper found"),
+        Ok(init) => found(&init, 0, 0.0, 0, None, "gripper found"),
         Err(e) => InitResult {
             frame: 0,
             t: 0.0,
@@ -119,22 +119,27 @@ fn initialisation(
             frames: 0,
             message: e.to_string(),
             epoch: 0,
+            camera_correction: None,
         },
     })
 }
 
 /// The initialisation again, mid-task, from where the head looks now: the
-/// world holds still while the LEDs are lit one by one. Through the
-/// calibrated rig, as at the start, because the estimator restarts from it.
+/// world holds still while the LEDs are lit one by one. Through the cameras
+/// as `correction` (δν, δf) has them, which the estimator then carries on;
+/// without, through the calibrated rig, as at the start.
+#[allow(clippy::too_many_arguments)]
 fn reinitialisation(
     session: Session,
     keys: &TaskKeys,
     rig: StereoRig,
+    correction: Option<(f64, f64)>,
     gaze: [f64; 2],
     frame: u64,
     t: f64,
     epoch: u32,
 ) -> Result<Result<InitResult, String>> {
+    let rig = correction.map_or(rig, |c| rig.corrected_by(c));
     let mut source = Captures {
         session,
         key: keys.capture(),
@@ -153,13 +158,20 @@ fn reinitialisation(
     Ok(outcome
         .map(|init| {
             let what = format!("gripper found again at frame {frame}");
-            found(&init, frame, t, epoch, &what)
+            found(&init, frame, t, epoch, correction, &what)
         })
         .map_err(|e| e.to_string()))
 }
 
 /// The message of an initialisation that found the gripper.
-fn found(init: &Initialisation, frame: u64, t: f64, epoch: u32, what: &str) -> InitResult {
+fn found(
+    init: &Initialisation,
+    frame: u64,
+    t: f64,
+    epoch: u32,
+    correction: Option<(f64, f64)>,
+    what: &str,
+) -> InitResult {
     InitResult {
         frame,
         t,
@@ -171,6 +183,7 @@ fn found(init: &Initialisation, frame: u64, t: f64, epoch: u32, what: &str) -> I
         frames: init.frames,
         message: format!("{what}; eq. 5 fit {:.3} px RMS", init.rms_px),
         epoch,
+        camera_correction: correction.map(|(v, f)| [v, f]),
     }
 }
 
@@ -187,6 +200,15 @@ struct Recovery {
     next_frame: u64,
     wait: u64,
     found_once: bool,
+}
+
+/// Why the gripper is looked for again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cause {
+    /// The cameras lost it: the cameras' corrections still hold.
+    Lost,
+    /// The task's checks doubt the estimate, its corrections too.
+    Doubted,
 }
 
 /// Frames of a missing gripper, or of doubt, before re-initialising.
@@ -206,11 +228,17 @@ impl Recovery {
         };
     }
 
-    /// Whether to re-initialise at `frame`. EOL keeps the hand-eye
-    /// transform of its first successful initialisation.
-    fn due(&self, frame: u64, controller: Controller) -> bool {
-        let wanted = self.unseen >= UNSEEN_FRAMES || self.doubted >= DOUBTED_FRAMES;
-        wanted && frame >= self.next_frame && !(controller == Controller::Eol && self.found_once)
+    /// Whether to re-initialise at `frame`, and why. EOL keeps the
+    /// hand-eye transform of its first successful initialisation.
+    fn due(&self, frame: u64, controller: Controller) -> Option<Cause> {
+        if frame < self.next_frame || (controller == Controller::Eol && self.found_once) {
+            return None;
+        }
+        if self.doubted >= DOUBTED_FRAMES {
+            Some(Cause::Doubted)
+        } else {
+            (self.unseen >= UNSEEN_FRAMES).then_some(Cause::Lost)
+        }
     }
 
     fn attempted(&mut self, frame: u64, found: bool) {
@@ -461,6 +489,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             k1: init.k1.unwrap_or(1.0),
         });
     let mut first_frame = None;
+    let mut correction = (0.0, 0.0);
     let lockstep = spec.clock == Clock::Lockstep;
     loop {
         let Some(msg) = inbox.next_of_task(&keys).await else {
@@ -472,7 +501,8 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     Some(w_h_e) => {
                         // The LEDs and the target are seen through the
                         // verge and focal length the estimator believes.
-                        vision.cams = rig.corrected_by(e.camera_correction()).cameras();
+                        correction = e.camera_correction();
+                        vision.cams = rig.corrected_by(correction).cameras();
                         prediction = Some(Prediction {
                             frame: Some(e.frame),
                             t: e.t,
@@ -514,11 +544,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         let mut leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
         let seen = leds.each_ref().map(|m| m.leds.iter().flatten().count());
         recovery.observe(vision.predicted, seen);
-        if recovery.due(frame, spec.controller) {
+        if let Some(cause) = recovery.due(frame, spec.controller) {
             let (s, k) = (session.clone(), keys.clone());
             let (gaze, t, epoch) = (leds[0].gaze, leds[0].t, vision.epoch + 1);
+            let kept = (cause == Cause::Lost).then_some(correction);
             let outcome = tokio::task::spawn_blocking(move || {
-                reinitialisation(s, &k, rig, gaze, frame, t, epoch)
+                reinitialisation(s, &k, rig, kept, gaze, frame, t, epoch)
             })
             .await??;
             recovery.attempted(frame, outcome.is_ok());
@@ -526,7 +557,8 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 Ok(init) => {
                     tracing::info!(task = %spec.id, frame, "{}", init.message);
                     vision.epoch = epoch;
-                    vision.cams = rig.cameras();
+                    correction = kept.unwrap_or_default();
+                    vision.cams = rig.corrected_by(correction).cameras();
                     vision.last = [[None; LED_COUNT]; 2];
                     prediction = init
                         .w_h_e
@@ -560,6 +592,27 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_lost_gripper_is_sought_keeping_the_cameras_and_a_doubt_without() {
+        let mut lost = Recovery::default();
+        for _ in 0..UNSEEN_FRAMES {
+            assert_eq!(lost.due(10, Controller::HybridVerge), None);
+            lost.observe([6, 6], [6, 0]);
+        }
+        assert_eq!(lost.due(10, Controller::HybridVerge), Some(Cause::Lost));
+        // Not while the prediction puts the gripper out of an image.
+        let mut outside = Recovery::default();
+        for _ in 0..2 * UNSEEN_FRAMES {
+            outside.observe([6, 2], [6, 0]);
+        }
+        assert_eq!(outside.due(10, Controller::HybridVerge), None);
+        // A doubt outweighs a loss: the corrections are doubted too.
+        lost.doubted = DOUBTED_FRAMES;
+        assert_eq!(lost.due(10, Controller::HybridVerge), Some(Cause::Doubted));
+        lost.attempted(10, true);
+        assert_eq!(lost.due(11, Controller::HybridVerge), None);
+    }
 
     #[test]
     fn prediction_carries_the_pose_forward() {
