@@ -344,6 +344,9 @@ impl Check for ObjectObservation {
         if let Some(b) = &self.b {
             vec3("b", b)?;
         }
+        if let Some(angle) = self.view_gaze_rad {
+            within("view_gaze_rad", angle, 0.0, std::f64::consts::PI, false)?;
+        }
         self.w_h_o.as_ref().map_or(Ok(()), |p| pose("w_h_o", p))
     }
 }

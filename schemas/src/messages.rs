@@ -429,6 +429,12 @@ pub struct ObjectObservation {
     pub w_h_o: Option<Pose>,
     /// The head's gaze for these images.
     pub gaze: [f64; 2],
+    /// The mean angle between the head now and the views `w_h_o` rests on,
+    /// for the marker whose views lie farther (rad): seen from another gaze,
+    /// the target carries the cameras' depth error turned by that angle,
+    /// which the gripper seen now does not.
+    #[serde(default)]
+    pub view_gaze_rad: Option<f64>,
 }
 
 /// The observability level of one filter update (section IV-C).

@@ -730,6 +730,22 @@ fn a_camera_covered_to_the_end_fails_naming_it_without_waiting_out_the_clock() {
 }
 
 #[test]
+fn a_target_seen_only_from_a_gaze_far_from_the_last_cannot_confirm_the_grasp() {
+    // Seed 31415's scene 8: the target seen whole only while the head first
+    // turned to it, then hidden by an occluder and the gripper; 0.49 rad
+    // from those views the task converged 9.5 mm truly off while the
+    // cameras measured 0.4 mm, the target carrying the depth error of
+    // another gaze.
+    let r = campaign_scene("target-seen-from-afar.json", 735080271);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    assert!(
+        r["error"].as_str().unwrap().contains("rad away on average"),
+        "{r}"
+    );
+}
+
+#[test]
 fn a_gripper_that_hides_a_marker_at_the_start_rises_clear_and_converges() {
     // Campaign scene 13: the start hides a target marker from a camera; the
     // gripper rises on its estimate until both markers are seen whole.

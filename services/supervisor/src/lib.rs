@@ -58,6 +58,15 @@ pub const UNCONFIRMED_FRAMES: u32 = 125;
 pub const AGREE_M: f64 = 0.004;
 pub const AGREE_RAD: f64 = 0.02;
 pub const AGREED_FRAMES: u64 = 250;
+/// A target seen whole from gazes farther than this from the head's, on
+/// average (rad), cannot confirm a grasp: the cameras' depth error turns
+/// with the head, and the target carries it turned by that angle while the
+/// gripper seen now does not. 2 % of depth error at the target's 0.6 m,
+/// turned by 0.3 rad, is 3.6 mm. Seed 31415's s0008, its target seen only
+/// as the head first turned to it, 0.49 rad away, converged 9.5 mm truly
+/// off while the cameras measured 0.4 mm; converged tasks on seeds 1 and
+/// 31415 rested on views up to 0.30 rad away and were right to 2.2 mm.
+pub const VIEW_GAZE_RAD: f64 = 0.3;
 /// A task that has not found its target in this many frames (16 s), the
 /// gripper having risen clear of it and the head having searched round
 /// home, fails naming what is missing.
@@ -355,12 +364,19 @@ impl Supervisor {
         // The target is still: its markers as the cameras last saw them
         // whole (the gripper shades them near the grasp), through today's
         // cameras. O's origin is A and its y points to B.
-        let w_h_o = p
-            .object
-            .as_ref()
+        let object = p.object.as_ref();
+        let w_h_o = object
             .and_then(|o| o.w_h_o)
             .and_then(|o| o.isometry())
             .ok_or("the target's markers have not both been seen whole by both cameras")?;
+        if let Some(away) = object
+            .and_then(|o| o.view_gaze_rad)
+            .filter(|&a| a > VIEW_GAZE_RAD)
+        {
+            return Err(format!(
+                "the target was seen whole from gazes {away:.2} rad away on average, and the cameras' depth error turns with the head"
+            ));
+        }
         let a = w_h_o * Point3::origin();
         let b = w_h_o * Point3::new(0.0, 1.0, 0.0);
         Ok([led(2), led(4), a, b])

@@ -20,6 +20,9 @@ pub struct ObjectView {
     pub b: Option<Point3<f64>>,
     /// The smoothed object frame; None until both markers were seen.
     pub w_h_o: Option<Isometry3<f64>>,
+    /// The mean angle between the head now and the views `w_h_o` rests on,
+    /// for the marker whose views lie farther.
+    pub view_gaze_rad: Option<f64>,
 }
 
 /// Where the estimate puts the gripper, in the cameras' scaled space: an
@@ -317,10 +320,20 @@ impl ObjectTracker {
             [Some(a), Some(b)] if (b - a).norm() > 1e-3 => Some(object_frame(&a, &b)),
             _ => None,
         };
+        // Each view's bias is linear in its angle, so a marker's mean
+        // carries the mean angle's.
+        let away = |v: &View| v.w_h_c.rotation.angle_to(&w_h_c.rotation);
+        let view_gaze_rad = w_h_o.and_then(|_| {
+            self.views
+                .iter()
+                .map(|m| m.iter().map(away).sum::<f64>() / m.len().max(1) as f64)
+                .reduce(f64::max)
+        });
         ObjectView {
             a: seen[0],
             b: seen[1],
             w_h_o,
+            view_gaze_rad,
         }
     }
 }

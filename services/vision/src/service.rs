@@ -386,6 +386,7 @@ impl Vision {
             b: view.b.map(Into::into),
             w_h_o: view.w_h_o.as_ref().map(Pose::from),
             gaze: header.gaze,
+            view_gaze_rad: view.view_gaze_rad,
         }
     }
 
