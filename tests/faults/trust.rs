@@ -192,12 +192,17 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
     // zenoh-link-tls 1.10.2 drops a TLS link now and then ("TX task failed:
     // handshake not complete"), failing the task loudly, the more often the
     // faster a lockstep task runs (one try in three, alone); such a task is
-    // run again, at most seven times. One that ends is judged whole.
+    // run again, at most seven times. A drop before the task starts leaves
+    // the far side's services unready (a CI run: "services not ready within
+    // 20s: sim, vision"). One that ends is judged whole.
     let mut split = serde_json::Value::Null;
     for attempt in 0..8 {
         split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
         let why = split["error"].as_str().unwrap_or("");
-        if !(why.contains("link to it went down") || why.starts_with("stalled")) {
+        if !(why.contains("link to it went down")
+            || why.starts_with("stalled")
+            || why.starts_with("services not ready"))
+        {
             break;
         }
         eprintln!("attempt {attempt}: the TLS link dropped: {why}");
