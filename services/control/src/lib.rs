@@ -128,6 +128,11 @@ const SEARCH_STEPS: [[f64; 2]; 16] = [
     [-2.0, 2.0],
 ];
 
+/// `SEARCH_STEPS[k]` in radians (pan, tilt).
+fn search_offset(config: &ControlConfig, k: usize) -> [f64; 2] {
+    [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i])
+}
+
 /// The near ring's offsets, the first of `SEARCH_STEPS`.
 const NEAR_STEPS: usize = 8;
 
@@ -149,7 +154,7 @@ impl Searching {
             return [0.0; 2];
         };
         let k = (since / config.search_dwell_frames.max(1)) as usize % SEARCH_STEPS.len();
-        [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i])
+        search_offset(config, k)
     }
 }
 
@@ -185,7 +190,7 @@ impl Dodging {
             self.held = if round { 0 } else { self.held % NEAR_STEPS + 1 };
         }
         match self.held.checked_sub(1) {
-            Some(k) => [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i]),
+            Some(k) => search_offset(config, k),
             None => [0.0; 2],
         }
     }

@@ -337,12 +337,11 @@ impl Fusion {
             dropped(&keys.kinematics(), &"a degenerate kinematic pose");
             return Ok(None);
         };
-        let earlier = match self.epoch != Some(init.epoch) {
-            true => {
-                self.epoch = Some(init.epoch);
-                self.estimator.take()
-            }
-            false => None,
+        let earlier = if self.epoch != Some(init.epoch) {
+            self.epoch = Some(init.epoch);
+            self.estimator.take()
+        } else {
+            None
         };
         let estimator = match &mut self.estimator {
             Some(e) => e,

@@ -64,8 +64,9 @@ pub const AGREED_FRAMES: u64 = 250;
 /// gripper seen now does not. 2 % of depth error at the target's 0.6 m,
 /// turned by 0.3 rad, is 3.6 mm. Seed 31415's s0008, its target seen only
 /// as the head first turned to it, 0.49 rad away, converged 9.5 mm truly
-/// off while the cameras measured 0.4 mm; converged tasks on seeds 1 and
-/// 31415 rested on views up to 0.30 rad away and were right to 2.2 mm.
+/// off while the cameras measured 0.4 mm; the other converged tasks on
+/// seeds 1 and 31415 rested on views up to 0.30 rad away (one at 0.42) and
+/// were right to 2.2 mm.
 pub const VIEW_GAZE_RAD: f64 = 0.3;
 /// A task that has not found its target in this many frames (16 s), the
 /// gripper having risen clear of it and the head having searched round
