@@ -3,9 +3,11 @@
 //! vservo itself sends, so they refuse only the absurd: sizes that would
 //! exhaust memory, ids that would name files, values no geometry has.
 
+use crate::calibration::{Calibration, CameraInfo};
 use crate::config::{ControlConfig, FilterConfig};
 use crate::keys::valid_task_id;
 use crate::messages::*;
+use crate::scenario::{IMAGE_HEIGHT, IMAGE_WIDTH};
 
 /// The first field of a message that failed its check.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -29,7 +31,7 @@ pub const MAX_IMAGE_SIDE: u32 = 8192;
 
 impl Invalid {
     /// The same failure, its field inside `outer`.
-    fn within(self, outer: &str) -> Invalid {
+    pub fn within(self, outer: &str) -> Invalid {
         Invalid {
             field: format!("{outer}.{}", self.field),
             ..self
@@ -243,7 +245,128 @@ impl Check for TaskSpec {
                 );
             }
         }
+        if let Some(c) = &self.calibration {
+            c.check().map_err(|e| e.within("calibration"))?;
+        }
         self.worker.as_deref().map_or(Ok(()), |w| id("worker", w))
+    }
+}
+
+/// A pose of the calibration: unit to 1e-6, since it is read back as it is.
+fn unit_pose(field: &str, p: &Pose) -> Result<(), Invalid> {
+    pose(field, p)?;
+    let q = &p.orientation;
+    let n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+    if (n - 1.0).abs() > 1e-6 {
+        return fail(
+            &format!("{field}.orientation"),
+            format!("must be a unit quaternion to 1e-6, got norm {n}"),
+        );
+    }
+    Ok(())
+}
+
+fn camera_info(field: &str, c: &CameraInfo) -> Result<(), Invalid> {
+    if (c.width, c.height) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
+        return fail(
+            &format!("{field}.width"),
+            format!(
+                "and height must be the images' {IMAGE_WIDTH} x {IMAGE_HEIGHT}, got {} x {}",
+                c.width, c.height
+            ),
+        );
+    }
+    if !matches!(c.distortion_model.as_str(), "plumb_bob" | "") {
+        return fail(
+            &format!("{field}.distortion_model"),
+            format!("must be plumb_bob, got {:?}", c.distortion_model),
+        );
+    }
+    if c.d.len() > 14 || c.d.iter().any(|&x| x != 0.0) {
+        return fail(
+            &format!("{field}.d"),
+            "must be zeros: vservo models undistorted pinholes (undistort the images first)",
+        );
+    }
+    let k = &c.k;
+    within(&format!("{field}.k[0]"), k[0], 50.0, 20000.0, false)?;
+    within(&format!("{field}.k[4]"), k[4], 50.0, 20000.0, false)?;
+    within(
+        &format!("{field}.k[2]"),
+        k[2],
+        -0.5,
+        c.width as f64 - 0.5,
+        false,
+    )?;
+    within(
+        &format!("{field}.k[5]"),
+        k[5],
+        -0.5,
+        c.height as f64 - 0.5,
+        false,
+    )?;
+    for (i, want) in [(1, 0.0), (3, 0.0), (6, 0.0), (7, 0.0), (8, 1.0)] {
+        if k[i] != want {
+            return fail(
+                &format!("{field}.k[{i}]"),
+                format!("must be {want} (a pinhole without skew), got {}", k[i]),
+            );
+        }
+    }
+    let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    if c.r != identity {
+        return fail(
+            &format!("{field}.r"),
+            "must be the identity: the images are not rectified",
+        );
+    }
+    let p = [
+        k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0,
+    ];
+    if c.p != p {
+        return fail(&format!("{field}.p"), "must be [K | 0]");
+    }
+    Ok(())
+}
+
+/// Outside these bounds no geometry of vservo's kind (a head on a torso,
+/// an arm's reach) would fit.
+impl Check for Calibration {
+    fn check(&self) -> Result<(), Invalid> {
+        let c = &self.cameras;
+        within(
+            "cameras.half_baseline_m",
+            c.half_baseline_m,
+            0.005,
+            1.0,
+            false,
+        )?;
+        within("cameras.verge_rad", c.verge_rad, -0.6, 0.6, false)?;
+        camera_info("cameras.left", &c.left)?;
+        camera_info("cameras.right", &c.right)?;
+        if c.left.k != c.right.k {
+            return fail(
+                "cameras.right.k",
+                "must equal cameras.left.k: vservo's rig has one set of intrinsics",
+            );
+        }
+        for (i, row) in self.arm.dh.iter().enumerate() {
+            let f = format!("arm.dh[{i}]");
+            within(&format!("{f}.d_m"), row.d_m, -5.0, 5.0, false)?;
+            within(&format!("{f}.a_m"), row.a_m, -5.0, 5.0, false)?;
+            within(&format!("{f}.alpha_rad"), row.alpha_rad, -7.0, 7.0, false)?;
+            within(&format!("{f}.offset_rad"), row.offset_rad, -7.0, 7.0, false)?;
+            let [lo, hi] = row.qlim_rad;
+            within(&format!("{f}.qlim_rad[0]"), lo, -7.0, 7.0, false)?;
+            within(&format!("{f}.qlim_rad[1]"), hi, lo, 7.0, false)?;
+        }
+        for (i, g) in self.gripper.e_g_m.iter().enumerate() {
+            for (j, &x) in g.iter().enumerate() {
+                within(&format!("gripper.e_g_m[{i}][{j}]"), x, -0.5, 0.5, false)?;
+            }
+        }
+        unit_pose("gripper.e_h_g", &self.gripper.e_h_g)?;
+        unit_pose("b_h_w_prior", &self.b_h_w_prior)
     }
 }
 
@@ -468,6 +591,7 @@ mod tests {
             worker: None,
             control: Default::default(),
             filter: Default::default(),
+            calibration: None,
         })
         .unwrap()
     }

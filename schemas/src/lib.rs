@@ -2,6 +2,7 @@
 //! every message on the Zenoh key space. Each type derives its JSON Schema;
 //! the checked-in copies under `schemas/json/` are kept current by a test.
 
+pub mod calibration;
 pub mod check;
 pub mod codec;
 pub mod config;
@@ -9,6 +10,7 @@ pub mod keys;
 pub mod messages;
 pub mod scenario;
 
+pub use calibration::Calibration;
 pub use scenario::{
     CameraError, CameraSide, HeadSetup, KinematicError, Noise, Occlusion, PoseError, Preset,
     Scenario, ScenarioError, TargetSetup,
@@ -20,6 +22,11 @@ pub fn json_schemas() -> Vec<(String, serde_json::Value)> {
         (
             "scenario.schema.json".to_string(),
             serde_json::to_value(schemars::schema_for!(Scenario)).expect("schema serialises"),
+        ),
+        (
+            "calibration.schema.json".to_string(),
+            serde_json::to_value(schemars::schema_for!(calibration::Calibration))
+                .expect("schema serialises"),
         ),
         (
             "control.schema.json".to_string(),

@@ -6,6 +6,7 @@ use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vect
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::Calibration;
 use crate::config::{ControlConfig, FilterConfig};
 use crate::scenario::{CameraSide, Scenario};
 
@@ -78,6 +79,23 @@ impl From<&Isometry3<f64>> for Pose {
 }
 
 impl Pose {
+    /// The transform with its quaternion kept as written when that is unit
+    /// to rounding, so that a pose written from an isometry reads back bit
+    /// for bit; otherwise as `isometry`.
+    pub fn exact_isometry(&self) -> Option<Isometry3<f64>> {
+        let o = &self.orientation;
+        let q = Quaternion::new(o.w, o.x, o.y, o.z);
+        if (q.norm() - 1.0).abs() > 4.0 * f64::EPSILON
+            || !self.position.vector().iter().all(|v| v.is_finite())
+        {
+            return self.isometry();
+        }
+        Some(Isometry3::from_parts(
+            Translation3::from(self.position.vector()),
+            UnitQuaternion::new_unchecked(q),
+        ))
+    }
+
     /// The transform; the quaternion is normalised (None if it is zero or not finite).
     pub fn isometry(&self) -> Option<Isometry3<f64>> {
         let o = &self.orientation;
@@ -285,6 +303,12 @@ pub struct TaskSpec {
     /// defaults.
     #[serde(default)]
     pub filter: FilterConfig,
+    /// What the robot knows of itself; every service takes it from here.
+    /// Null: the scenario's robot as it believes itself to be (its head
+    /// under `camera_error`, the nominal arm, its hand-eye prior). `vservo
+    /// run` and the API fill it in, so a recording holds what its task knew.
+    #[serde(default)]
+    pub calibration: Option<Calibration>,
 }
 
 /// `vservo/<task>/start`: every service is ready; the initialisation may begin.

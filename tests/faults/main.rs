@@ -164,6 +164,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         worker: None,
         control: Default::default(),
         filter: Default::default(),
+        calibration: None,
     })
     .unwrap();
     spec["scenario"]["distractors"] = 4_000_000_000u64.into();

@@ -12,13 +12,14 @@ use vservo_fusion::model::{
 use vservo_fusion::state::{DIM, FOCAL, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
-    Variant, chi_square_band, synthetic,
+    Variant, chi_square_band,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
 use vservo_schemas::messages::{Controller, Estimate, Pose, Twist};
 use vservo_schemas::{CameraSide, Scenario};
 use vservo_sim::{FRAME_DT_S, LED_COUNT, World};
 use vservo_supervisor::Checks;
+use vservo_synthetic as synthetic;
 use vservo_vision::{CameraView, project_led, project_led_jacobian, triangulate};
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {

@@ -2,6 +2,7 @@
 //! their public APIs and the `vservo` binary.
 
 mod cli;
+mod dependencies;
 mod experiment;
 mod fusion;
 mod kinematics;

@@ -8,9 +8,10 @@ use axum::http::{HeaderMap, StatusCode, header};
 use serde::Deserialize;
 use serde_json::Value;
 use utoipa::ToSchema;
+use vservo_model::RobotModel;
 use vservo_schemas::check::Check;
 use vservo_schemas::messages::{Clock, Controller};
-use vservo_schemas::{Preset, Scenario, ScenarioError};
+use vservo_schemas::{Calibration, Preset, Scenario, ScenarioError};
 
 use crate::state::*;
 use crate::*;
@@ -44,6 +45,12 @@ pub struct TaskRequest {
     #[serde(default)]
     #[schema(value_type = Option<Object>)]
     pub(crate) filter: Option<Value>,
+    /// What the robot knows of itself (`schemas/json/calibration.schema.json`,
+    /// whole: `vservo calibration` writes one); default: the scenario's
+    /// robot as it believes itself to be.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    pub(crate) calibration: Option<Value>,
 }
 
 /// One settings object of a request: absent, the defaults; not an object
@@ -52,9 +59,36 @@ pub(crate) fn setting<T: serde::de::DeserializeOwned + Default + Check>(
     section: &str,
     value: Option<&Value>,
 ) -> Result<T, ApiError> {
-    let Some(value) = value else {
-        return Ok(T::default());
+    value.map_or(Ok(T::default()), |v| section_of(section, v))
+}
+
+/// The task's calibration, and the model it reads as: the request's,
+/// checked, or the one `scenario`'s robot believes.
+pub(crate) fn calibration_of(
+    value: Option<&Value>,
+    scenario: &Scenario,
+) -> Result<(Calibration, RobotModel), ApiError> {
+    let Some(v) = value else {
+        let model = RobotModel::believed(scenario);
+        return Ok((model.calibration(), model));
     };
+    let doc: Calibration = section_of("calibration", v)?;
+    let model = RobotModel::from_calibration(&doc).map_err(|e| invalid("calibration", &e))?;
+    Ok((doc, model))
+}
+
+fn invalid(section: &str, e: &vservo_schemas::check::Invalid) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid_settings",
+        format!("`{section}.{}` {}", e.field, e.message),
+    )
+}
+
+fn section_of<T: serde::de::DeserializeOwned + Check>(
+    section: &str,
+    value: &Value,
+) -> Result<T, ApiError> {
     if !value.is_object() {
         return Err(ApiError::bad_request(format!(
             "`{section}` must be an object of settings"
@@ -67,13 +101,7 @@ pub(crate) fn setting<T: serde::de::DeserializeOwned + Default + Check>(
         };
         ApiError::bad_request(format!("`{at}`: {}", e.inner()))
     })?;
-    settings.check().map_err(|e| {
-        ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_settings",
-            format!("`{section}.{}` {}", e.field, e.message),
-        )
-    })?;
+    settings.check().map_err(|e| invalid(section, &e))?;
     Ok(settings)
 }
 

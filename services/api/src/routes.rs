@@ -87,6 +87,8 @@ pub(crate) async fn create(
         .map_err(|e| ApiError::bad_request(format!("`{}`: {}", e.path(), e.inner())))?;
     let control: ControlConfig = setting("control", request.control.as_ref())?;
     let filter: FilterConfig = setting("filter", request.filter.as_ref())?;
+    let scenario = scenario_of(request.scenario)?;
+    let (calibration, model) = calibration_of(request.calibration.as_ref(), &scenario)?;
     let id = new_task_id();
     let mut services = vservo_supervisor::TASK_SERVICES.to_vec();
     services.push(Service::Record);
@@ -99,13 +101,14 @@ pub(crate) async fn create(
         ),
         id,
         controller: request.controller,
-        scenario: scenario_of(request.scenario)?,
+        scenario,
         seed: request.seed,
         clock: request.clock,
         services,
         worker: None,
         control,
         filter,
+        calibration: Some(calibration),
     };
     let result = queued(&spec);
     {
@@ -140,7 +143,7 @@ pub(crate) async fn create(
                 result: result.clone(),
                 history: Vec::new(),
                 events: Some(broadcast::channel(256).0),
-                view: Some(View::new(&spec)),
+                view: Some(View::new(&model)),
                 ended: None,
             },
         );

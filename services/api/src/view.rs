@@ -11,11 +11,11 @@ use utoipa::ToSchema;
 use vservo_bus::zenoh::Session;
 use vservo_bus::zenoh::bytes::ZBytes;
 use vservo_bus::zenoh::pubsub::Subscriber;
+use vservo_model::{Gaze, LED_COUNT, RobotModel, StereoRig};
 use vservo_schemas::codec;
 use vservo_schemas::keys::TaskKeys;
-use vservo_schemas::messages::{Estimate, LedMeasurement, TaskSpec};
+use vservo_schemas::messages::{Estimate, LedMeasurement};
 use vservo_schemas::scenario::CameraSide;
-use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
 
 /// The latest payload of each, per camera (left, right): kept as Zenoh
 /// delivered it (shared, not copied) and decoded only when asked for.
@@ -54,11 +54,11 @@ pub struct Overlay {
 }
 
 impl View {
-    pub fn new(spec: &TaskSpec) -> Self {
+    pub fn new(model: &RobotModel) -> Self {
         Self {
             latest: Arc::default(),
-            rig: StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error),
-            e_g: Gripper::default().e_g(),
+            rig: model.rig,
+            e_g: model.e_g,
         }
     }
 

@@ -12,7 +12,8 @@ pub fn run(file: &Path, json_out: bool, csv: Option<&Path>, plot: Option<&Path>)
     let mut read = vservo_recorder::open(file)?;
     let spec = read.spec.clone();
     let mut messages = 0usize;
-    let statuses = vservo_supervisor::statuses_of(&spec, read.by_ref().inspect(|_| messages += 1));
+    let statuses = vservo_supervisor::statuses_of(&spec, read.by_ref().inspect(|_| messages += 1))
+        .context("the recording's task cannot be recomputed")?;
     let truncated = read.truncated().map(String::from);
     if let Some(w) = &truncated {
         eprintln!("vservo analyze: warning: {}: {w}", file.display());

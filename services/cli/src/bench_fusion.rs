@@ -8,7 +8,8 @@ use crate::percentiles;
 
 pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
     use rand::SeedableRng;
-    use vservo_fusion::{Filter, FilterConfig, Variant, synthetic};
+    use vservo_fusion::{Filter, FilterConfig, Variant};
+    use vservo_synthetic as synthetic;
     anyhow::ensure!(iters > 0, "--iters must be at least 1");
     let mut world = World::new(&Preset::Table1.scenario(), 1)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);

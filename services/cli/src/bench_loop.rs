@@ -126,6 +126,7 @@ async fn servo_loop(a: &Session, iters: usize) -> Result<(Vec<f64>, usize)> {
             worker: None,
             control: Default::default(),
             filter: Default::default(),
+            calibration: None,
         };
         let keys = TaskKeys::new(&spec.id);
         let marks: Marks = Arc::default();

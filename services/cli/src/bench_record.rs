@@ -36,6 +36,7 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
         worker: None,
         control: Default::default(),
         filter: Default::default(),
+        calibration: None,
     };
     // A frame's small messages, at their real sizes: the supervisor's status
     // and a full estimate with its covariance.

@@ -119,6 +119,7 @@ pub fn run(
             worker: None,
             control: Default::default(),
             filter: Default::default(),
+            calibration: None,
             id: vservo_schemas::keys::new_task_id(),
             controller,
             scenario: parsed.clone(),

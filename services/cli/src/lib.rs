@@ -13,6 +13,7 @@ mod bench_loop;
 mod bench_record;
 mod bench_soak;
 mod bench_trial;
+mod calibration;
 mod completions;
 mod detect;
 pub mod experiment;
@@ -150,6 +151,10 @@ enum Command {
         /// table1 or occlusion.
         preset: String,
     },
+    /// Print the calibration document (`schemas/json/calibration.schema.json`)
+    /// that a scenario's robot believes, to edit and pass back with
+    /// `vservo run --calibration FILE`.
+    Calibration(calibration::CalibrationArgs),
     /// LED candidates of one image; with --predict, their association with
     /// the predicted LEDs by global matching.
     Detect {
@@ -411,6 +416,7 @@ fn run(cli: Cli) -> Result<()> {
             let scenario = Preset::from_name(&preset)?.scenario();
             println!("{}", serde_json::to_string_pretty(&scenario)?);
         }
+        Command::Calibration(args) => calibration::run(args)?,
         Command::Kin {
             command: KinCommand::Fk { q },
         } => {

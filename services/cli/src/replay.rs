@@ -25,7 +25,7 @@ pub fn run(
     }
     let keys = TaskKeys::new(&spec.id);
     let estimate = keys.estimate();
-    let mut fusion = Fusion::new(spec.clone());
+    let mut fusion = Fusion::new(spec.clone())?;
     let (mut recorded, mut replayed) = (Vec::<Estimate>::new(), Vec::new());
     for msg in read.by_ref() {
         if msg.key == estimate

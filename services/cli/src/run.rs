@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use vservo_schemas::Scenario;
 use vservo_schemas::check::Check;
 use vservo_schemas::messages::{Clock, Controller};
+use vservo_schemas::{Calibration, Scenario};
+use vservo_sim::RobotModel;
 
 use crate::{NotConverged, stack};
 
@@ -111,6 +112,11 @@ pub(crate) struct RunArgs {
     /// `schemas/json/filter.schema.json` (absent fields: defaults).
     #[arg(long, value_name = "FILE.json")]
     filter: Option<PathBuf>,
+    /// What the robot knows of itself, a calibration document of
+    /// `schemas/json/calibration.schema.json` (`vservo calibration` writes
+    /// one); default: the scenario's robot as it believes itself to be.
+    #[arg(long, value_name = "FILE.json")]
+    calibration: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
@@ -121,9 +127,11 @@ fn settings<T: serde::de::DeserializeOwned + Default + Check>(
     flag: &str,
     path: Option<&Path>,
 ) -> Result<T> {
-    let Some(path) = path else {
-        return Ok(T::default());
-    };
+    path.map_or(Ok(T::default()), |p| document(flag, p))
+}
+
+/// A JSON document a flag names, read and checked.
+fn document<T: serde::de::DeserializeOwned + Check>(flag: &str, path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{flag}: reading {}", path.display()))?;
     let mut de = serde_json::Deserializer::from_str(&text);
@@ -145,6 +153,7 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
         record,
         control,
         filter,
+        calibration,
         json,
     } = args;
     let record = record.as_deref();
@@ -152,6 +161,16 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     if record.is_some() {
         services.push(vservo_recorder::NAME);
     }
+    let scenario = Scenario::load(&scenario)?;
+    let calibration = match calibration {
+        Some(path) => {
+            let doc: Calibration = document("--calibration", &path)?;
+            RobotModel::from_calibration(&doc)
+                .map_err(|e| anyhow::anyhow!("--calibration {}: {e}", path.display()))?;
+            doc
+        }
+        None => RobotModel::believed(&scenario).calibration(),
+    };
     let spec = TaskSpec {
         recording: record.map(|p| p.display().to_string()),
         worker: None,
@@ -159,10 +178,11 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
         filter: settings("--filter", filter.as_deref())?,
         id: vservo_schemas::keys::new_task_id(),
         controller,
-        scenario: Scenario::load(&scenario)?,
+        scenario,
         seed,
         clock,
         services,
+        calibration: Some(calibration),
     };
     // The services refuse a spec that fails its check; say why here instead.
     spec.check().context("--record")?;

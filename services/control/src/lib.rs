@@ -5,7 +5,7 @@ pub mod service;
 
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use vservo_geometry::{Screw, angle_axis};
-use vservo_sim::FRAME_DT_S;
+use vservo_model::FRAME_DT_S;
 
 pub use vservo_schemas::config::ControlConfig;
 

@@ -2,13 +2,13 @@
 //! screw for the arm and the gaze for the head. With no fresh estimate it
 //! sends a zero screw marked stale.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use nalgebra::Point3;
 use vservo_bus::zenoh::Session;
 use vservo_bus::{Inbox, dropped, put};
+use vservo_model::{FRAME_DT_S, Gaze, RobotModel};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
-use vservo_sim::{FRAME_DT_S, Gaze, Gripper};
 
 use crate::{Clearing, Dodging, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo};
 
@@ -24,7 +24,9 @@ pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
     let config = spec.control;
-    let e_h_g = Gripper::default().e_h_g();
+    let e_h_g = RobotModel::of_task(&spec)
+        .context("the task's calibration")?
+        .e_h_g;
     let mut inbox = Inbox::subscribe(
         &session,
         &[keys.estimate(), keys.object(), keys.status(), keys.cancel()],

@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 
 use nalgebra::{Isometry3, Point2, Point3, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
-use vservo_sim::LED_COUNT;
+use vservo_model::LED_COUNT;
 
 use vservo_schemas::check::Check;
 pub use vservo_schemas::config::FilterConfig;

@@ -9,7 +9,6 @@ pub mod filter;
 pub mod model;
 pub mod service;
 pub mod state;
-pub mod synthetic;
 
 pub use eol::Eol;
 pub use filter::{

@@ -5,17 +5,16 @@
 
 use std::sync::{Arc, Mutex};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Point2};
 use vservo_bus::zenoh::{Session, Wait};
 use vservo_bus::{Inbox, Incoming, dropped, put};
+use vservo_model::{Gaze, LED_COUNT, RobotModel, StereoRig};
 use vservo_schemas::CameraSide;
 use vservo_schemas::check::Check;
 use vservo_schemas::codec::{Message, encode};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
-use vservo_sim::world::hand_eye_prior;
-use vservo_sim::{Gaze, Gripper, LED_COUNT, StereoRig};
 use vservo_vision::CameraView;
 
 use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
@@ -78,8 +77,13 @@ fn view_of(rig: &StereoRig, gaze: [f64; 2]) -> [CameraView; 2] {
 
 /// The first estimate: from the initialisation when it found the gripper
 /// (ᴮH_W = ᴮH_E (ᵂH_E)⁻¹), else from the kinematics through the prior.
-fn start(spec: &TaskSpec, init: &InitResult, b_h_e: &Isometry3<f64>) -> Result<Estimator> {
-    let prior = hand_eye_prior(&spec.scenario);
+fn start(
+    spec: &TaskSpec,
+    prior: &Isometry3<f64>,
+    init: &InitResult,
+    b_h_e: &Isometry3<f64>,
+) -> Result<Estimator> {
+    let prior = *prior;
     let variant = match spec.controller {
         Controller::Eol => None,
         Controller::Hybrid => Some(Variant::Hybrid),
@@ -241,7 +245,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("declaring the estimate queryable: {e}"))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
 
-    let mut fusion = Fusion::new(spec);
+    let mut fusion = Fusion::new(spec)?;
     loop {
         let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
@@ -266,8 +270,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 pub struct Fusion {
     spec: TaskSpec,
     keys: TaskKeys,
-    rig: StereoRig,
-    e_g: [nalgebra::Point3<f64>; LED_COUNT],
+    model: RobotModel,
     init: Option<InitResult>,
     /// The initialisation the estimator started from.
     epoch: Option<u32>,
@@ -277,18 +280,18 @@ pub struct Fusion {
 }
 
 impl Fusion {
-    pub fn new(spec: TaskSpec) -> Fusion {
-        Fusion {
+    /// Fails only on a calibration that is not a robot's.
+    pub fn new(spec: TaskSpec) -> Result<Fusion> {
+        Ok(Fusion {
             keys: TaskKeys::new(&spec.id),
-            rig: StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error),
-            e_g: Gripper::default().e_g(),
+            model: RobotModel::of_task(&spec).context("the task's calibration")?,
             spec,
             init: None,
             epoch: None,
             estimator: None,
             pending: Pending::default(),
             last_t: None,
-        }
+        })
     }
 
     /// Takes one message of the task (others are ignored); returns the
@@ -346,7 +349,7 @@ impl Fusion {
         let estimator = match &mut self.estimator {
             Some(e) => e,
             None => {
-                let mut fresh = start(&self.spec, init, &b_h_e)?;
+                let mut fresh = start(&self.spec, &self.model.b_h_w_prior, init, &b_h_e)?;
                 if init.camera_correction.is_some()
                     && let (Estimator::Filter(new), Some(Estimator::Filter(old))) =
                         (&mut fresh, &earlier)
@@ -358,8 +361,8 @@ impl Fusion {
         };
         let gaze = pending.leds[0].as_ref().expect("complete").gaze;
         let geometry = StereoGeometry {
-            cameras: view_of(&self.rig, gaze),
-            e_g: self.e_g,
+            cameras: view_of(&self.model.rig, gaze),
+            e_g: self.model.e_g,
         };
         let z = measurements(&pending, b_h_e);
         let dt = self.last_t.map_or(0.0, |t| kin.t - t);
@@ -392,6 +395,7 @@ mod tests {
             worker: None,
             control: Default::default(),
             filter: Default::default(),
+            calibration: None,
         }
     }
 
@@ -421,9 +425,10 @@ mod tests {
     #[test]
     fn a_restart_that_kept_the_cameras_starts_from_their_corrections() {
         let b_h_e = Isometry3::translation(0.4, 0.1, 0.3);
-        let fresh = start(&spec(), &init(1, None), &b_h_e).unwrap();
+        let prior = RobotModel::believed(&spec().scenario).b_h_w_prior;
+        let fresh = start(&spec(), &prior, &init(1, None), &b_h_e).unwrap();
         assert_eq!(camera_of(&fresh), (0.0, 0.0));
-        let kept = start(&spec(), &init(1, Some([-0.04, 0.012])), &b_h_e).unwrap();
+        let kept = start(&spec(), &prior, &init(1, Some([-0.04, 0.012])), &b_h_e).unwrap();
         assert_eq!(camera_of(&kept), (-0.04, 0.012));
     }
 }

@@ -29,7 +29,7 @@ pub struct Layout<S: Sink> {
     json_schemas: HashMap<&'static str, serde_json::Value>,
     pub(crate) messages: u64,
     /// The true cameras, for `/tf` and the calibrations.
-    cameras: [vservo_sim::Camera; 2],
+    cameras: [vservo_model::Camera; 2],
     /// Reused for every derived Foxglove message.
     scratch: Vec<u8>,
 }
@@ -59,14 +59,14 @@ impl<S: Sink> Layout<S> {
             channels: HashMap::new(),
             json_schemas: codec::message_schemas().into_iter().collect(),
             messages: 0,
-            cameras: vservo_sim::StereoRig::from_setup(head).cameras(),
+            cameras: vservo_model::StereoRig::from_setup(head).cameras(),
             scratch: Vec::new(),
         }
     }
 
     /// The true cameras of a (new) task's head.
     pub fn set_head(&mut self, head: &vservo_schemas::HeadSetup) {
-        self.cameras = vservo_sim::StereoRig::from_setup(head).cameras();
+        self.cameras = vservo_model::StereoRig::from_setup(head).cameras();
     }
 
     /// A known channel's id and next sequence number.
@@ -291,7 +291,7 @@ impl<S: Sink> Layout<S> {
             ]
         } else if s.key.ends_with("/sim/image/left") {
             let (h, _) = codec::decode_image(&s.payload).ok()?;
-            let w_h_c = vservo_sim::Gaze {
+            let w_h_c = vservo_model::Gaze {
                 pan: h.gaze[0],
                 tilt: h.gaze[1],
             }

@@ -43,6 +43,7 @@ mod tests {
             worker: None,
             control: Default::default(),
             filter: Default::default(),
+            calibration: None,
         }
     }
 

@@ -11,10 +11,10 @@ use nalgebra::{Point2, Point3};
 use vservo_bus::zenoh::Session;
 use vservo_bus::{Inbox, Incoming, dropped, put};
 use vservo_geometry::similarity_fit;
+use vservo_model::{Camera, FRAME_DT_S, Gaze, RobotModel, StereoRig};
 use vservo_schemas::CameraSide;
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
-use vservo_sim::{Camera, Gaze, Gripper, StereoRig, World};
 use vservo_vision::triangulate;
 
 pub mod checks;
@@ -120,7 +120,7 @@ pub fn errors<'a>(frames: impl Iterator<Item = &'a Points>) -> Option<(f64, f64)
 
 /// Checks a task and announces it until every service it lists is ready.
 pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Result<()> {
-    World::new(&spec.scenario, spec.seed).context("the scenario cannot be built")?;
+    RobotModel::of_task(spec).context("the task's calibration")?;
     let keys = TaskKeys::new(&spec.id);
     let mut inbox = Inbox::subscribe(session, &[keys.ready_all(), keys.fault()]).await?;
     let mut waiting: HashSet<Service> = spec.services.iter().copied().collect();
@@ -289,14 +289,13 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    fn new(spec: TaskSpec) -> Supervisor {
-        let rig =
-            StereoRig::from_setup(&spec.scenario.head).calibrated(&spec.scenario.camera_error);
-        Supervisor {
+    fn new(spec: TaskSpec) -> Result<Supervisor> {
+        let model = RobotModel::of_task(&spec).context("the task's calibration")?;
+        Ok(Supervisor {
             checks: Checks::new(spec.controller, &spec.filter),
-            rig,
-            cams: rig.cameras(),
-            e_g: Gripper::default().e_g(),
+            rig: model.rig,
+            cams: model.rig.cameras(),
+            e_g: model.e_g,
             spec,
             measured: VecDeque::new(),
             last: None,
@@ -306,7 +305,7 @@ impl Supervisor {
             unconfirmed: 0,
             targetless: 0,
             agreed_frame: None,
-        }
+        })
     }
 
     /// This frame's stereo reconstructions, or why the cameras could not
@@ -532,7 +531,7 @@ impl Supervisor {
             .collect();
         Some(format!(
             "the target was not found in {:.0} s: marker {} not seen whole by both cameras, with the gripper risen clear",
-            TARGETLESS_FRAMES as f64 * vservo_sim::FRAME_DT_S,
+            TARGETLESS_FRAMES as f64 * FRAME_DT_S,
             match missing.as_slice() {
                 [] => "A or B".to_string(),
                 m => m.join(" and "),
@@ -673,7 +672,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     // Services whose liveliness token went, and when: a Fault they sent
     // first (it may arrive after the token's removal) names the cause.
     let mut gone: Vec<(String, Instant)> = Vec::new();
-    let mut sup = Supervisor::new(spec);
+    let mut sup = Supervisor::new(spec)?;
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
     let mut last_estimate = None;
     let mut last_progress = Instant::now();
@@ -765,7 +764,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                 let reason = format!(
                     "lost the gripper: no LED or kinematic measurement for {LOST_FRAMES} frames \
                      (since t = {:.2} s); the arm was stopped",
-                    status.t - (LOST_FRAMES - 1) as f64 * vservo_sim::FRAME_DT_S
+                    status.t - (LOST_FRAMES - 1) as f64 * FRAME_DT_S
                 );
                 break sup.ended(TaskState::Failed, Some(reason));
             }
@@ -811,9 +810,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 /// The statuses a task's recorded messages give, frame by frame, computed
 /// by the same code as the live supervisor; so e_T and e_θ come from the
 /// recording alone. Frames that never completed are left out.
-pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>) -> Vec<Status> {
+pub fn statuses_of(
+    spec: &TaskSpec,
+    messages: impl IntoIterator<Item = Incoming>,
+) -> Result<Vec<Status>> {
     let keys = TaskKeys::new(&spec.id);
-    let mut sup = Supervisor::new(spec.clone());
+    let mut sup = Supervisor::new(spec.clone())?;
     let mut pending = std::collections::BTreeMap::<u64, Pending>::new();
     let mut inits = Vec::new();
     for msg in messages {
@@ -827,7 +829,7 @@ pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>
     // Each initialisation counts from its frame on, as it does live (it
     // comes before that frame's estimate).
     let mut inits = inits.into_iter().peekable();
-    pending
+    Ok(pending
         .into_iter()
         .filter(|(_, p)| p.missing().is_empty())
         .map(|(frame, p)| {
@@ -839,7 +841,7 @@ pub fn statuses_of(spec: &TaskSpec, messages: impl IntoIterator<Item = Incoming>
             sup.last = Some(s.clone());
             s
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -859,7 +861,7 @@ mod tests {
 
     #[test]
     fn grasp_leds_agree_in_place_and_in_line() {
-        let e_g = Gripper::default().e_g();
+        let e_g = vservo_model::Gripper::default().e_g();
         let (g3, g5) = (e_g[2], e_g[4]);
         assert!(agrees(&[g3, g5], &[g3, g5]));
         // Each 3 mm off, within AGREE_M, but in opposite directions across

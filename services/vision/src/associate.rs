@@ -5,7 +5,7 @@
 //! the answer is none, because a wrong set is worse than no set.
 
 use serde::{Deserialize, Serialize};
-use vservo_sim::LED_COUNT;
+use vservo_model::LED_COUNT;
 
 use crate::detect::Candidate;
 

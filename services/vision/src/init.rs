@@ -8,7 +8,7 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;
 use nalgebra::{Dyn, Isometry3, Matrix3, OMatrix, OVector, Point2, Point3, U7, Vector3};
 use vservo_geometry::from_rotation_vector;
-use vservo_sim::{Gaze, LED_COUNT, StereoRig};
+use vservo_model::{Gaze, LED_COUNT, StereoRig};
 
 use crate::detect::{Candidate, Detector};
 use crate::model::{project_led, triangulate};

@@ -2,7 +2,7 @@
 
 use nalgebra::{Isometry3, Matrix2x3, Matrix3, Point2, Point3, SMatrix, Vector3};
 use vservo_geometry::so3::skew;
-use vservo_sim::{Camera, Intrinsics};
+use vservo_model::{Camera, Intrinsics};
 
 /// Eq. 15: ᴸ'ᴿĝ_i = ᴸ'ᴿP · ᶜH_W · ᵂĤ_E · (K1 · ᴱG_i), the image of LED i
 /// for a pose and scale (eq. 4 is the case K1 = 1). `c_h_w` is the head's

@@ -5,9 +5,9 @@ use std::collections::VecDeque;
 
 use image::RgbImage;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
-use vservo_sim::gripper::{BodyBox, LED_RADIUS_M};
-use vservo_sim::target::{MARKER_RADIUS_M, object_frame};
-use vservo_sim::{Camera, Gripper, Intrinsics, LED_COUNT};
+use vservo_model::gripper::{BodyBox, LED_RADIUS_M};
+use vservo_model::target::{MARKER_RADIUS_M, object_frame};
+use vservo_model::{Camera, Gripper, Intrinsics, LED_COUNT};
 
 use crate::detect::{Candidate, ColourFilter, Detector, Roi};
 use crate::model::triangulate;
@@ -170,6 +170,14 @@ impl Default for ObjectTracker {
 }
 
 impl ObjectTracker {
+    /// A tracker whose glow model has the LEDs at `e_g` (ᴱG_i, the calibration's).
+    pub fn for_leds(e_g: [Point3<f64>; LED_COUNT]) -> Self {
+        Self {
+            leds: e_g,
+            ..Self::default()
+        }
+    }
+
     fn largest(&mut self, m: usize, image: &RgbImage, roi: Option<Roi>) -> Option<Candidate> {
         self.found.clear();
         self.detectors[m].detect(image, roi, &mut self.found);
@@ -485,8 +493,8 @@ mod tests {
 
     #[test]
     fn a_marker_behind_the_gripper_or_at_the_edge_is_shaded() {
+        use vservo_model::{Gaze, StereoRig};
         use vservo_schemas::HeadSetup;
-        use vservo_sim::{Gaze, StereoRig};
         let tracker = ObjectTracker::default();
         let cameras = StereoRig::from_setup(&HeadSetup::default()).cameras();
         let marker = Point3::new(0.05, 0.30, 0.60);

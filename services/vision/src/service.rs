@@ -6,15 +6,15 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use image::RgbImage;
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::{Isometry3, Point3, Translation3};
 use vservo_bus::zenoh::Session;
 use vservo_bus::{Inbox, Incoming, dropped, put, query_blocking};
 use vservo_geometry::so3;
+use vservo_model::{Camera, Gaze, LED_COUNT, RobotModel, StereoRig};
+use vservo_schemas::CameraSide;
 use vservo_schemas::codec::{decode_image, decode_pair};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
-use vservo_schemas::{CameraSide, Scenario};
-use vservo_sim::{Camera, Gaze, Gripper, LED_COUNT, StereoRig};
 
 use crate::{
     Candidate, Detector, GripperBelief, Initialisation, Matcher, ObjectTracker, Roi, StereoSource,
@@ -74,6 +74,7 @@ fn initialisation(
     session: Session,
     keys: &TaskKeys,
     rig: StereoRig,
+    e_g: [Point3<f64>; LED_COUNT],
     tracker: &mut ObjectTracker,
 ) -> Result<InitResult> {
     let mut source = Captures {
@@ -89,7 +90,6 @@ fn initialisation(
         tilt: source.gaze[1],
     };
     let start_images = source.images.clone();
-    let e_g = Gripper::default().e_g();
     let outcome = initialise(&mut source, &rig, &e_g, start, false);
     if let Some(e) = source.failure.take() {
         return Err(e.context("the initialisation's capture failed"));
@@ -133,6 +133,7 @@ fn reinitialisation(
     session: Session,
     keys: &TaskKeys,
     rig: StereoRig,
+    e_g: [Point3<f64>; LED_COUNT],
     correction: Option<(f64, f64)>,
     gaze: [f64; 2],
     frame: u64,
@@ -151,7 +152,7 @@ fn reinitialisation(
         pan: gaze[0],
         tilt: gaze[1],
     };
-    let outcome = initialise(&mut source, &rig, &Gripper::default().e_g(), start, false);
+    let outcome = initialise(&mut source, &rig, &e_g, start, false);
     if let Some(e) = source.failure.take() {
         return Err(e.context("the re-initialisation's capture failed"));
     }
@@ -415,13 +416,10 @@ impl Vision {
     }
 }
 
-fn calibrated_rig(scenario: &Scenario) -> StereoRig {
-    StereoRig::from_setup(&scenario.head).calibrated(&scenario.camera_error)
-}
-
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let rig = calibrated_rig(&spec.scenario);
+    let model = RobotModel::of_task(&spec).context("the task's calibration")?;
+    let (rig, e_g) = (model.rig, model.e_g);
     let mut inbox = Inbox::subscribe(
         &session,
         &[
@@ -452,8 +450,8 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let (init, tracker) = {
         let (session, keys) = (session.clone(), keys.clone());
         tokio::task::spawn_blocking(move || {
-            let mut tracker = ObjectTracker::default();
-            initialisation(session, &keys, rig, &mut tracker).map(|init| (init, tracker))
+            let mut tracker = ObjectTracker::for_leds(e_g);
+            initialisation(session, &keys, rig, e_g, &mut tracker).map(|init| (init, tracker))
         })
         .await??
     };
@@ -462,7 +460,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 
     let mut vision = Vision {
         cams: rig.cameras(),
-        e_g: Gripper::default().e_g(),
+        e_g,
         detector: Detector::default(),
         matcher: Matcher::default(),
         tracker,
@@ -550,7 +548,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             let (gaze, t, epoch) = (leds[0].gaze, leds[0].t, vision.epoch + 1);
             let kept = (cause == Cause::Lost).then_some(correction);
             let outcome = tokio::task::spawn_blocking(move || {
-                reinitialisation(s, &k, rig, kept, gaze, frame, t, epoch)
+                reinitialisation(s, &k, rig, e_g, kept, gaze, frame, t, epoch)
             })
             .await??;
             recovery.attempted(frame, outcome.is_ok());

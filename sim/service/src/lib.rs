@@ -15,7 +15,7 @@ use vservo_schemas::CameraSide;
 use vservo_schemas::codec::{self, encode_image, encode_pair};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
-use vservo_sim::{FRAME_DT_S, Gaze, LED_COUNT, Renderer, World};
+use vservo_sim::{FRAME_DT_S, Gaze, LED_COUNT, Renderer, RobotModel, World};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Sim;
 /// The arm stops when no fresh screw arrived within this time (realtime).
@@ -103,7 +103,9 @@ impl Sim {
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let world = World::new(&spec.scenario, spec.seed).context("building the world")?;
+    // The robot's own controller runs on the arm the task's calibration gives.
+    let model = RobotModel::of_task(&spec).context("the task's calibration")?;
+    let world = World::believing(&spec.scenario, spec.seed, model).context("building the world")?;
     let mut sim = Sim {
         world,
         renderer: Renderer::new(spec.seed),

@@ -4,18 +4,15 @@
 //! of the system believes. Every calibration or kinematic error of a scenario
 //! enters only through the difference between the two.
 
-pub mod gripper;
-pub mod head;
 mod noise;
-pub mod puma;
 pub mod render;
-pub mod target;
 mod texture;
 pub mod world;
 
-pub use gripper::{Gripper, LED_COUNT};
-pub use head::{Camera, Gaze, Intrinsics, StereoRig};
-pub use puma::{CartesianController, Joints, MotionReport, Puma560};
+// The robot's own types: the true world is built of the same ones.
 pub use render::{CameraTruth, Renderer};
-pub use target::Target;
-pub use world::{FRAME_DT_S, World, WorldError};
+pub use vservo_model::{
+    Camera, CartesianController, FRAME_DT_S, Gaze, Gripper, Intrinsics, Joints, LED_COUNT,
+    MotionReport, Puma560, RobotModel, StereoRig, Target, gripper, head, puma, target,
+};
+pub use world::{World, WorldError};

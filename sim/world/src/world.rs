@@ -2,39 +2,24 @@
 //! models the rest of vservo believes, and the simulation clock.
 
 use image::RgbImage;
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use vservo_geometry::{Screw, from_rotation_vector};
 use vservo_schemas::{CameraSide, Scenario};
 
-use crate::gripper::Gripper;
-use crate::head::{Gaze, StereoRig};
-use crate::puma::{CartesianController, Joints, KinematicsError, MotionReport, Puma560};
+use vservo_model::puma::KinematicsError;
+use vservo_model::{
+    CartesianController, FRAME_DT_S, Gaze, Gripper, Joints, MotionReport, Puma560, RobotModel,
+    StereoRig, Target, mount_w_h_b,
+};
+
 use crate::render::{CameraTruth, Distractor, Renderer, View};
-use crate::target::Target;
 
-/// One camera frame at 25 Hz.
-pub const FRAME_DT_S: f64 = 0.04;
-
-/// The hand-eye transform ᴮH_W known from earlier trials: the true one times
-/// the scenario's `hand_eye_error`. What the robot may assume before it has
-/// seen its gripper.
-pub fn hand_eye_prior(scenario: &Scenario) -> Isometry3<f64> {
-    let he = &scenario.hand_eye_error;
-    true_w_h_b().inverse() * from_rotation_vector(he.translation_m.into(), he.rotation_rad.into())
-}
-
-/// The Puma base B in the head base W: the right shoulder of the torso, 0.25 m
-/// to the right of and 0.25 m below the head, facing forward (B: x forward,
-/// y left, z up; the shoulder is d1 = 0.672 m above B's origin).
+/// The Puma base B in W as it truly is: where the torso was built to put it.
 pub fn true_w_h_b() -> Isometry3<f64> {
-    let r = Matrix3::from_columns(&[Vector3::z(), -Vector3::x(), -Vector3::y()]);
-    Isometry3::from_parts(
-        Translation3::new(0.25, 0.25 + 0.67183, 0.0),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-    )
+    mount_w_h_b()
 }
 
 /// Configurations reaching forward and down, elbow up: where the inverse
@@ -68,11 +53,12 @@ pub struct World {
     pub seed: u64,
     /// The arm as it truly is.
     pub true_arm: Puma560,
-    /// The arm's controller, running on the nominal model.
+    /// The arm's controller, running on the arm model the robot believes.
     pub controller: CartesianController,
     /// True joint angles.
     pub q: Joints,
     pub true_rig: StereoRig,
+    /// The cameras the robot believes (`believed.rig`).
     pub calibrated_rig: StereoRig,
     pub gaze: Gaze,
     /// True hand-eye transform ᴮH_W.
@@ -105,7 +91,17 @@ fn stream_seed(seed: u64, stream: u64) -> u64 {
 impl World {
     /// Builds the world of a scenario and checks it against the scenario's claims.
     pub fn new(scenario: &Scenario, seed: u64) -> Result<World, WorldError> {
-        let world = Self::build(scenario, seed)?;
+        Self::believing(scenario, seed, RobotModel::believed(scenario))
+    }
+
+    /// The world of a scenario whose robot believes `model` (a task's
+    /// calibration): its controller runs on the model's arm. Checked as `new`.
+    pub fn believing(
+        scenario: &Scenario,
+        seed: u64,
+        model: RobotModel,
+    ) -> Result<World, WorldError> {
+        let world = Self::build_believing(scenario, seed, model)?;
         world.check_start_visibility()?;
         Ok(world)
     }
@@ -113,10 +109,21 @@ impl World {
     /// Builds the world without checking `gripper_visible_at_start`, for tools
     /// and tests that study arbitrary start poses.
     pub fn build(scenario: &Scenario, seed: u64) -> Result<World, WorldError> {
-        let nominal = Puma560::nominal();
-        let true_arm = Puma560::true_arm(&nominal, &scenario.kinematic_error.joint_offset_rad);
+        Self::build_believing(scenario, seed, RobotModel::believed(scenario))
+    }
+
+    /// The true arm is the nominal one under the scenario's
+    /// `kinematic_error`, whatever the robot believes.
+    fn build_believing(
+        scenario: &Scenario,
+        seed: u64,
+        model: RobotModel,
+    ) -> Result<World, WorldError> {
+        let true_arm = Puma560::true_arm(
+            &Puma560::nominal(),
+            &scenario.kinematic_error.joint_offset_rad,
+        );
         let b_h_w = true_w_h_b().inverse();
-        let b_h_w_prior = hand_eye_prior(scenario);
         let t = &scenario.target;
         let a = Point3::from(t.a_w_m);
         let target = Target {
@@ -159,14 +166,14 @@ impl World {
         Ok(World {
             scenario: scenario.clone(),
             seed,
-            controller: CartesianController::new(nominal),
+            controller: CartesianController::new(model.arm),
             true_arm,
             q,
             true_rig,
-            calibrated_rig: true_rig.calibrated(&scenario.camera_error),
+            calibrated_rig: model.rig,
             gaze: Gaze::looking_at(&target.a),
             b_h_w,
-            b_h_w_prior,
+            b_h_w_prior: model.b_h_w_prior,
             gripper,
             target,
             distractors,

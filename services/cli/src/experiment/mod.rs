@@ -426,6 +426,7 @@ fn spec_of(trial: &Trial, id: &str, worker: &str, file: Option<&Path>) -> TaskSp
         worker: Some(worker.to_string()),
         control: Default::default(),
         filter: Default::default(),
+        calibration: Some(vservo_sim::RobotModel::believed(&trial.scenario).calibration()),
     }
 }
 

@@ -11,8 +11,7 @@ use vservo_schemas::CameraSide;
 use vservo_sim::{LED_COUNT, World};
 use vservo_vision::{CameraView, fit_pose_and_scale};
 
-use crate::filter::{Measurements, StereoGeometry};
-use crate::state::State;
+use vservo_fusion::{Measurements, State, StereoGeometry};
 
 /// The estimator's view of the world's head: the calibrated cameras at the
 /// current gaze and the LED model at the current finger angles.

@@ -4,9 +4,10 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use std::hint::black_box;
-use vservo_fusion::{Filter, FilterConfig, Variant, synthetic};
+use vservo_fusion::{Filter, FilterConfig, Variant};
 use vservo_schemas::Preset;
 use vservo_sim::{FRAME_DT_S, World};
+use vservo_synthetic as synthetic;
 
 fn update(c: &mut Criterion) {
     let mut world = World::new(&Preset::Table1.scenario(), 1).unwrap();

@@ -34,6 +34,15 @@ impl Intrinsics {
         }
     }
 
+    /// These intrinsics with both focal lengths times `factor`.
+    pub fn scaled(&self, factor: f64) -> Self {
+        Self {
+            fx: self.fx * factor,
+            fy: self.fy * factor,
+            ..*self
+        }
+    }
+
     /// Projection of a point in the camera's optical frame; None behind the camera.
     pub fn project(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
         (p.z > 1e-6)
@@ -79,7 +88,8 @@ pub struct StereoRig {
     pub half_baseline: f64,
     /// ν: toe-in of each camera.
     pub verge: f64,
-    pub focal_px: f64,
+    /// Both cameras' pinhole intrinsics.
+    pub intrinsics: Intrinsics,
 }
 
 impl StereoRig {
@@ -87,7 +97,7 @@ impl StereoRig {
         Self {
             half_baseline: setup.half_baseline_m,
             verge: setup.verge_rad,
-            focal_px: setup.focal_px,
+            intrinsics: Intrinsics::centred(setup.focal_px),
         }
     }
 
@@ -96,7 +106,7 @@ impl StereoRig {
         Self {
             half_baseline: self.half_baseline * error.baseline_scale,
             verge: self.verge + error.verge_offset_rad,
-            focal_px: self.focal_px * error.focal_scale,
+            intrinsics: self.intrinsics.scaled(error.focal_scale),
         }
     }
 
@@ -105,7 +115,7 @@ impl StereoRig {
     pub fn corrected_by(&self, (verge, focal): (f64, f64)) -> Self {
         Self {
             verge: self.verge + verge,
-            focal_px: self.focal_px * (1.0 + focal),
+            intrinsics: self.intrinsics.scaled(1.0 + focal),
             ..*self
         }
     }
@@ -121,7 +131,7 @@ impl StereoRig {
                 Translation3::new(x, 0.0, 0.0),
                 UnitQuaternion::from_axis_angle(&Vector3::y_axis(), turn),
             ),
-            intrinsics: Intrinsics::centred(self.focal_px),
+            intrinsics: self.intrinsics,
         }
     }
 
@@ -175,7 +185,7 @@ mod tests {
         let rig = StereoRig {
             half_baseline: 0.1,
             verge: 0.15,
-            focal_px: 450.0,
+            intrinsics: Intrinsics::centred(450.0),
         };
         let fixation = Point3::new(0.0, 0.0, 0.1 / 0.15f64.tan());
         for cam in rig.cameras() {
@@ -195,7 +205,7 @@ mod tests {
         let rig = StereoRig {
             half_baseline: 0.1,
             verge: 0.15,
-            focal_px: 450.0,
+            intrinsics: Intrinsics::centred(450.0),
         };
         let cal = rig.calibrated(&CameraError {
             baseline_scale: 0.7,
@@ -204,6 +214,7 @@ mod tests {
         });
         assert!((cal.half_baseline - 0.07).abs() < 1e-15);
         assert!((cal.verge - 0.2).abs() < 1e-15);
-        assert!((cal.focal_px - 495.0).abs() < 1e-12);
+        assert!((cal.intrinsics.fx - 495.0).abs() < 1e-12);
+        assert_eq!(cal.intrinsics.fx, cal.intrinsics.fy);
     }
 }
