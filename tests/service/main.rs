@@ -582,10 +582,14 @@ fn replay_reproduces_the_recorded_estimates_bit_for_bit_and_can_play_ecl() {
 /// A task from a scene of the robustness campaign, checked in under
 /// `tests/service/scenes`, with its task seed.
 fn campaign_scene(file: &str, seed: u64) -> Value {
+    campaign_scene_as(file, seed, "hybrid-verge")
+}
+
+fn campaign_scene_as(file: &str, seed: u64, controller: &str) -> Value {
     let path = format!("{}/tests/service/scenes/{file}", env!("CARGO_MANIFEST_DIR"));
     let r = run_embedded(&[
         "--controller",
-        "hybrid-verge",
+        controller,
         "--scenario",
         &path,
         "--seed",
@@ -741,6 +745,38 @@ fn a_target_seen_only_from_a_gaze_far_from_the_last_cannot_confirm_the_grasp() {
     assert_eq!(r["state"], "failed", "{r}");
     assert!(
         r["error"].as_str().unwrap().contains("rad away on average"),
+        "{r}"
+    );
+}
+
+#[test]
+fn leds_seen_nearly_on_a_line_cannot_confirm_a_grasp() {
+    // Seed 99's scene 69: ECL, a baseline calibrated 1.47 times too long;
+    // both cameras see G1, G3 and G4 alone, 1 cm off one line. Fitted to
+    // them, the LED model turned freely about that line, and the task
+    // converged 7.2 mm and 0.17 rad truly off while the cameras measured
+    // 0.8 mm and 0.02 rad through the same fit.
+    let r = campaign_scene_as("leds-nearly-on-a-line.json", 2033364516, "ecl");
+    honest(&r);
+    assert_ne!(r["state"], "converged", "{r}");
+    assert!(
+        r["error"].as_str().unwrap().contains("nearly on a line"),
+        "{r}"
+    );
+}
+
+#[test]
+fn a_claim_on_a_calibration_still_settling_is_not_confirmed() {
+    // Seed 99's scene 36: the left camera covered until 8.6 s, the verge
+    // 0.067 rad off. Overconfident after the monocular stretch, the filter
+    // walked K1 from 1.67 to 1.11 at σ 0.004 through the last 20 s; claimed
+    // at 29.9 s, the cameras, looking through a δν still walking, measured
+    // e_θ 0.040 rad while the grasp was 0.072 rad truly off.
+    let r = campaign_scene("calibration-still-settling.json", 3574154822);
+    honest(&r);
+    assert_ne!(r["state"], "converged", "{r}");
+    assert!(
+        r["error"].as_str().unwrap().contains("has not settled"),
         "{r}"
     );
 }

@@ -171,9 +171,31 @@ fn malformed_requests_get_the_right_4xx_and_a_readable_error() {
         ),
         (r#"{"control": {"gain": 2}}"#, json_type, 400, "gain"),
         (r#"{"filter": []}"#, json_type, 400, "filter"),
+        (r#"{"calibration": {}}"#, json_type, 400, "calibration"),
+        (
+            r#"{"calibration": {"cameras": 1}}"#,
+            json_type,
+            400,
+            "calibration.cameras",
+        ),
         (r#"{"seed": 1}"#, "text/plain", 415, "JSON"),
         (&big, json_type, 413, "bytes"),
     ];
+    // A whole calibration with one value no head has: 422 naming it.
+    let printed = std::process::Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("calibration")
+        .output()
+        .unwrap();
+    let mut calibration: Value = serde_json::from_slice(&printed.stdout).unwrap();
+    calibration["cameras"]["half_baseline_m"] = 5.0.into();
+    let wrong = serde_json::json!({ "calibration": calibration }).to_string();
+    let mut cases = cases;
+    cases.push((
+        &wrong,
+        json_type,
+        422,
+        "calibration.cameras.half_baseline_m",
+    ));
     for (body, ct, want, mentions) in &cases {
         let (status, v) = post(body, ct);
         let short = &body[..body.len().min(60)];

@@ -336,3 +336,52 @@ fn run_shows_a_progress_line_on_a_terminal_and_nowhere_else() {
         "{err}"
     );
 }
+
+/// The calibration `vservo calibration` prints is the one a task believes
+/// by default: given back, the task runs bit for bit the same. A document
+/// the robot could not be is refused naming its field; one that is wrong
+/// makes the robot wrong.
+#[test]
+fn a_printed_calibration_given_back_runs_the_same_task() {
+    let dir = std::env::temp_dir().join(format!("vservo-calibration-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (ok, doc, err) = crate::vservo(&["calibration", "--scenario", "table1"]);
+    assert!(ok, "{err}");
+    let file = dir.join("cal.json");
+    std::fs::write(&file, &doc).unwrap();
+    let result = |extra: &[&str]| {
+        let mut args = vec!["run", "--seed", "2", "--json"];
+        args.extend_from_slice(extra);
+        let (ok, out, err) = crate::vservo(&args);
+        let mut r: serde_json::Value =
+            serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out} {err}"));
+        r.as_object_mut().unwrap().remove("id");
+        (ok, r)
+    };
+    let (ok, default) = result(&[]);
+    assert!(ok && default["state"] == "converged", "{default}");
+    assert_eq!(
+        result(&["--calibration", file.to_str().unwrap()]),
+        (true, default.clone())
+    );
+
+    // Distortion is not modelled: refused, naming the field.
+    let mut v: serde_json::Value = serde_json::from_str(&doc).unwrap();
+    v["cameras"]["left"]["d"][0] = 0.1.into();
+    std::fs::write(&file, v.to_string()).unwrap();
+    let (ok, out, err) = crate::vservo(&["run", "--calibration", file.to_str().unwrap()]);
+    assert!(!ok && out.is_empty(), "{out}");
+    assert!(
+        err.contains("cameras.left.d") && err.contains("undistort"),
+        "{err}"
+    );
+
+    // A hand-eye prior 5 cm off: the task still runs, on what it was told.
+    let mut v: serde_json::Value = serde_json::from_str(&doc).unwrap();
+    let x = v["b_h_w_prior"]["position"]["x"].as_f64().unwrap();
+    v["b_h_w_prior"]["position"]["x"] = (x + 0.05).into();
+    std::fs::write(&file, v.to_string()).unwrap();
+    let (_, told) = result(&["--calibration", file.to_str().unwrap()]);
+    assert_ne!(told["k1"], default["k1"], "{told}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

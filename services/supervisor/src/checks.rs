@@ -7,6 +7,7 @@
 
 use std::collections::VecDeque;
 
+use vservo_fusion::state::{DIM, FOCAL, SCALE, VERGE};
 use vservo_fusion::{FilterConfig, chi_square_band};
 use vservo_schemas::messages::{Controller, Estimate, Gating};
 
@@ -26,6 +27,17 @@ pub const CALIBRATING_FRAMES: u32 = 25;
 /// frames took K1 from 1.21 to 1.17, and one camera then converged 6 mm
 /// truly off).
 pub const SETTLED_FRAMES: u32 = 75;
+/// A claim stands only on a calibration that has settled: over the last
+/// `SETTLE_FRAMES` (2 s) K1, δν and δf each moved less than `SETTLE_SIGMAS`
+/// of its σ now. A filter overconfident in a wrong calibration walks it
+/// many σ, and the cameras look through δν and δf as they walk (a campaign
+/// scene, one camera covered for 8 s: K1 from 1.67 to 1.11 at σ 0.004
+/// through the last 20 s, claimed at 29.9 s with K1 8 σ and δν 7.5 σ from
+/// 2 s before, 0.072 rad truly off while the cameras measured 0.040).
+/// Claims of 31 converged campaign scenes moved 0 to 6.4 σ; those over 5
+/// wait for the calibration to settle.
+pub const SETTLE_FRAMES: usize = 50;
+pub const SETTLE_SIGMAS: f64 = 5.0;
 /// Prior σs a calibration correction may stray from its prior mean (0) by.
 /// δf's prior says the focal length is good to some 2 %; an estimate 3 σ
 /// out has traded depth for focal length with K1 and δν (a campaign scene:
@@ -58,6 +70,8 @@ pub struct Checks {
     focal: f64,
     focal_limit: f64,
     focal_strayed: Option<f64>,
+    /// (K1, δν, δf) of the last `SETTLE_FRAMES` + 1 estimates that have a K1.
+    calibration: VecDeque<[f64; 3]>,
 }
 
 impl Checks {
@@ -73,6 +87,7 @@ impl Checks {
             focal: 0.0,
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
             focal_strayed: None,
+            calibration: VecDeque::with_capacity(SETTLE_FRAMES + 2),
         }
     }
 
@@ -87,6 +102,7 @@ impl Checks {
                 self.focal_strayed = None;
             }
             self.nis.clear();
+            self.calibration.clear();
             self.stereo_frames = 0;
             self.consistent_stereo_frames = 0;
         }
@@ -99,6 +115,13 @@ impl Checks {
     }
 
     pub fn observe(&mut self, e: &Estimate) {
+        if let Some(k1) = e.k1 {
+            let (verge, focal) = e.camera_correction();
+            self.calibration.push_back([k1, verge, focal]);
+            if self.calibration.len() > SETTLE_FRAMES + 1 {
+                self.calibration.pop_front();
+            }
+        }
         self.focal = e.focal_correction.filter(|f| f.is_finite()).unwrap_or(0.0);
         if self.focal.abs() > self.focal_limit
             && self
@@ -151,6 +174,30 @@ impl Checks {
                 self.focal_limit / PLAUSIBLE_SIGMAS
             )
         })
+    }
+
+    /// Which of the estimate's K1, δν and δf still moves: by more than
+    /// `SETTLE_SIGMAS` of its σ in `e` over the last `SETTLE_FRAMES`.
+    /// Nothing is judged on less history (a fresh start of the filter).
+    pub fn calibrating(&self, e: &Estimate) -> Option<String> {
+        if self.calibration.len() <= SETTLE_FRAMES || e.covariance.len() != DIM * DIM {
+            return None;
+        }
+        let (first, now) = (self.calibration.front()?, self.calibration.back()?);
+        [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
+            .into_iter()
+            .enumerate()
+            .find_map(|(k, (row, name))| {
+                let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
+                let moved = now[k] - first[k];
+                (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
+                    format!(
+                        "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s",
+                        moved.abs() / sigma,
+                        SETTLE_FRAMES as f64 * vservo_model::FRAME_DT_S
+                    )
+                })
+            })
     }
 
     /// Why a converged claim at `frame` cannot be trusted, if it cannot;
@@ -261,6 +308,40 @@ mod tests {
                 .contains("9.4 mm")
         );
         assert!(c.doubt(50, Some((0.001, 0.1))).is_some());
+    }
+
+    #[test]
+    fn a_calibration_still_walking_beyond_its_sigma_holds_the_claim() {
+        let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
+        c.initialised(true, 0, false);
+        let mut e = estimate(0, Gating::Stereo, 24.0, 24);
+        // σ(K1) 0.004, σ(δν) 0.0004, σ(δf) 0.003.
+        e.covariance = vec![0.0; DIM * DIM];
+        for (row, sigma) in [(SCALE, 0.004), (VERGE, 0.0004), (FOCAL, 0.003)] {
+            e.covariance[row * DIM + row] = sigma * sigma;
+        }
+        e.verge_correction_rad = Some(0.05);
+        e.focal_correction = Some(-0.01);
+        let mut run = |c: &mut Checks, frames: u64, k1_step: f64| {
+            for _ in 0..frames {
+                e.frame += 1;
+                e.k1 = Some(e.k1.unwrap() + k1_step);
+                c.observe(&e);
+            }
+            c.calibrating(&e)
+        };
+        // Too little history to judge, then a still K1.
+        assert_eq!(run(&mut c, 20, 0.0), None);
+        assert_eq!(run(&mut c, 60, 0.0), None);
+        // K1 walking 0.0005 a frame: 0.025 in 2 s, over 6 σ.
+        let why = run(&mut c, 60, -0.0005).expect("K1 walks");
+        assert!(why.contains("K1 moved -0.0250 (6."), "{why}");
+        // 0.0003 a frame is 3.8 σ: settled enough.
+        assert_eq!(run(&mut c, 60, -0.0003), None);
+        // A fresh start of the filter forgets the walk.
+        run(&mut c, 60, -0.0005).expect("K1 walks");
+        c.initialised(true, 1, false);
+        assert_eq!(run(&mut c, 10, -0.0005), None);
     }
 
     #[test]

@@ -34,6 +34,15 @@ pub const AVERAGED_FRAMES: usize = 10;
 /// The LEDs both cameras triangulate must fit the scaled LED model within
 /// this RMS (m); a wrong association or a merge with clutter does not.
 pub const SHAPE_TOLERANCE_M: f64 = 0.008;
+/// The LEDs both cameras triangulate must fix the grasp line's direction:
+/// a millimetre of error at each turns it by about 1 mm / lever, and
+/// below this lever (m) by more than `CONFIRM_RAD` allows. Every set of
+/// three or four LEDs that lies nearly on a line (G2, G5, G6 at 4 mm; G1,
+/// G3, G4 at 8 mm, up to G2, G3, G4 at 17 mm) is below it, every other
+/// set above 27 mm. A campaign scene's ECL converged 7.2 mm and 0.17 rad
+/// off on G1, G3 and G4 through a baseline 1.47 times too long, the
+/// cameras measuring 0.8 mm and 0.02 rad.
+pub const MIN_LEVER_M: f64 = 0.02;
 /// A lockstep task that makes no progress for this long has failed.
 pub const STALL: Duration = Duration::from_secs(5);
 /// Incomplete frames the live supervisor holds: 10 s at 25 Hz.
@@ -116,6 +125,33 @@ pub fn errors<'a>(frames: impl Iterator<Item = &'a Points>) -> Option<(f64, f64)
     }
     let [g3, g5, a, b] = sum.map(|s| Point3::from(s / n as f64));
     Some((e_t(&g3, &g5, &a), e_theta(&g3, &g5, &a, &b)))
+}
+
+/// How well LEDs at `model` (in E) fix the direction of a line along
+/// `line` when fitted: with an error ε at each, the line turns by about
+/// ε / lever (m). The fit's rotation error has covariance ε² M⁻¹, M the
+/// points' inertia about their centroid; the line turns with the part of it
+/// across the line.
+pub fn grasp_lever(model: &[Point3<f64>], line: &nalgebra::Vector3<f64>) -> f64 {
+    let centroid = model
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |s, p| s + p.coords)
+        / model.len().max(1) as f64;
+    let inertia = model.iter().fold(nalgebra::Matrix3::zeros(), |m, p| {
+        let q = p.coords - centroid;
+        m + nalgebra::Matrix3::identity() * q.norm_squared() - q * q.transpose()
+    });
+    let Some(inverse) = inertia.try_inverse() else {
+        return 0.0;
+    };
+    let d = line.normalize();
+    let across = nalgebra::Matrix3::identity() - d * d.transpose();
+    let spread = (across * inverse * across).trace();
+    if spread > 0.0 {
+        1.0 / spread.sqrt()
+    } else {
+        0.0
+    }
 }
 
 /// Checks a task and announces it until every service it lists is ready.
@@ -272,6 +308,8 @@ struct Supervisor {
     e_g: [Point3<f64>; 6],
     /// The last frames' reconstructions; None where the cameras could not measure.
     measured: VecDeque<Option<Points>>,
+    /// This frame's LEDs seen by both cameras lay nearly on a line.
+    thin: bool,
     last: Option<Status>,
     k1: Option<f64>,
     frames: u64,
@@ -298,6 +336,7 @@ impl Supervisor {
             e_g: model.e_g,
             spec,
             measured: VecDeque::new(),
+            thin: false,
             last: None,
             k1: None,
             frames: 0,
@@ -313,6 +352,7 @@ impl Supervisor {
     /// both cameras saw (three at least) and only if they fit its shape; A and
     /// B: this frame's triangulations. Never the estimator's belief.
     fn reconstruct(&mut self, p: &Pending) -> Result<Points, String> {
+        self.thin = false;
         let [l, r] = [&p.leds[0], &p.leds[1]].map(|m| m.as_ref().expect("complete"));
         for m in [l, r] {
             let n = m.leds.iter().flatten().count();
@@ -358,6 +398,14 @@ impl Supervisor {
             return Err(format!(
                 "the LEDs' triangulations do not fit the gripper's shape ({:.1} mm RMS)",
                 rms * 1e3
+            ));
+        }
+        let lever = grasp_lever(&model[..n], &(self.e_g[4] - self.e_g[2]));
+        self.thin = lever < MIN_LEVER_M;
+        if self.thin {
+            return Err(format!(
+                "the {n} LEDs both cameras see lie nearly on a line: they fix the grasp line's direction with a lever of {:.0} mm",
+                lever * 1e3
             ));
         }
         let led = |i: usize| w_h_e * Point3::from(self.e_g[i].coords * scale);
@@ -444,7 +492,12 @@ impl Supervisor {
             }
             _ => None,
         };
-        let (state, error) = if screw.converged && checked.is_none() && unconfirmed.is_none() {
+        let calibrating = self.checks.calibrating(estimate);
+        let (state, error) = if screw.converged
+            && checked.is_none()
+            && unconfirmed.is_none()
+            && calibrating.is_none()
+        {
             (TaskState::Converged, None)
         } else if let Some((doubt, frames)) = failed {
             (
@@ -458,7 +511,12 @@ impl Supervisor {
         } else if truth.t >= self.spec.scenario.max_time_s {
             (
                 TaskState::TimedOut,
-                Some(timed_out(truth, screw, now.as_ref().err())),
+                Some(timed_out(
+                    truth,
+                    screw,
+                    now.as_ref().err(),
+                    calibrating.as_ref(),
+                )),
             )
         } else {
             (TaskState::Running, None)
@@ -501,12 +559,19 @@ impl Supervisor {
         }
     }
 
-    /// Whether an estimate the cameras cannot measure now (one camera
-    /// blind) may still be trusted: it settled in stereo, agreed with a
-    /// stereo measurement in the last `AGREED_FRAMES`, and the LEDs of a
-    /// camera back it now.
+    /// Whether an estimate the cameras cannot measure now may still be
+    /// trusted: it settled in stereo, agreed with a stereo measurement in
+    /// the last `AGREED_FRAMES`, and now one camera's LEDs back it, or both
+    /// cameras' LEDs that lie nearly on a line back a hybrid estimate, which
+    /// the kinematics carry. ECL has nothing else: its estimate is that fit.
     fn vouched(&self, estimate: &Estimate) -> bool {
-        estimate.gating == Gating::Monocular
+        let carried = estimate.gating == Gating::Monocular
+            || (self.thin
+                && matches!(
+                    self.spec.controller,
+                    Controller::Hybrid | Controller::HybridVerge
+                ));
+        carried
             && self.checks.settled()
             && self
                 .agreed_frame
@@ -585,7 +650,12 @@ impl Supervisor {
 
 /// Why a task ran out of time: what the controller still saw, and what
 /// held the arm back.
-fn timed_out(truth: &GroundTruth, screw: &ControlScrew, unmeasured: Option<&String>) -> String {
+fn timed_out(
+    truth: &GroundTruth,
+    screw: &ControlScrew,
+    unmeasured: Option<&String>,
+    calibrating: Option<&String>,
+) -> String {
     let t = truth.t;
     let why = match (screw.error_m, screw.error_rad) {
         (Some(m), Some(r)) => format!(
@@ -597,6 +667,10 @@ fn timed_out(truth: &GroundTruth, screw: &ControlScrew, unmeasured: Option<&Stri
     };
     let why = match unmeasured {
         Some(blind) => format!("{why}; the cameras could not measure it: {blind}"),
+        None => why,
+    };
+    let why = match calibrating {
+        Some(moving) => format!("{why}; {moving}"),
         None => why,
     };
     match &truth.saturation {
@@ -857,6 +931,44 @@ mod tests {
         );
         assert!((e_t(&g3, &g5, &a) - 0.004).abs() < 1e-15);
         assert!((e_theta(&g3, &g5, &a, &b) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn leds_nearly_on_a_line_cannot_fix_the_grasp_line() {
+        let e_g = vservo_model::Gripper::default().e_g();
+        let line = e_g[4] - e_g[2];
+        let lever =
+            |set: &[usize]| grasp_lever(&set.iter().map(|&i| e_g[i]).collect::<Vec<_>>(), &line);
+        assert!(
+            lever(&[0, 1, 2, 3, 4, 5]) > 0.06,
+            "{}",
+            lever(&[0, 1, 2, 3, 4, 5])
+        );
+        // G1, G3 and G4: the forefinger and the post, 1 cm off one line.
+        assert!(
+            (0.006..0.01).contains(&lever(&[0, 2, 3])),
+            "{}",
+            lever(&[0, 2, 3])
+        );
+        assert!(lever(&[0, 2, 3]) < MIN_LEVER_M);
+        assert!(lever(&[1, 2, 3]) < MIN_LEVER_M);
+        assert!(lever(&[0, 1, 2]) > MIN_LEVER_M);
+        assert!(lever(&[2, 3, 4]) > MIN_LEVER_M);
+        // Every set of three or more is on one side of the threshold with room.
+        for mask in 0u32..64 {
+            let set: Vec<usize> = (0..6).filter(|i| mask & (1 << i) != 0).collect();
+            if set.len() >= 3 {
+                let l = lever(&set);
+                assert!(!(0.018..0.026).contains(&l), "{set:?}: lever {l}");
+            }
+        }
+        // A line through the points leaves nothing to fix the turn about it.
+        let collinear = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(0.0, 0.0, 0.1),
+            Point3::new(0.0, 0.0, 0.2),
+        ];
+        assert_eq!(grasp_lever(&collinear, &nalgebra::Vector3::y()), 0.0);
     }
 
     #[test]
