@@ -24,7 +24,85 @@
 //! | `vservo/<id>/alive/<service>` (liveliness token) | the service runs the task |
 //! | `vservo/workers/<worker>` (liveliness token) | a worker stack is up |
 
+use std::marker::PhantomData;
+
+use crate::messages::*;
 use crate::scenario::CameraSide;
+
+/// A key whose payload is a `T`: a put on it takes a `&T` and nothing else.
+/// It reads as its key (`&str`) wherever a key expression is wanted.
+pub struct Topic<T> {
+    key: String,
+    payload: PhantomData<fn() -> T>,
+}
+
+/// The payload of an image key: an image encoded by `codec::encode_image`.
+pub enum Image {}
+
+/// A queryable's key, answered by an image pair (`codec::encode_pair`).
+pub enum Capture {}
+
+impl<T> Topic<T> {
+    fn new(key: String) -> Self {
+        Self {
+            key,
+            payload: PhantomData,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.key
+    }
+}
+
+impl<T> Clone for Topic<T> {
+    fn clone(&self) -> Self {
+        Self::new(self.key.clone())
+    }
+}
+
+impl<T> std::fmt::Debug for Topic<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Topic({})", self.key)
+    }
+}
+
+impl<T> std::fmt::Display for Topic<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.key)
+    }
+}
+
+impl<T> std::ops::Deref for Topic<T> {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.key
+    }
+}
+
+impl<T> PartialEq for Topic<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.key == other.key
+    }
+}
+
+impl<T> PartialEq<Topic<T>> for String {
+    fn eq(&self, other: &Topic<T>) -> bool {
+        *self == other.key
+    }
+}
+
+impl<T> PartialEq<Topic<T>> for str {
+    fn eq(&self, other: &Topic<T>) -> bool {
+        self == other.key
+    }
+}
+
+impl<T> From<Topic<T>> for String {
+    fn from(t: Topic<T>) -> String {
+        t.key
+    }
+}
 
 pub const ROOT: &str = "vservo";
 
@@ -62,63 +140,67 @@ impl TaskKeys {
         format!("{}/{rest}", self.prefix)
     }
 
+    fn topic<T>(&self, rest: &str) -> Topic<T> {
+        Topic::new(self.key(rest))
+    }
+
     /// `vservo/<id>/**`: everything of the task.
     pub fn all(&self) -> String {
         self.key("**")
     }
-    pub fn task(&self) -> String {
-        self.key("task")
+    pub fn task(&self) -> Topic<TaskSpec> {
+        self.topic("task")
     }
-    pub fn ready(&self, service: crate::messages::Service) -> String {
-        self.key(&format!("ready/{service}"))
+    pub fn ready(&self, service: crate::messages::Service) -> Topic<Ready> {
+        self.topic(&format!("ready/{service}"))
     }
     pub fn ready_all(&self) -> String {
         self.key("ready/*")
     }
-    pub fn start(&self) -> String {
-        self.key("start")
+    pub fn start(&self) -> Topic<Start> {
+        self.topic("start")
     }
-    pub fn capture(&self) -> String {
-        self.key("capture")
+    pub fn capture(&self) -> Topic<Capture> {
+        self.topic("capture")
     }
-    pub fn image(&self, s: CameraSide) -> String {
-        self.key(&format!("sim/image/{}", s.name()))
+    pub fn image(&self, s: CameraSide) -> Topic<Image> {
+        self.topic(&format!("sim/image/{}", s.name()))
     }
-    pub fn kinematics(&self) -> String {
-        self.key("sim/kinematics")
+    pub fn kinematics(&self) -> Topic<KinematicPose> {
+        self.topic("sim/kinematics")
     }
-    pub fn truth(&self) -> String {
-        self.key("sim/truth")
+    pub fn truth(&self) -> Topic<GroundTruth> {
+        self.topic("sim/truth")
     }
-    pub fn init(&self) -> String {
-        self.key("vision/init")
+    pub fn init(&self) -> Topic<InitResult> {
+        self.topic("vision/init")
     }
-    pub fn leds(&self, s: CameraSide) -> String {
-        self.key(&format!("vision/leds/{}", s.name()))
+    pub fn leds(&self, s: CameraSide) -> Topic<LedMeasurement> {
+        self.topic(&format!("vision/leds/{}", s.name()))
     }
-    pub fn object(&self) -> String {
-        self.key("vision/object")
+    pub fn object(&self) -> Topic<ObjectObservation> {
+        self.topic("vision/object")
     }
-    pub fn estimate(&self) -> String {
-        self.key("fusion/estimate")
+    pub fn estimate(&self) -> Topic<Estimate> {
+        self.topic("fusion/estimate")
     }
-    pub fn screw(&self) -> String {
-        self.key("control/screw")
+    pub fn screw(&self) -> Topic<ControlScrew> {
+        self.topic("control/screw")
     }
-    pub fn head(&self) -> String {
-        self.key("control/head")
+    pub fn head(&self) -> Topic<HeadCommand> {
+        self.topic("control/head")
     }
-    pub fn status(&self) -> String {
-        self.key("status")
+    pub fn status(&self) -> Topic<Status> {
+        self.topic("status")
     }
-    pub fn result(&self) -> String {
-        self.key("result")
+    pub fn result(&self) -> Topic<TaskResult> {
+        self.topic("result")
     }
-    pub fn cancel(&self) -> String {
-        self.key("cancel")
+    pub fn cancel(&self) -> Topic<Ready> {
+        self.topic("cancel")
     }
-    pub fn fault(&self) -> String {
-        self.key("fault")
+    pub fn fault(&self) -> Topic<Fault> {
+        self.topic("fault")
     }
     /// The liveliness token a service holds while it runs the task.
     pub fn alive(&self, service: crate::messages::Service) -> String {
@@ -134,8 +216,8 @@ impl TaskKeys {
             .strip_prefix("/alive/")
             .and_then(crate::messages::Service::from_name)
     }
-    pub fn recorded(&self) -> String {
-        self.key("recorded")
+    pub fn recorded(&self) -> Topic<Recorded> {
+        self.topic("recorded")
     }
 }
 
@@ -212,25 +294,25 @@ mod tests {
     fn each_key_a_service_puts_is_its_own_and_no_one_elses() {
         let k = TaskKeys::new("t1");
         let mut puts = vec![
-            (Service::Sim, k.image(CameraSide::Left)),
-            (Service::Sim, k.image(CameraSide::Right)),
-            (Service::Sim, k.kinematics()),
-            (Service::Sim, k.truth()),
-            (Service::Vision, k.init()),
-            (Service::Vision, k.leds(CameraSide::Left)),
-            (Service::Vision, k.object()),
-            (Service::Fusion, k.estimate()),
-            (Service::Control, k.screw()),
-            (Service::Control, k.head()),
-            (Service::Supervisor, k.status()),
-            (Service::Supervisor, k.result()),
-            (Service::Supervisor, k.start()),
-            (Service::Record, k.recorded()),
-            (Service::Api, k.task()),
-            (Service::Api, k.cancel()),
+            (Service::Sim, String::from(k.image(CameraSide::Left))),
+            (Service::Sim, String::from(k.image(CameraSide::Right))),
+            (Service::Sim, String::from(k.kinematics())),
+            (Service::Sim, String::from(k.truth())),
+            (Service::Vision, String::from(k.init())),
+            (Service::Vision, String::from(k.leds(CameraSide::Left))),
+            (Service::Vision, String::from(k.object())),
+            (Service::Fusion, String::from(k.estimate())),
+            (Service::Control, String::from(k.screw())),
+            (Service::Control, String::from(k.head())),
+            (Service::Supervisor, String::from(k.status())),
+            (Service::Supervisor, String::from(k.result())),
+            (Service::Supervisor, String::from(k.start())),
+            (Service::Record, String::from(k.recorded())),
+            (Service::Api, String::from(k.task())),
+            (Service::Api, String::from(k.cancel())),
         ];
         for s in Service::ALL.into_iter().filter(|s| *s != Service::Api) {
-            puts.push((s, k.ready(s)));
+            puts.push((s, k.ready(s).into()));
         }
         for (owner, key) in &puts {
             for s in Service::ALL {

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use common::{Up, free_port, post_task, run_embedded, wait_task, without_id, zenoh_to};
 use serde_json::json;
+use vservo_bus::Inbox;
 use vservo_bus::zenoh::Wait;
-use vservo_bus::{Inbox, put_bytes};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec::decode;
 use vservo_schemas::keys::{TaskKeys, task_of};
@@ -35,10 +35,7 @@ fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
     let mut inbox = rt
         .block_on(Inbox::subscribe(
             &session,
-            &[
-                "vservo/*/sim/truth".into(),
-                "vservo/*/fusion/estimate".into(),
-            ],
+            &["vservo/*/sim/truth", "vservo/*/fusion/estimate"],
         ))
         .unwrap();
     let id = post_task(&up, &json!({"clock": "realtime", "seed": 2}));
@@ -103,6 +100,15 @@ fn killing_fusion_stops_the_arm_within_the_watchdog_and_fails_the_task() {
     assert!(ended < 2.0, "the task ended {ended:.2} s after the kill");
 }
 
+/// A hostile peer's put: any bytes on any key, as Zenoh lets anyone send.
+async fn raw_put(session: &vservo_bus::zenoh::Session, key: &str, bytes: Vec<u8>) {
+    session
+        .put(key, bytes)
+        .encoding(vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON)
+        .await
+        .expect("a put");
+}
+
 #[test]
 fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
@@ -110,29 +116,29 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let session = rt.block_on(zenoh_to(&zenoh));
     let mut statuses = rt
-        .block_on(Inbox::subscribe(&session, &["vservo/*/status".into()]))
+        .block_on(Inbox::subscribe(&session, &["vservo/*/status"]))
         .unwrap();
     let id = post_task(&up, &json!({"seed": 5}));
     let k = TaskKeys::new(&id);
-    let keys = [
-        k.task(),
-        k.ready(Service::Sim),
-        k.start(),
-        k.image(CameraSide::Left),
-        k.image(CameraSide::Right),
-        k.kinematics(),
-        k.truth(),
-        k.init(),
-        k.leds(CameraSide::Left),
-        k.leds(CameraSide::Right),
-        k.object(),
-        k.estimate(),
-        k.screw(),
-        k.head(),
-        k.status(),
-        k.result(),
-        k.cancel(),
-        k.fault(),
+    let keys: Vec<String> = vec![
+        k.task().into(),
+        k.ready(Service::Sim).into(),
+        k.start().into(),
+        k.image(CameraSide::Left).into(),
+        k.image(CameraSide::Right).into(),
+        k.kinematics().into(),
+        k.truth().into(),
+        k.init().into(),
+        k.leds(CameraSide::Left).into(),
+        k.leds(CameraSide::Right).into(),
+        k.object().into(),
+        k.estimate().into(),
+        k.screw().into(),
+        k.head().into(),
+        k.status().into(),
+        k.result().into(),
+        k.cancel().into(),
+        k.fault().into(),
         "vservo/x/task".to_string(),
     ];
     // An image header whose size product overflows, and a frame at u64::MAX.
@@ -177,13 +183,7 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         ("vservo/hostile1/task", &spec),
         ("vservo/hostile2/task", &escape),
     ] {
-        rt.block_on(put_bytes(
-            &session,
-            key,
-            serde_json::to_vec(spec).unwrap(),
-            vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON,
-        ))
-        .unwrap();
+        rt.block_on(raw_put(&session, key, serde_json::to_vec(spec).unwrap()));
     }
     let mut injections = 0;
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -199,18 +199,12 @@ fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
         }
         for key in &keys {
             for g in garbage {
-                rt.block_on(put_bytes(
-                    &session,
-                    key,
-                    g.to_vec(),
-                    vservo_bus::zenoh::bytes::Encoding::APPLICATION_JSON,
-                ))
-                .unwrap();
+                rt.block_on(raw_put(&session, key, g.to_vec()));
             }
         }
         // The estimate queryable answers a garbage query with the latest estimate.
         let replies = session
-            .get(k.estimate())
+            .get(k.estimate().as_str())
             .payload(b"\xffnot a query".to_vec())
             .timeout(Duration::from_secs(5))
             .wait()

@@ -249,12 +249,14 @@ fn forged_task(
                         converged: true,
                         stale: false,
                     };
-                    let _ = s.put(keys.screw(), encode(&screw)).await;
+                    let _ = s.put(keys.screw().as_str(), encode(&screw)).await;
                     if frame % 50 == 49 {
                         let mut status: Status = forged_status();
                         status.frame = frame;
-                        let _ = s.put(keys.status(), encode(&status)).await;
-                        let _ = s.put(keys.result(), encode(&forged_result(&keys))).await;
+                        let _ = s.put(keys.status().as_str(), encode(&status)).await;
+                        let _ = s
+                            .put(keys.result().as_str(), encode(&forged_result(&keys)))
+                            .await;
                     }
                     frame += 1;
                     tokio::time::sleep(Duration::from_millis(10)).await;

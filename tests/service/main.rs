@@ -151,7 +151,7 @@ fn occlusion_frames_on_kinematics_alone_close_the_gap_and_freeze_k1() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let session = rt.block_on(zenoh_to(&zenoh));
     let mut inbox = rt
-        .block_on(Inbox::subscribe(&session, &["vservo/*/status".into()]))
+        .block_on(Inbox::subscribe(&session, &["vservo/*/status"]))
         .unwrap();
     let id = post_task(
         &up,

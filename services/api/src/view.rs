@@ -13,7 +13,7 @@ use vservo_bus::zenoh::bytes::ZBytes;
 use vservo_bus::zenoh::pubsub::Subscriber;
 use vservo_model::{Gaze, LED_COUNT, RobotModel, StereoRig};
 use vservo_schemas::codec;
-use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::keys::{TaskKeys, Topic};
 use vservo_schemas::messages::{Estimate, LedMeasurement};
 use vservo_schemas::scenario::CameraSide;
 
@@ -89,15 +89,15 @@ impl View {
     }
 
     /// Keeps the latest payload of `key` in `slot`.
-    async fn keep(
+    async fn keep<T>(
         &self,
         session: &Session,
-        key: String,
+        key: Topic<T>,
         slot: impl Fn(&mut Latest) -> &mut Option<ZBytes> + Send + Sync + 'static,
     ) -> anyhow::Result<Subscriber<()>> {
         let latest = self.latest.clone();
         session
-            .declare_subscriber(&key)
+            .declare_subscriber(key.as_str())
             .callback(move |sample| {
                 *slot(&mut latest.lock().expect("view")) = Some(sample.payload().clone());
             })

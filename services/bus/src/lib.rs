@@ -8,6 +8,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use tokio::sync::mpsc;
 use vservo_schemas::codec::{self, DecodeError, Message};
+use vservo_schemas::keys::{Image, Topic};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::{Config, Session, Wait};
@@ -258,7 +259,8 @@ pub fn image_encoding() -> Encoding {
 /// Publishes a JSON message tagged with its schema name. Nothing is ever
 /// dropped (a lockstep run needs every message), and small messages skip
 /// batching.
-pub async fn put<T: Message>(session: &Session, key: &str, msg: &T) -> Result<()> {
+pub async fn put<T: Message>(session: &Session, topic: &Topic<T>, msg: &T) -> Result<()> {
+    let key = topic.as_str();
     session
         .put(key, codec::encode(msg))
         .encoding(json_encoding(T::SCHEMA))
@@ -272,10 +274,11 @@ pub async fn put<T: Message>(session: &Session, key: &str, msg: &T) -> Result<()
 /// the link is full.
 pub async fn put_bytes(
     session: &Session,
-    key: &str,
+    topic: &Topic<Image>,
     bytes: Vec<u8>,
     encoding: Encoding,
 ) -> Result<()> {
+    let key = topic.as_str();
     session
         .put(key, bytes)
         .encoding(encoding)
@@ -396,7 +399,7 @@ pub struct Inbox {
 }
 
 impl Inbox {
-    pub async fn subscribe(session: &Session, keys: &[String]) -> Result<Inbox> {
+    pub async fn subscribe(session: &Session, keys: &[&str]) -> Result<Inbox> {
         Self::open(session, keys, None).await
     }
 
@@ -405,20 +408,20 @@ impl Inbox {
     /// payload.
     pub async fn subscribe_watching(
         session: &Session,
-        keys: &[String],
+        keys: &[&str],
         alive: &str,
     ) -> Result<Inbox> {
         Self::open(session, keys, Some(alive)).await
     }
 
-    async fn open(session: &Session, keys: &[String], alive: Option<&str>) -> Result<Inbox> {
+    async fn open(session: &Session, keys: &[&str], alive: Option<&str>) -> Result<Inbox> {
         let (tx, rx) = mpsc::unbounded_channel();
         let budget = Budget::new("a service's inbox", INBOX_BYTES);
         let mut subscribers = Vec::new();
         for key in keys {
             let (tx, budget) = (tx.clone(), budget.clone());
             let sub = session
-                .declare_subscriber(key.as_str())
+                .declare_subscriber(*key)
                 .callback(move |sample| {
                     let key = sample.key_expr().as_str();
                     if budget.admit(Budget::cost(key, sample.payload().len())) {
@@ -599,7 +602,7 @@ where
 {
     use vservo_schemas::keys::{ALL_TASKS, TaskKeys};
     use vservo_schemas::messages::{Fault, TaskSpec};
-    let mut inbox = Inbox::subscribe(&session, &[ALL_TASKS.to_string()]).await?;
+    let mut inbox = Inbox::subscribe(&session, &[ALL_TASKS]).await?;
     let mut seen = Seen::default();
     while let Some(msg) = inbox.recv().await {
         let spec: TaskSpec = match msg.decode() {
@@ -693,9 +696,7 @@ mod tests {
         let rt = tokio::runtime::Runtime::new().unwrap();
         rt.block_on(async {
             let session = open(isolated_config().unwrap()).await.unwrap();
-            let mut inbox = Inbox::subscribe(&session, &["vservo/t1/**".into()])
-                .await
-                .unwrap();
+            let mut inbox = Inbox::subscribe(&session, &["vservo/t1/**"]).await.unwrap();
             for i in 0..100u32 {
                 session
                     .put(format!("vservo/t1/k{i}"), vec![7u8; 1000])

@@ -277,7 +277,7 @@ impl Seeds {
         let mut rec = vservo_recorder::Recording::create(&small, &spec)?;
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         rec.write(&vservo_recorder::Sample {
-            key: keys.task(),
+            key: keys.task().into(),
             schema: None,
             payload: codec::encode(&spec).into(),
             log_time: 0,
@@ -291,7 +291,7 @@ impl Seeds {
             })?;
         }
         rec.write(&vservo_recorder::Sample {
-            key: keys.image(vservo_schemas::CameraSide::Left),
+            key: keys.image(vservo_schemas::CameraSide::Left).into(),
             schema: Some(IMAGE_SCHEMA.into()),
             payload: images[0][..images[0].len().min(4096)].to_vec().into(),
             log_time: 2,

@@ -132,7 +132,7 @@ async fn servo_loop(a: &Session, iters: usize) -> Result<(Vec<f64>, usize)> {
         let marks: Marks = Arc::default();
         let on_image = marks.clone();
         let _images = a
-            .declare_subscriber(keys.image(CameraSide::Left))
+            .declare_subscriber(keys.image(CameraSide::Left).as_str())
             .callback(move |s| {
                 let now = Instant::now();
                 if let Ok((h, _)) = decode_image(&s.payload().to_bytes()) {
@@ -143,7 +143,7 @@ async fn servo_loop(a: &Session, iters: usize) -> Result<(Vec<f64>, usize)> {
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let on_screw = marks.clone();
         let _screws = a
-            .declare_subscriber(keys.screw())
+            .declare_subscriber(keys.screw().as_str())
             .callback(move |s| {
                 let now = Instant::now();
                 if let Ok(c) = decode::<ControlScrew>(&s.payload().to_bytes()) {

@@ -63,7 +63,7 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
             encode_image(&header, image.as_raw(), &mut buf);
             bytes_in += buf.len() as u64;
             rec.write(&Sample {
-                key: keys.image(*side),
+                key: keys.image(*side).into(),
                 schema: Some(IMAGE_SCHEMA.into()),
                 payload: buf.clone().into(),
                 log_time: vservo_recorder::now_ns(),

@@ -51,7 +51,7 @@ pub fn run(
         let mut rec = vservo_recorder::Recording::create(out, &spec)?;
         for e in &replayed {
             rec.write(&vservo_recorder::Sample {
-                key: keys.estimate(),
+                key: keys.estimate().into(),
                 schema: Some(Estimate::SCHEMA.into()),
                 payload: encode(e).into(),
                 log_time: (e.t * 1e9) as u64,

@@ -66,7 +66,7 @@ pub(crate) fn embedded_task(
             &recorders,
         );
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
-        let mut recorded = vservo_bus::Inbox::subscribe(&session, &[keys.recorded()]).await?;
+        let mut recorded = vservo_bus::Inbox::subscribe(&session, &[&keys.recorded()]).await?;
         let result = vservo_supervisor::follow(&session, spec, on_status).await?;
         // The file is complete once the recorder says so.
         while spec.recording.is_some() {

@@ -29,7 +29,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         .e_h_g;
     let mut inbox = Inbox::subscribe(
         &session,
-        &[keys.estimate(), keys.object(), keys.status(), keys.cancel()],
+        &[
+            &keys.estimate(),
+            &keys.object(),
+            &keys.status(),
+            &keys.cancel(),
+        ],
     )
     .await?;
     vservo_bus::ready(&session, &keys, NAME).await?;

@@ -215,19 +215,19 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut inbox = Inbox::subscribe(
         &session,
         &[
-            keys.init(),
-            keys.leds(CameraSide::Left),
-            keys.leds(CameraSide::Right),
-            keys.kinematics(),
-            keys.status(),
-            keys.cancel(),
+            &keys.init(),
+            &keys.leds(CameraSide::Left),
+            &keys.leds(CameraSide::Right),
+            &keys.kinematics(),
+            &keys.status(),
+            &keys.cancel(),
         ],
     )
     .await?;
     let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
     let served = latest.clone();
     let _queryable = session
-        .declare_queryable(keys.estimate())
+        .declare_queryable(keys.estimate().as_str())
         .callback(move |query| {
             let bytes = served.lock().expect("estimate lock").clone();
             let _ = match bytes {
@@ -299,10 +299,10 @@ impl Fusion {
     /// go on (ECL without the gripper in view).
     pub fn take(&mut self, msg: &Incoming) -> Result<Option<Estimate>> {
         let keys = &self.keys;
-        let inputs = [
-            keys.kinematics(),
-            keys.leds(CameraSide::Left),
-            keys.leds(CameraSide::Right),
+        let inputs: [String; 3] = [
+            keys.kinematics().into(),
+            keys.leds(CameraSide::Left).into(),
+            keys.leds(CameraSide::Right).into(),
         ];
         if msg.key == keys.init() {
             match msg.decode::<InitResult>() {

@@ -83,7 +83,7 @@ mod tests {
         let path = dir.join("t1.mcap");
         let mut rec = Recording::create(&path, &spec).unwrap();
         rec.write(&Sample {
-            key: keys.task(),
+            key: keys.task().into(),
             schema: Some(TaskSpec::SCHEMA.into()),
             payload: encode(&spec).into(),
             log_time: 1,

@@ -79,7 +79,7 @@ async fn run_task(
     let budget = vservo_bus::Budget::new("the recorder's queue", QUEUE_BYTES);
     let door = budget.clone();
     let _all = session
-        .declare_subscriber(keys.all())
+        .declare_subscriber(keys.all().as_str())
         .callback(move |sample| {
             let cost = vservo_bus::Budget::cost(sample.key_expr().as_str(), sample.payload().len());
             if door.admit(cost) {
@@ -105,7 +105,7 @@ async fn run_task(
             });
             // The announcement that started the recorder comes first.
             rec.write(&Sample {
-                key: task_key,
+                key: task_key.into(),
                 schema: Some(<TaskSpec as vservo_schemas::codec::Message>::SCHEMA.into()),
                 payload: codec::encode(&spec).into(),
                 log_time: now_ns(),

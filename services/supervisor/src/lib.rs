@@ -158,7 +158,7 @@ pub fn grasp_lever(model: &[Point3<f64>], line: &nalgebra::Vector3<f64>) -> f64 
 pub async fn launch(session: &Session, spec: &TaskSpec, timeout: Duration) -> Result<()> {
     RobotModel::of_task(spec).context("the task's calibration")?;
     let keys = TaskKeys::new(&spec.id);
-    let mut inbox = Inbox::subscribe(session, &[keys.ready_all(), keys.fault()]).await?;
+    let mut inbox = Inbox::subscribe(session, &[&keys.ready_all(), &keys.fault()]).await?;
     let mut waiting: HashSet<Service> = spec.services.iter().copied().collect();
     let deadline = Instant::now() + timeout;
     while !waiting.is_empty() {
@@ -215,9 +215,12 @@ pub async fn follow(
     let keys = TaskKeys::new(&spec.id);
     // The supervisor's token goes when its process does: then no result
     // will come, and the task must not hold its caller forever.
-    let mut inbox =
-        Inbox::subscribe_watching(session, &[keys.status(), keys.result()], &keys.alive(NAME))
-            .await?;
+    let mut inbox = Inbox::subscribe_watching(
+        session,
+        &[&keys.status(), &keys.result()],
+        &keys.alive(NAME),
+    )
+    .await?;
     launch(session, spec, Duration::from_secs(20)).await?;
     loop {
         let msg = inbox.recv().await.context("the Zenoh session closed")?;
@@ -729,15 +732,15 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut inbox = Inbox::subscribe_watching(
         &session,
         &[
-            keys.truth(),
-            keys.estimate(),
-            keys.object(),
-            keys.screw(),
-            keys.leds(CameraSide::Left),
-            keys.leds(CameraSide::Right),
-            keys.init(),
-            keys.fault(),
-            keys.cancel(),
+            &keys.truth(),
+            &keys.estimate(),
+            &keys.object(),
+            &keys.screw(),
+            &keys.leds(CameraSide::Left),
+            &keys.leds(CameraSide::Right),
+            &keys.init(),
+            &keys.fault(),
+            &keys.cancel(),
         ],
         &keys.alive_all(),
     )

@@ -13,7 +13,7 @@ use vservo_geometry::so3;
 use vservo_model::{Camera, Gaze, LED_COUNT, RobotModel, StereoRig};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec::{decode_image, decode_pair};
-use vservo_schemas::keys::TaskKeys;
+use vservo_schemas::keys::{Capture, TaskKeys, Topic};
 use vservo_schemas::messages::*;
 
 use crate::{
@@ -32,7 +32,7 @@ pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result
 /// The initialisation's images, one capture query per frame.
 struct Captures {
     session: Session,
-    key: String,
+    key: Topic<Capture>,
     images: [RgbImage; 2],
     gaze: [f64; 2],
     failure: Option<anyhow::Error>,
@@ -423,12 +423,12 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut inbox = Inbox::subscribe(
         &session,
         &[
-            keys.start(),
-            keys.image(CameraSide::Left),
-            keys.image(CameraSide::Right),
-            keys.estimate(),
-            keys.status(),
-            keys.cancel(),
+            &keys.start(),
+            &keys.image(CameraSide::Left),
+            &keys.image(CameraSide::Right),
+            &keys.estimate(),
+            &keys.status(),
+            &keys.cancel(),
         ],
     )
     .await?;

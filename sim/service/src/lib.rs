@@ -115,16 +115,16 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let mut inbox = Inbox::subscribe(
         &session,
         &[
-            keys.init(),
-            keys.head(),
-            keys.screw(),
-            keys.status(),
-            keys.cancel(),
+            &keys.init(),
+            &keys.head(),
+            &keys.screw(),
+            &keys.status(),
+            &keys.cancel(),
         ],
     )
     .await?;
     let captures = session
-        .declare_queryable(keys.capture())
+        .declare_queryable(keys.capture().as_str())
         .await
         .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
     vservo_bus::ready(&session, &keys, NAME).await?;
@@ -404,7 +404,7 @@ mod tests {
     fn a_replayed_or_future_command_is_ignored_and_the_frame_s_own_stands() {
         let keys = TaskKeys::new("t1");
         let screw = |frame: u64, v: f64| vservo_bus::Incoming {
-            key: keys.screw(),
+            key: keys.screw().into(),
             payload: codec::encode(&ControlScrew {
                 frame,
                 t: frame as f64 * FRAME_DT_S,

@@ -434,7 +434,7 @@ fn spec_of(trial: &Trial, id: &str, worker: &str, file: Option<&Path>) -> TaskSp
 /// recording is complete.
 async fn run_trial(session: &Session, spec: &TaskSpec) -> Result<(TaskResult, Vec<Status>)> {
     let keys = TaskKeys::new(&spec.id);
-    let mut recorded = vservo_bus::Inbox::subscribe(session, &[keys.recorded()]).await?;
+    let mut recorded = vservo_bus::Inbox::subscribe(session, &[&keys.recorded()]).await?;
     let mut series = Vec::new();
     let result = vservo_supervisor::follow(session, spec, |s| series.push(s.clone())).await?;
     while spec.recording.is_some() {
