@@ -376,12 +376,14 @@ fn a_printed_calibration_given_back_runs_the_same_task() {
         "{err}"
     );
 
-    // A hand-eye prior 5 cm off: the task still runs, on what it was told.
+    // A verge believed 0.02 rad larger: the task runs on what it was told,
+    // and its scale K1 absorbs the depth that wrong verge takes.
     let mut v: serde_json::Value = serde_json::from_str(&doc).unwrap();
-    let x = v["b_h_w_prior"]["position"]["x"].as_f64().unwrap();
-    v["b_h_w_prior"]["position"]["x"] = (x + 0.05).into();
+    let verge = v["cameras"]["verge_rad"].as_f64().unwrap();
+    v["cameras"]["verge_rad"] = (verge + 0.02).into();
     std::fs::write(&file, v.to_string()).unwrap();
     let (_, told) = result(&["--calibration", file.to_str().unwrap()]);
-    assert_ne!(told["k1"], default["k1"], "{told}");
+    let k1 = |r: &serde_json::Value| r["k1"].as_f64().unwrap();
+    assert!(k1(&told) < k1(&default) - 0.02, "{told} against {default}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
