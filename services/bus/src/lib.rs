@@ -414,6 +414,33 @@ impl Inbox {
         Self::open(session, keys, Some(alive)).await
     }
 
+    /// A service's opening of a task: subscribes to `topics`, then tells
+    /// the launcher that `service` is ready, so no message it waits for can
+    /// come before it listens.
+    pub async fn listen(
+        session: &Session,
+        keys: &vservo_schemas::keys::TaskKeys,
+        service: vservo_schemas::messages::Service,
+        topics: &[&str],
+    ) -> Result<Inbox> {
+        let inbox = Self::open(session, topics, None).await?;
+        ready(session, keys, service).await?;
+        Ok(inbox)
+    }
+
+    /// `listen`, watching the liveliness tokens on `alive` too.
+    pub async fn listen_watching(
+        session: &Session,
+        keys: &vservo_schemas::keys::TaskKeys,
+        service: vservo_schemas::messages::Service,
+        topics: &[&str],
+        alive: &str,
+    ) -> Result<Inbox> {
+        let inbox = Self::open(session, topics, Some(alive)).await?;
+        ready(session, keys, service).await?;
+        Ok(inbox)
+    }
+
     async fn open(session: &Session, keys: &[&str], alive: Option<&str>) -> Result<Inbox> {
         let (tx, rx) = mpsc::unbounded_channel();
         let budget = Budget::new("a service's inbox", INBOX_BYTES);

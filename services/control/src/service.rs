@@ -27,8 +27,10 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let e_h_g = RobotModel::of_task(&spec)
         .context("the task's calibration")?
         .e_h_g;
-    let mut inbox = Inbox::subscribe(
+    let mut inbox = Inbox::listen(
         &session,
+        &keys,
+        NAME,
         &[
             &keys.estimate(),
             &keys.object(),
@@ -37,7 +39,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    vservo_bus::ready(&session, &keys, NAME).await?;
 
     let mut settling = Settling::default();
     let mut clearing = Clearing::default();

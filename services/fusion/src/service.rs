@@ -212,18 +212,7 @@ fn estimate_of(
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let mut inbox = Inbox::subscribe(
-        &session,
-        &[
-            &keys.init(),
-            &keys.leds(CameraSide::Left),
-            &keys.leds(CameraSide::Right),
-            &keys.kinematics(),
-            &keys.status(),
-            &keys.cancel(),
-        ],
-    )
-    .await?;
+    // The queryable first: anyone may ask as soon as all are ready.
     let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
     let served = latest.clone();
     let _queryable = session
@@ -243,7 +232,20 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("declaring the estimate queryable: {e}"))?;
-    vservo_bus::ready(&session, &keys, NAME).await?;
+    let mut inbox = Inbox::listen(
+        &session,
+        &keys,
+        NAME,
+        &[
+            &keys.init(),
+            &keys.leds(CameraSide::Left),
+            &keys.leds(CameraSide::Right),
+            &keys.kinematics(),
+            &keys.status(),
+            &keys.cancel(),
+        ],
+    )
+    .await?;
 
     let mut fusion = Fusion::new(spec)?;
     loop {

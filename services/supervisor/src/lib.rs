@@ -729,8 +729,10 @@ fn take(
 
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
-    let mut inbox = Inbox::subscribe_watching(
+    let mut inbox = Inbox::listen_watching(
         &session,
+        &keys,
+        NAME,
         &[
             &keys.truth(),
             &keys.estimate(),
@@ -745,7 +747,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         &keys.alive_all(),
     )
     .await?;
-    vservo_bus::ready(&session, &keys, NAME).await?;
     // Services whose liveliness token went, and when: a Fault they sent
     // first (it may arrive after the token's removal) names the cause.
     let mut gone: Vec<(String, Instant)> = Vec::new();

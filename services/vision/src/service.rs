@@ -420,8 +420,10 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
     let model = RobotModel::of_task(&spec).context("the task's calibration")?;
     let (rig, e_g) = (model.rig, model.e_g);
-    let mut inbox = Inbox::subscribe(
+    let mut inbox = Inbox::listen(
         &session,
+        &keys,
+        NAME,
         &[
             &keys.start(),
             &keys.image(CameraSide::Left),
@@ -432,7 +434,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    vservo_bus::ready(&session, &keys, NAME).await?;
 
     // Everyone is listening once the supervisor says start.
     loop {

@@ -112,8 +112,15 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
         bufs: [Vec::new(), Vec::new()],
     };
-    let mut inbox = Inbox::subscribe(
+    // Queryables first: a service may ask as soon as all are ready.
+    let captures = session
+        .declare_queryable(keys.capture().as_str())
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
+    let mut inbox = Inbox::listen(
         &session,
+        &keys,
+        NAME,
         &[
             &keys.init(),
             &keys.head(),
@@ -123,11 +130,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    let captures = session
-        .declare_queryable(keys.capture().as_str())
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
-    vservo_bus::ready(&session, &keys, NAME).await?;
 
     // The initialisation: frames on request, until its result.
     loop {
