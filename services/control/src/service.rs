@@ -5,7 +5,7 @@
 use anyhow::{Context, Result};
 use nalgebra::Point3;
 use vservo_bus::zenoh::Session;
-use vservo_bus::{Inbox, dropped, put};
+use vservo_bus::{Inbox, Incoming, dropped, put};
 use vservo_model::{FRAME_DT_S, Gaze, RobotModel};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
@@ -21,91 +21,102 @@ pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result
     vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
-async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
-    let keys = TaskKeys::new(&spec.id);
-    let config = spec.control;
-    let e_h_g = RobotModel::of_task(&spec)
-        .context("the task's calibration")?
-        .e_h_g;
-    let mut inbox = Inbox::listen(
-        &session,
-        &keys,
-        NAME,
-        &[
-            &keys.estimate(),
-            &keys.object(),
-            &keys.status(),
-            &keys.cancel(),
-        ],
-    )
-    .await?;
+/// The control service's logic for one task, fed by the bus: each frame's
+/// estimate and object in, that frame's head command and screw out.
+pub struct Control {
+    keys: TaskKeys,
+    config: vservo_schemas::config::ControlConfig,
+    clock: Clock,
+    e_h_g: nalgebra::Isometry3<f64>,
+    /// EOL never looks for the gripper.
+    sees_gripper: bool,
+    settling: Settling,
+    clearing: Clearing,
+    searching: Searching,
+    dodging: Dodging,
+    estimate: Option<Estimate>,
+    object: Option<ObjectObservation>,
+    done_through: Option<u64>,
+    unmeasured: u64,
+}
 
-    let mut settling = Settling::default();
-    let mut clearing = Clearing::default();
-    let mut searching = Searching::default();
-    let mut dodging = Dodging::default();
-    // EOL never looks for the gripper.
-    let sees_gripper = spec.controller != Controller::Eol;
-    let (mut estimate, mut object): (Option<Estimate>, Option<ObjectObservation>) = (None, None);
-    let mut done_through = None;
-    let mut unmeasured = 0;
-    loop {
-        let Some(msg) = inbox.next_of_task(&keys).await else {
-            return Ok(());
-        };
-        if msg.key == keys.estimate() {
+impl Control {
+    /// Fails only on a calibration that is not a robot's.
+    pub fn new(spec: &TaskSpec) -> Result<Control> {
+        Ok(Control {
+            keys: TaskKeys::new(&spec.id),
+            config: spec.control,
+            clock: spec.clock,
+            e_h_g: RobotModel::of_task(spec)
+                .context("the task's calibration")?
+                .e_h_g,
+            sees_gripper: spec.controller != Controller::Eol,
+            settling: Settling::default(),
+            clearing: Clearing::default(),
+            searching: Searching::default(),
+            dodging: Dodging::default(),
+            estimate: None,
+            object: None,
+            done_through: None,
+            unmeasured: 0,
+        })
+    }
+
+    /// Takes one message of the task (others are ignored); returns the head
+    /// command and screw of the frame it completes.
+    pub fn on(&mut self, msg: &Incoming) -> Option<(HeadCommand, ControlScrew)> {
+        let config = &self.config;
+        if msg.key == self.keys.estimate() {
             match msg.decode::<Estimate>() {
                 // The codec's check has refused a K1 at or below 0.
-                Ok(e) if e.w_h_e.isometry().is_some() => estimate = Some(e),
+                Ok(e) if e.w_h_e.isometry().is_some() => self.estimate = Some(e),
                 Ok(_) => dropped(&msg.key, &"an estimate with a degenerate pose"),
                 Err(e) => dropped(&msg.key, &e),
             }
-        } else if msg.key == keys.object() {
+        } else if msg.key == self.keys.object() {
             match msg.decode::<ObjectObservation>() {
-                Ok(o) => object = Some(o),
+                Ok(o) => self.object = Some(o),
                 Err(e) => dropped(&msg.key, &e),
             }
         }
-        let Some(obs) = &object else { continue };
+        let obs = self.object.as_ref()?;
         let frame = obs.frame;
-        if done_through.is_some_and(|d| d >= frame) {
-            continue;
+        if self.done_through.is_some_and(|d| d >= frame) {
+            return None;
         }
-        let current = estimate.as_ref().filter(|e| e.frame == frame);
-        let stale = estimate
+        let current = self.estimate.as_ref().filter(|e| e.frame == frame);
+        let stale = self
+            .estimate
             .as_ref()
             .is_none_or(|e| e.frame.saturating_add(STALE_FRAMES) < frame);
         // Lockstep: wait for this frame's estimate; realtime: go on without it.
-        if current.is_none() && !(spec.clock == Clock::Realtime && stale) {
-            continue;
+        if current.is_none() && !(self.clock == Clock::Realtime && stale) {
+            return None;
         }
         if let Some(e) = current {
-            unmeasured = if e.gating == Gating::None {
-                unmeasured + 1
+            self.unmeasured = if e.gating == Gating::None {
+                self.unmeasured + 1
             } else {
                 0
             };
         }
         // A filter running on its motion model alone drifts: stop the arm.
-        let current = current.filter(|_| unmeasured <= STALE_FRAMES);
+        let current = current.filter(|_| self.unmeasured <= STALE_FRAMES);
         let gaze_now = obs.gaze;
+        let e_h_g = &self.e_h_g;
         let timer = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Control);
         let (screw, head) = match (current, obs.w_h_o.and_then(|p| p.isometry())) {
             (Some(e), Some(w_h_o)) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
                 let k1 = e.k1.unwrap_or(1.0);
-                let c = servo(&config, &w_h_e, &e_h_g, k1, &w_h_o);
-                let converged = settling.update(&config, &c);
-                let grasp = w_h_e * scaled_grasp(&e_h_g, k1) * Point3::origin();
-                let look = gaze_point(
-                    &config,
-                    &(w_h_o * Point3::origin()),
-                    Some(&grasp),
-                    c.error_m,
-                );
-                let blind =
-                    sees_gripper && c.error_m < config.gaze_switch_m && e.gating != Gating::Stereo;
-                let offset = dodging.step(&config, blind);
+                let c = servo(config, &w_h_e, e_h_g, k1, &w_h_o);
+                let converged = self.settling.update(config, &c);
+                let grasp = w_h_e * scaled_grasp(e_h_g, k1) * Point3::origin();
+                let look = gaze_point(config, &(w_h_o * Point3::origin()), Some(&grasp), c.error_m);
+                let blind = self.sees_gripper
+                    && c.error_m < config.gaze_switch_m
+                    && e.gating != Gating::Stereo;
+                let offset = self.dodging.step(config, blind);
                 let target = Gaze::looking_at(&look);
                 let target = [target.pan + offset[0], target.tilt + offset[1]];
                 let s = c.e_screw;
@@ -122,7 +133,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                         converged,
                         stale: false,
                     },
-                    gaze_step(&config, gaze_now, target, FRAME_DT_S),
+                    gaze_step(config, gaze_now, target, FRAME_DT_S),
                 )
             }
             // No target yet: the gripper may be hiding a marker, so it
@@ -131,7 +142,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             // have turned it to a gripper far from the target).
             (Some(e), None) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
-                let lift = clearing.step(&config);
+                let lift = self.clearing.step(config);
                 (
                     ControlScrew {
                         frame,
@@ -147,9 +158,9 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
                     },
                     {
                         let home = Gaze::looking_at(&Point3::from(config.home_w_m));
-                        let look = searching.step(&config);
+                        let look = self.searching.step(config);
                         let target = [home.pan + look[0], home.tilt + look[1]];
-                        gaze_step(&config, gaze_now, target, FRAME_DT_S)
+                        gaze_step(config, gaze_now, target, FRAME_DT_S)
                     },
                 )
             }
@@ -167,8 +178,142 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
             ),
         };
         drop(timer);
-        put(&session, &keys.head(), &HeadCommand { frame, gaze: head }).await?;
-        put(&session, &keys.screw(), &screw).await?;
-        done_through = Some(frame);
+        self.done_through = Some(frame);
+        Some((HeadCommand { frame, gaze: head }, screw))
+    }
+}
+
+async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
+    let keys = TaskKeys::new(&spec.id);
+    let mut control = Control::new(&spec)?;
+    let mut inbox = Inbox::listen(
+        &session,
+        &keys,
+        NAME,
+        &[
+            &keys.estimate(),
+            &keys.object(),
+            &keys.status(),
+            &keys.cancel(),
+        ],
+    )
+    .await?;
+    while let Some(msg) = inbox.next_of_task(&keys).await {
+        if let Some((head, screw)) = control.on(&msg) {
+            put(&session, &keys.head(), &head).await?;
+            put(&session, &keys.screw(), &screw).await?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use vservo_schemas::codec::encode;
+
+    fn spec(clock: Clock) -> TaskSpec {
+        TaskSpec {
+            id: "t1".into(),
+            controller: Controller::Hybrid,
+            scenario: vservo_schemas::Preset::Table1.scenario(),
+            seed: 1,
+            clock,
+            services: vec![NAME],
+            recording: None,
+            worker: None,
+            control: Default::default(),
+            filter: Default::default(),
+            calibration: None,
+        }
+    }
+
+    fn estimate(frame: u64, w_h_e: &Isometry3<f64>) -> Incoming {
+        let e = Estimate {
+            frame,
+            t: frame as f64 * FRAME_DT_S,
+            controller: Controller::Hybrid,
+            w_h_e: Pose::from(w_h_e),
+            velocity: Twist::default(),
+            b_h_w: Pose::from(&Isometry3::identity()),
+            k1: Some(1.0),
+            verge_correction_rad: None,
+            focal_correction: None,
+            covariance: Vec::new(),
+            gating: Gating::Stereo,
+            leds_used: [6, 6],
+            iterations: 1,
+            nis: 20.0,
+            dof: 24,
+        };
+        Incoming {
+            key: TaskKeys::new("t1").estimate().into(),
+            payload: encode(&e).into(),
+        }
+    }
+
+    fn object(frame: u64, w_h_o: Option<&Isometry3<f64>>) -> Incoming {
+        let o = ObjectObservation {
+            frame,
+            t: frame as f64 * FRAME_DT_S,
+            a: None,
+            b: None,
+            w_h_o: w_h_o.map(Pose::from),
+            gaze: [0.0, 0.3],
+            view_gaze_rad: Some(0.0),
+        };
+        Incoming {
+            key: TaskKeys::new("t1").object().into(),
+            payload: encode(&o).into(),
+        }
+    }
+
+    #[test]
+    fn a_frame_completes_with_its_estimate_and_object_and_screws_towards_the_target() {
+        let mut c = Control::new(&spec(Clock::Lockstep)).unwrap();
+        let e_h_g = RobotModel::believed(&spec(Clock::Lockstep).scenario).e_h_g;
+        let w_h_o = Isometry3::from_parts(
+            Translation3::new(0.05, 0.3, 0.6),
+            UnitQuaternion::from_euler_angles(1.2, 0.1, 0.3),
+        );
+        // The grasp frame 30 mm short of the target, along W's x.
+        let w_h_e = Isometry3::translation(-0.03, 0.0, 0.0) * w_h_o * e_h_g.inverse();
+        assert!(
+            c.on(&object(7, Some(&w_h_o))).is_none(),
+            "lockstep waits for the estimate"
+        );
+        let (head, screw) = c.on(&estimate(7, &w_h_e)).expect("frame 7 completes");
+        assert_eq!((head.frame, screw.frame), (7, 7));
+        assert!(!screw.stale && !screw.converged);
+        assert!((screw.error_m.unwrap() - 0.03).abs() < 1e-9, "{screw:?}");
+        // The grasp moves towards +x in W: the screw's v, in E, turned to W.
+        let v = w_h_e.rotation * nalgebra::Vector3::from(screw.e_screw.v);
+        assert!(
+            v.x > 0.0 && v.x.abs() > 10.0 * v.y.abs().max(v.z.abs()),
+            "{v}"
+        );
+        // A frame is answered once.
+        assert!(c.on(&estimate(7, &w_h_e)).is_none());
+        // Garbage on a key is dropped, and nothing moves.
+        let garbage = Incoming {
+            key: TaskKeys::new("t1").estimate().into(),
+            payload: b"{not json".to_vec().into(),
+        };
+        assert!(c.on(&garbage).is_none());
+    }
+
+    #[test]
+    fn with_no_target_the_gripper_rises_and_with_no_estimate_the_screw_is_stale() {
+        let mut c = Control::new(&spec(Clock::Realtime)).unwrap();
+        let w_h_e = Isometry3::translation(0.0, 0.3, 0.6);
+        c.on(&estimate(3, &w_h_e));
+        let (_, screw) = c.on(&object(3, None)).expect("frame 3 completes");
+        // W's y points down: rising is −y.
+        let v = w_h_e.rotation * nalgebra::Vector3::from(screw.e_screw.v);
+        assert!(v.y < 0.0 && !screw.stale, "{v}");
+        // Realtime, the estimate 10 frames old: a stale zero screw.
+        let (_, screw) = c.on(&object(13, None)).expect("realtime goes on");
+        assert!(screw.stale && screw.e_screw.v == [0.0; 3]);
     }
 }
