@@ -210,3 +210,22 @@ fn write_plots(dir: &Path, id: &str, statuses: &[Status]) -> Result<()> {
 fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("drawing the plot: {e}")
 }
+
+/// `vservo analyze`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct AnalyzeArgs {
+    /// A recording (.mcap) written by vservo.
+    pub(crate) file: std::path::PathBuf,
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// Write the per-frame time series as <DIR>/<task>.csv.
+    #[arg(long)]
+    pub(crate) csv: Option<std::path::PathBuf>,
+    /// Plot e_T, e_theta, K1 and the LEDs seen as <DIR>/<task>.svg.
+    #[arg(long)]
+    pub(crate) plot: Option<std::path::PathBuf>,
+}
+
+pub(crate) fn command(a: AnalyzeArgs) -> anyhow::Result<()> {
+    run(&a.file, a.json, a.csv.as_deref(), a.plot.as_deref())
+}

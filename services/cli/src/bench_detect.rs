@@ -51,3 +51,16 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// `vservo bench detect`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct DetectArgs {
+    #[arg(long, default_value_t = 2000)]
+    pub(crate) iters: usize,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: DetectArgs) -> Result<()> {
+    run(a.iters, a.json)
+}

@@ -53,3 +53,16 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// `vservo bench fusion`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct FusionArgs {
+    #[arg(long, default_value_t = 2000)]
+    pub(crate) iters: usize,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: FusionArgs) -> Result<()> {
+    run(a.iters, a.json)
+}

@@ -417,3 +417,22 @@ mod tests {
         assert!(changed > 180, "{changed} of 200 changed");
     }
 }
+
+/// `vservo bench fuzz`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct FuzzArgs {
+    /// Inputs in all, shared among the four decoders.
+    #[arg(long, default_value_t = 2_000_000)]
+    pub(crate) inputs: u64,
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// A recording to take the seeds from (default: a table1 task run now).
+    #[arg(long)]
+    pub(crate) corpus: Option<std::path::PathBuf>,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: FuzzArgs) -> Result<()> {
+    run(a.inputs, a.seed, a.corpus.as_deref(), a.json)
+}

@@ -300,3 +300,16 @@ pub fn run(iters: usize, json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// `vservo bench loop`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct LoopArgs {
+    #[arg(long, default_value_t = 500)]
+    pub(crate) iters: usize,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: LoopArgs) -> Result<()> {
+    run(a.iters, a.json)
+}

@@ -107,3 +107,16 @@ pub(crate) fn run(iters: usize, json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// `vservo bench record`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct RecordArgs {
+    #[arg(long, default_value_t = 250)]
+    pub(crate) iters: usize,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: RecordArgs) -> Result<()> {
+    run(a.iters, a.json)
+}

@@ -216,3 +216,22 @@ pub fn run(tasks: usize, concurrency: usize, sim_s: f64, json_out: bool) -> Resu
     }
     Ok(())
 }
+
+/// `vservo bench soak`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct SoakArgs {
+    #[arg(long, default_value_t = 2000)]
+    pub(crate) tasks: usize,
+    /// Tasks at once (the server's --max-running).
+    #[arg(long, default_value_t = 2)]
+    pub(crate) concurrency: usize,
+    /// Simulated seconds per task (its scenario's max_time_s).
+    #[arg(long, default_value_t = 0.4)]
+    pub(crate) sim_s: f64,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: SoakArgs) -> Result<()> {
+    run(a.tasks, a.concurrency, a.sim_s, a.json)
+}

@@ -194,3 +194,25 @@ pub fn run(
     }
     Ok(())
 }
+
+/// `vservo bench trial`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct TrialArgs {
+    /// A preset name or a scenario .json file.
+    #[arg(long, default_value = "table1")]
+    pub(crate) scenario: String,
+    #[arg(long, value_enum, default_value_t = vservo_schemas::messages::Controller::Hybrid)]
+    pub(crate) controller: vservo_schemas::messages::Controller,
+    /// Task seeds (repeatable).
+    #[arg(long = "seed", default_values_t = [1, 2, 3])]
+    pub(crate) seeds: Vec<u64>,
+    /// Record each task too (into a temporary folder), timing the recorder.
+    #[arg(long)]
+    pub(crate) record: bool,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: TrialArgs) -> Result<()> {
+    run(&a.scenario, a.controller, &a.seeds, a.record, a.json)
+}

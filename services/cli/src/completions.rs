@@ -12,3 +12,10 @@ pub fn run(shell: clap_complete::Shell) {
         &mut std::io::stdout(),
     );
 }
+
+/// `vservo completions`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct CompletionsArgs {
+    #[arg(value_enum)]
+    pub(crate) shell: clap_complete::Shell,
+}

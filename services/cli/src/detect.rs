@@ -83,3 +83,17 @@ pub(crate) fn run(path: &std::path::Path, predict: Option<&std::path::Path>) -> 
     println!("{doc}");
     Ok(())
 }
+
+/// `vservo detect`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct DetectArgs {
+    /// An 8-bit RGB PNG.
+    pub(crate) image: std::path::PathBuf,
+    /// Predicted LEDs: {"leds": [{"id": 1..6, "x", "y"}, ...]}.
+    #[arg(long)]
+    pub(crate) predict: Option<std::path::PathBuf>,
+}
+
+pub(crate) fn command(a: DetectArgs) -> anyhow::Result<()> {
+    run(&a.image, a.predict.as_deref())
+}

@@ -41,3 +41,26 @@ pub(crate) fn run(
     }
     Ok(())
 }
+
+/// `vservo render`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct RenderArgs {
+    /// A preset name (table1, occlusion) or a scenario .json file.
+    #[arg(long)]
+    pub(crate) scenario: String,
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Sim time (s); the arm holds its start pose.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) time: f64,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub(crate) out: std::path::PathBuf,
+    /// Print where every LED and marker truly projects, as one JSON document.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: RenderArgs) -> anyhow::Result<()> {
+    run(&a.scenario, a.seed, a.time, &a.out, a.json)
+}

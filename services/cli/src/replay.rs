@@ -97,3 +97,22 @@ pub fn run(
     }
     Ok(())
 }
+
+/// `vservo replay`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct ReplayArgs {
+    /// A recording (.mcap) written by vservo.
+    pub(crate) file: std::path::PathBuf,
+    /// The controller to replay as (default: the recorded one).
+    #[arg(long, value_enum)]
+    pub(crate) controller: Option<vservo_schemas::messages::Controller>,
+    /// Write the replayed estimates to this MCAP file.
+    #[arg(long)]
+    pub(crate) out: Option<std::path::PathBuf>,
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+pub(crate) fn command(a: ReplayArgs) -> anyhow::Result<()> {
+    run(&a.file, a.controller, a.out.as_deref(), a.json)
+}

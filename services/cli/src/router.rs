@@ -27,3 +27,14 @@ pub fn run(zenoh: &vservo_bus::ZenohArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("closing the Zenoh session: {e}"))
     })
 }
+
+/// `vservo router`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct RouterArgs {
+    #[command(flatten)]
+    pub(crate) zenoh: vservo_bus::ZenohArgs,
+}
+
+pub(crate) fn command(a: RouterArgs) -> anyhow::Result<()> {
+    run(&a.zenoh)
+}

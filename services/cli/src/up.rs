@@ -247,3 +247,43 @@ async fn until_stopped(running: Vec<tokio::task::JoinHandle<Result<()>>>) -> Res
         },
     }
 }
+
+/// `vservo up`'s arguments.
+#[derive(clap::Args)]
+pub(crate) struct UpArgs {
+    #[command(flatten)]
+    pub(crate) http: HttpArgs,
+    /// Services to run here, comma-separated.
+    #[arg(
+        long,
+        env = "VSERVO_SERVICES",
+        value_enum,
+        value_delimiter = ',',
+        default_value = "sim,vision,fusion,control,supervisor,record,api"
+    )]
+    pub(crate) services: Vec<vservo_schemas::messages::Service>,
+    /// Where task recordings go.
+    #[arg(long, env = "VSERVO_RECORDINGS", default_value = "recordings")]
+    pub(crate) recordings: std::path::PathBuf,
+    /// The name this stack announces as a worker (when --services holds
+    /// the whole pipeline); default: <host>-<pid>.
+    #[arg(long, env = "VSERVO_WORKER")]
+    pub(crate) worker: Option<String>,
+    /// Serve every task's messages live to Foxglove over its WebSocket
+    /// protocol at this host:port (e.g. 127.0.0.1:8765; port 0 picks one).
+    #[arg(long, env = "VSERVO_FOXGLOVE")]
+    pub(crate) foxglove: Option<String>,
+    #[command(flatten)]
+    pub(crate) zenoh: vservo_bus::ZenohArgs,
+}
+
+pub(crate) fn command(a: UpArgs) -> anyhow::Result<()> {
+    run(
+        &a.http,
+        &a.services,
+        &a.recordings,
+        a.worker,
+        a.foxglove.as_deref(),
+        a.zenoh,
+    )
+}

@@ -494,3 +494,64 @@ mod tests {
         assert_eq!(s.left(), 1);
     }
 }
+
+/// `vservo experiment`'s arguments.
+#[derive(clap::Args)]
+pub struct ExperimentArgs {
+    #[arg(value_enum)]
+    pub(crate) experiment: Experiment,
+    /// Trials (seeds 1..N) per controller and swept value (default: 5
+    /// for table1, else 1; not for campaign).
+    #[arg(long)]
+    pub(crate) trials: Option<usize>,
+    /// Campaign only: random scenes, each run by every controller
+    /// (default 200).
+    #[arg(long)]
+    pub(crate) scenes: Option<usize>,
+    /// Campaign only: the seed its scenes are drawn from (default 1);
+    /// scene i of seed S is the same on every machine.
+    #[arg(long)]
+    pub(crate) seed: Option<u64>,
+    /// Run only these controllers (repeatable; default: the experiment's,
+    /// hybrid-verge and hybrid for campaign).
+    #[arg(long = "controller", value_enum)]
+    pub(crate) controllers: Vec<vservo_schemas::messages::Controller>,
+    /// Run the sweep (baseline, verge) at these values only (repeatable).
+    #[arg(long = "at", allow_negative_numbers = true)]
+    pub(crate) values: Vec<f64>,
+    /// Output folder (default: experiment-<name>).
+    #[arg(long)]
+    pub(crate) out: Option<std::path::PathBuf>,
+    /// Which trials' MCAP files stay in --out/recordings: all, failures
+    /// (not converged, or converged but truly more than 5 mm or 0.05 rad
+    /// off) or none (default: failures for campaign, else all).
+    #[arg(long, value_enum)]
+    pub(crate) keep_recordings: Option<Keep>,
+    /// Worker stacks in this process (default: one per core); 0 runs
+    /// every trial on the worker stacks found through --connect/--listen.
+    #[arg(long)]
+    pub(crate) local: Option<usize>,
+    #[command(flatten)]
+    pub(crate) zenoh: vservo_bus::ZenohArgs,
+}
+
+/// Runs `vservo experiment` with its defaults filled in.
+pub fn command(a: ExperimentArgs) -> anyhow::Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    run(Options {
+        experiment: a.experiment,
+        request: Request {
+            trials: a.trials,
+            scenes: a.scenes,
+            seed: a.seed,
+            controllers: a.controllers,
+            values: a.values,
+        },
+        out: a
+            .out
+            .unwrap_or_else(|| format!("experiment-{}", a.experiment.name()).into()),
+        keep: a.keep_recordings.unwrap_or(Keep::default_for(a.experiment)),
+        local: a.local.unwrap_or(cores),
+        zenoh: a.zenoh,
+    })
+}
