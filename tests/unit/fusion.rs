@@ -945,3 +945,28 @@ fn an_led_off_by_pixels_is_left_out_and_the_scale_holds() {
     assert_eq!(report.outliers, 0);
     assert_eq!(report.leds_used, z.visible());
 }
+
+/// A re-initialisation that kept the cameras carries δν's and δf's
+/// variances over, and the first stereo frame ties the estimate to them at
+/// that σ, not at the prior's: a campaign scene's δf went from σ 0.0034
+/// back to 0.02 there, then walked 2.8 σ from the truth, and the task
+/// converged 4.5 mm and 0.054 rad truly off.
+#[test]
+fn a_restart_that_kept_the_cameras_ties_them_at_the_carried_sigma() {
+    let mut scenario = crate::calibrated_table1();
+    scenario.camera_error.verge_offset_rad = -0.03;
+    scenario.camera_error.focal_scale = 1.01;
+    let mut stream = Stream::new(&scenario, 3, 0.3);
+    let mut first = stream.tied_filter(Variant::HybridVerge);
+    run(&mut first, &mut stream, 100, true);
+    let carried = first.covariance()[(FOCAL, FOCAL)].sqrt();
+    assert!(carried < 0.01, "δf's σ after 4 s of stereo: {carried}");
+    let mut again = stream.tied_filter(Variant::HybridVerge);
+    again.carry_camera_variance(&first);
+    run(&mut again, &mut stream, 1, true);
+    let sigma = again.covariance()[(FOCAL, FOCAL)].sqrt();
+    assert!(
+        sigma < 1.5 * carried,
+        "δf's σ {sigma} after the tie, {carried} carried"
+    );
+}

@@ -256,6 +256,9 @@ pub struct Filter {
     /// hybrid-verge: whether the first frame δν, δf enters is to tie the
     /// estimate to it (`tie_camera_at_first_stereo`).
     tie_pending: [bool; 2],
+    /// The σ of δν and δf that tie is made with: their prior's, or what a
+    /// re-initialisation that kept the cameras carried over.
+    tie_sigma: [f64; 2],
 }
 
 /// Information of the measured states.
@@ -361,6 +364,7 @@ impl Filter {
             state,
             covariance: initial_covariance(&config),
             tie_pending: [false; 2],
+            tie_sigma: [config.verge_sigma_rad, config.focal_sigma],
         })
     }
 
@@ -384,8 +388,12 @@ impl Filter {
     /// cameras, in place of the prior's: a re-initialisation that kept the
     /// cameras keeps what they are known to.
     pub fn carry_camera_variance(&mut self, earlier: &Filter) {
-        for i in [VERGE, FOCAL] {
+        for (k, i) in [VERGE, FOCAL].into_iter().enumerate() {
             self.covariance[(i, i)] = earlier.covariance[(i, i)];
+            // The first stereo frame ties the estimate to them at this σ,
+            // not the prior's (a campaign scene: δf's σ went from 0.0034 back
+            // to the prior's 0.02 there, and δf walked 2.8 σ wrong).
+            self.tie_sigma[k] = earlier.covariance[(i, i)].sqrt();
         }
     }
 
@@ -417,8 +425,8 @@ impl Filter {
         let w_r_e = x.w_h_e.rotation.to_rotation_matrix().into_inner();
         let w_p_e = x.w_h_e.translation.vector;
         let sigma = match state {
-            VERGE => self.config.verge_sigma_rad,
-            _ => self.config.focal_sigma,
+            VERGE => self.tie_sigma[0],
+            _ => self.tie_sigma[1],
         };
         let mut jtj = SMatrix::<f64, 7, 7>::zeros();
         let mut jtc = SVector::<f64, 7>::zeros();
