@@ -782,6 +782,19 @@ fn a_claim_on_a_calibration_still_settling_is_not_confirmed() {
 }
 
 #[test]
+fn a_gripper_found_again_keeps_what_its_cameras_were_known_to() {
+    // Seed 5150's scene 159: pixel noise 4.2 px, the left image partly
+    // covered from 4.6 to 10.1 s. The gripper, lost and found again through
+    // the corrected cameras, had δf's σ reset from 0.0034 to the prior's
+    // 0.02 at the first stereo frame; δf walked 2.8 σ wrong, and the task
+    // converged 4.5 mm and 0.054 rad truly off, the cameras measuring 1.0 mm.
+    let r = campaign_scene("lost-and-found-keeping-the-sigma.json", 2016054806);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 2.0, "{r}");
+}
+
+#[test]
 fn a_gripper_that_hides_a_marker_at_the_start_rises_clear_and_converges() {
     // Campaign scene 13: the start hides a target marker from a camera; the
     // gripper rises on its estimate until both markers are seen whole.
