@@ -91,7 +91,7 @@ fn section_of<T: serde::de::DeserializeOwned + Check>(
 ) -> Result<T, ApiError> {
     if !value.is_object() {
         return Err(ApiError::bad_request(format!(
-            "`{section}` must be an object of settings"
+            "`{section}` must be a JSON object"
         )));
     }
     let settings: T = serde_path_to_error::deserialize(value).map_err(|e| {
@@ -193,7 +193,7 @@ pub(crate) fn read_body(
         .map_err(|e| ApiError::bad_request(format!("the body is not valid JSON: {e}")))?;
     if !value.is_object() {
         return Err(ApiError::bad_request(
-            "the body must be a JSON object: {\"controller\", \"scenario\", \"seed\", \"clock\", \"control\", \"filter\"}",
+            "the body must be a JSON object: {\"controller\", \"scenario\", \"seed\", \"clock\", \"control\", \"filter\", \"calibration\"}",
         ));
     }
     Ok(value)

@@ -495,7 +495,11 @@ impl Supervisor {
             }
             _ => None,
         };
-        let calibrating = self.checks.calibrating(estimate);
+        // Judged only for a claim: it formats why.
+        let calibrating = screw
+            .converged
+            .then(|| self.checks.calibrating(estimate))
+            .flatten();
         let (state, error) = if screw.converged
             && checked.is_none()
             && unconfirmed.is_none()

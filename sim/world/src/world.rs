@@ -17,11 +17,6 @@ use vservo_model::{
 
 use crate::render::{CameraTruth, Distractor, Renderer, View};
 
-/// The Puma base B in W as it truly is: where the torso was built to put it.
-pub fn true_w_h_b() -> Isometry3<f64> {
-    mount_w_h_b()
-}
-
 /// Configurations reaching forward and down, elbow up: where the inverse
 /// kinematics of the goal pose begins. The best-conditioned solution is kept.
 // Seeds, not angles of π: the elbow's -3.14 is where a search starts.
@@ -123,7 +118,8 @@ impl World {
             &Puma560::nominal(),
             &scenario.kinematic_error.joint_offset_rad,
         );
-        let b_h_w = true_w_h_b().inverse();
+        // The torso holds the arm truly where it was built to.
+        let b_h_w = mount_w_h_b().inverse();
         let t = &scenario.target;
         let a = Point3::from(t.a_w_m);
         let target = Target {
