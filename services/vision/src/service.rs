@@ -266,6 +266,19 @@ struct Prediction {
 }
 
 impl Prediction {
+    /// Where an initialisation found the gripper, held still.
+    fn of_init(init: &InitResult, frame: Option<u64>) -> Option<Prediction> {
+        init.w_h_e
+            .and_then(|p| p.isometry())
+            .map(|w_h_e| Prediction {
+                frame,
+                t: init.t,
+                w_h_e,
+                velocity: Twist::default(),
+                k1: init.k1.unwrap_or(1.0),
+            })
+    }
+
     fn at(&self, t: f64) -> Isometry3<f64> {
         let dt = (t - self.t).clamp(0.0, 0.5);
         let v = nalgebra::Vector3::from(self.velocity.v) * dt;
@@ -282,7 +295,9 @@ struct Frame {
     image: RgbImage,
 }
 
-struct Vision {
+/// Per-frame detection: the cameras as believed, the detectors and the
+/// frame's images.
+struct Detection {
     cams: [Camera; 2],
     e_g: [nalgebra::Point3<f64>; LED_COUNT],
     detector: Detector,
@@ -300,7 +315,7 @@ struct Vision {
 
 type Leds = [Option<[f64; 2]>; LED_COUNT];
 
-impl Vision {
+impl Detection {
     /// Detects in the region around `predicted` and associates.
     fn associate(&mut self, k: usize, predicted: &Leds) -> Leds {
         let mut leds = [None; LED_COUNT];
@@ -416,6 +431,191 @@ impl Vision {
     }
 }
 
+/// What vision makes of a message.
+// Moved once a frame: boxing the large variants would allocate per frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum Step {
+    /// Nothing to publish yet.
+    Wait,
+    /// A frame's LEDs, left and right, and its target observation.
+    Frame([LedMeasurement; 2], ObjectObservation),
+    /// The gripper must be sought again before this frame is published:
+    /// run the initialisation as asked, and hand its outcome to `sought`.
+    Seek(Seek),
+}
+
+/// A re-initialisation to run, from where the head looks at `frame`.
+#[derive(Debug, Clone)]
+pub struct Seek {
+    pub frame: u64,
+    pub t: f64,
+    pub gaze: [f64; 2],
+    pub epoch: u32,
+    /// The cameras' corrections (δν, δf) it keeps, when the cameras lost
+    /// the gripper; none when the task's checks doubted the estimate.
+    pub kept: Option<(f64, f64)>,
+    leds: [LedMeasurement; 2],
+}
+
+/// The vision service's logic for one task, a plain struct fed by the bus:
+/// images and estimates in, each frame's LEDs and target out. Tested
+/// without Zenoh.
+pub struct Vision {
+    id: String,
+    controller: Controller,
+    lockstep: bool,
+    keys: TaskKeys,
+    rig: StereoRig,
+    detection: Detection,
+    recovery: Recovery,
+    prediction: Option<Prediction>,
+    first_frame: Option<u64>,
+    /// The cameras' corrections (δν, δf) the latest estimate believes.
+    correction: (f64, f64),
+}
+
+impl Vision {
+    /// The task's vision after its initialisation `init`, the target
+    /// tracked from the start view by `tracker`.
+    pub fn new(
+        spec: &TaskSpec,
+        model: &RobotModel,
+        tracker: ObjectTracker,
+        init: &InitResult,
+    ) -> Vision {
+        Vision {
+            id: spec.id.clone(),
+            controller: spec.controller,
+            lockstep: spec.clock == Clock::Lockstep,
+            keys: TaskKeys::new(&spec.id),
+            rig: model.rig,
+            detection: Detection {
+                cams: model.rig.cameras(),
+                e_g: model.e_g,
+                detector: Detector::default(),
+                matcher: Matcher::default(),
+                tracker,
+                found: Vec::with_capacity(64),
+                frames: [0, 1].map(|_| Frame {
+                    header: None,
+                    image: RgbImage::new(1, 1),
+                }),
+                last: [[None; LED_COUNT]; 2],
+                predicted: [0; 2],
+                epoch: 0,
+            },
+            recovery: Recovery {
+                found_once: init.found,
+                ..Recovery::default()
+            },
+            prediction: Prediction::of_init(init, None),
+            first_frame: None,
+            correction: (0.0, 0.0),
+        }
+    }
+
+    pub fn on(&mut self, msg: &Incoming) -> Step {
+        let keys = &self.keys;
+        if msg.key == keys.estimate() {
+            match msg.decode::<Estimate>() {
+                Ok(e) => match e.w_h_e.isometry() {
+                    Some(w_h_e) => {
+                        // The LEDs and the target are seen through the
+                        // verge and focal length the estimator believes.
+                        self.correction = e.camera_correction();
+                        self.detection.cams = self.rig.corrected_by(self.correction).cameras();
+                        self.prediction = Some(Prediction {
+                            frame: Some(e.frame),
+                            t: e.t,
+                            w_h_e,
+                            velocity: e.velocity,
+                            k1: e.k1.unwrap_or(1.0),
+                        })
+                    }
+                    None => dropped(&msg.key, &"an estimate with a degenerate pose"),
+                },
+                Err(e) => dropped(&msg.key, &e),
+            }
+        } else if msg.key == keys.image(CameraSide::Left)
+            || msg.key == keys.image(CameraSide::Right)
+        {
+            self.detection.take_image(msg);
+        } else if msg.key == keys.status() {
+            match msg.decode::<Status>() {
+                Ok(st) => {
+                    self.recovery.doubted = match st.doubt {
+                        Some(_) => self.recovery.doubted + 1,
+                        None => 0,
+                    }
+                }
+                Err(e) => dropped(&msg.key, &e),
+            }
+            return Step::Wait;
+        } else {
+            return Step::Wait;
+        }
+        let Some((frame, _)) = self.detection.complete() else {
+            return Step::Wait;
+        };
+        let first = *self.first_frame.get_or_insert(frame);
+        // In lockstep the previous frame's estimate comes first, so every run
+        // associates against the same prediction.
+        let predicted_through = self.prediction.and_then(|p| p.frame);
+        if self.lockstep && frame > first && predicted_through.is_none_or(|f| f + 1 < frame) {
+            return Step::Wait;
+        }
+        let leds = [0, 1].map(|k| self.detection.leds(k, self.prediction.as_ref()));
+        let seen = leds.each_ref().map(|m| m.leds.iter().flatten().count());
+        self.recovery.observe(self.detection.predicted, seen);
+        match self.recovery.due(frame, self.controller) {
+            Some(cause) => Step::Seek(Seek {
+                frame,
+                t: leds[0].t,
+                gaze: leds[0].gaze,
+                epoch: self.detection.epoch + 1,
+                kept: (cause == Cause::Lost).then_some(self.correction),
+                leds,
+            }),
+            None => self.publish(leds),
+        }
+    }
+
+    /// The outcome of the initialisation `seek` asked for: its result to
+    /// publish when it found the gripper, and the frame, measured again
+    /// from what it found.
+    pub fn sought(
+        &mut self,
+        seek: Seek,
+        outcome: Result<InitResult, String>,
+    ) -> (Option<InitResult>, Step) {
+        self.recovery.attempted(seek.frame, outcome.is_ok());
+        match outcome {
+            Ok(init) => {
+                self.detection.epoch = seek.epoch;
+                self.correction = seek.kept.unwrap_or_default();
+                self.detection.cams = self.rig.corrected_by(self.correction).cameras();
+                self.detection.last = [[None; LED_COUNT]; 2];
+                self.prediction = Prediction::of_init(&init, Some(seek.frame));
+                let leds = [0, 1].map(|k| self.detection.leds(k, self.prediction.as_ref()));
+                (Some(init), self.publish(leds))
+            }
+            Err(why) => {
+                tracing::info!(task = %self.id, frame = seek.frame, "re-initialisation found nothing: {why}");
+                (None, self.publish(seek.leds))
+            }
+        }
+    }
+
+    fn publish(&mut self, leds: [LedMeasurement; 2]) -> Step {
+        let object = self.detection.object(self.prediction.as_ref());
+        for f in &mut self.detection.frames {
+            f.header = None;
+        }
+        Step::Frame(leds, object)
+    }
+}
+
 async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     let keys = TaskKeys::new(&spec.id);
     let model = RobotModel::of_task(&spec).context("the task's calibration")?;
@@ -459,132 +659,34 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     tracing::info!(task = %spec.id, found = init.found, "{}", init.message);
     put(&session, &keys.init(), &init).await?;
 
-    let mut vision = Vision {
-        cams: rig.cameras(),
-        e_g,
-        detector: Detector::default(),
-        matcher: Matcher::default(),
-        tracker,
-        found: Vec::with_capacity(64),
-        frames: [0, 1].map(|_| Frame {
-            header: None,
-            image: RgbImage::new(1, 1),
-        }),
-        last: [[None; LED_COUNT]; 2],
-        predicted: [0; 2],
-        epoch: 0,
-    };
-    let mut recovery = Recovery {
-        found_once: init.found,
-        ..Recovery::default()
-    };
-    let mut prediction = init
-        .w_h_e
-        .and_then(|p| p.isometry())
-        .map(|w_h_e| Prediction {
-            frame: None,
-            t: init.t,
-            w_h_e,
-            velocity: Twist::default(),
-            k1: init.k1.unwrap_or(1.0),
-        });
-    let mut first_frame = None;
-    let mut correction = (0.0, 0.0);
-    let lockstep = spec.clock == Clock::Lockstep;
+    let mut vision = Vision::new(&spec, &model, tracker, &init);
     loop {
         let Some(msg) = inbox.next_of_task(&keys).await else {
             return Ok(());
         };
-        if msg.key == keys.estimate() {
-            match msg.decode::<Estimate>() {
-                Ok(e) => match e.w_h_e.isometry() {
-                    Some(w_h_e) => {
-                        // The LEDs and the target are seen through the
-                        // verge and focal length the estimator believes.
-                        correction = e.camera_correction();
-                        vision.cams = rig.corrected_by(correction).cameras();
-                        prediction = Some(Prediction {
-                            frame: Some(e.frame),
-                            t: e.t,
-                            w_h_e,
-                            velocity: e.velocity,
-                            k1: e.k1.unwrap_or(1.0),
-                        })
-                    }
-                    None => dropped(&msg.key, &"an estimate with a degenerate pose"),
-                },
-                Err(e) => dropped(&msg.key, &e),
-            }
-        } else if msg.key.contains("/sim/image/") {
-            vision.take_image(&msg);
-        } else if msg.key == keys.status() {
-            match msg.decode::<Status>() {
-                Ok(st) => {
-                    recovery.doubted = match st.doubt {
-                        Some(_) => recovery.doubted + 1,
-                        None => 0,
-                    }
-                }
-                Err(e) => dropped(&msg.key, &e),
-            }
-            continue;
-        } else {
-            continue;
-        }
-        let Some((frame, _)) = vision.complete() else {
-            continue;
-        };
-        let first = *first_frame.get_or_insert(frame);
-        // In lockstep the previous frame's estimate comes first, so every run
-        // associates against the same prediction.
-        let predicted_through = prediction.and_then(|p| p.frame);
-        if lockstep && frame > first && predicted_through.is_none_or(|f| f + 1 < frame) {
-            continue;
-        }
-        let mut leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
-        let seen = leds.each_ref().map(|m| m.leds.iter().flatten().count());
-        recovery.observe(vision.predicted, seen);
-        if let Some(cause) = recovery.due(frame, spec.controller) {
-            let (s, k) = (session.clone(), keys.clone());
-            let (gaze, t, epoch) = (leds[0].gaze, leds[0].t, vision.epoch + 1);
-            let kept = (cause == Cause::Lost).then_some(correction);
-            let outcome = tokio::task::spawn_blocking(move || {
-                reinitialisation(s, &k, rig, e_g, kept, gaze, frame, t, epoch)
-            })
-            .await??;
-            recovery.attempted(frame, outcome.is_ok());
-            match outcome {
-                Ok(init) => {
-                    tracing::info!(task = %spec.id, frame, "{}", init.message);
-                    vision.epoch = epoch;
-                    correction = kept.unwrap_or_default();
-                    vision.cams = rig.corrected_by(correction).cameras();
-                    vision.last = [[None; LED_COUNT]; 2];
-                    prediction = init
-                        .w_h_e
-                        .and_then(|p| p.isometry())
-                        .map(|w_h_e| Prediction {
-                            frame: Some(frame),
-                            t,
-                            w_h_e,
-                            velocity: Twist::default(),
-                            k1: init.k1.unwrap_or(1.0),
-                        });
+        let step = match vision.on(&msg) {
+            Step::Seek(seek) => {
+                let (s, k, ask) = (session.clone(), keys.clone(), seek.clone());
+                let outcome = tokio::task::spawn_blocking(move || {
+                    reinitialisation(
+                        s, &k, rig, e_g, ask.kept, ask.gaze, ask.frame, ask.t, ask.epoch,
+                    )
+                })
+                .await??;
+                let (init, step) = vision.sought(seek, outcome);
+                if let Some(init) = init {
+                    tracing::info!(task = %spec.id, frame = init.frame, "{}", init.message);
                     put(&session, &keys.init(), &init).await?;
-                    leds = [0, 1].map(|k| vision.leds(k, prediction.as_ref()));
                 }
-                Err(why) => {
-                    tracing::info!(task = %spec.id, frame, "re-initialisation found nothing: {why}")
-                }
+                step
             }
-        }
-        for m in &leds {
-            put(&session, &keys.leds(m.side), m).await?;
-        }
-        let object = vision.object(prediction.as_ref());
-        put(&session, &keys.object(), &object).await?;
-        for f in &mut vision.frames {
-            f.header = None;
+            step => step,
+        };
+        if let Step::Frame(leds, object) = step {
+            for m in leds.iter() {
+                put(&session, &keys.leds(m.side), m).await?;
+            }
+            put(&session, &keys.object(), &object).await?;
         }
     }
 }
@@ -592,6 +694,195 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Point2;
+    use vservo_schemas::codec::{encode, encode_image};
+
+    fn spec() -> TaskSpec {
+        TaskSpec {
+            id: "t1".into(),
+            controller: Controller::HybridVerge,
+            scenario: vservo_schemas::Preset::Table1.scenario(),
+            seed: 1,
+            clock: Clock::Lockstep,
+            services: vec![NAME],
+            recording: None,
+            worker: None,
+            control: Default::default(),
+            filter: Default::default(),
+            calibration: None,
+        }
+    }
+
+    /// The gripper 20 mm above the table1 target, in its grasp's turn; the
+    /// head looking at marker A.
+    fn scene(model: &RobotModel) -> (Isometry3<f64>, Gaze) {
+        let target = &spec().scenario.target;
+        let a = Point3::from(target.a_w_m);
+        let b = a + nalgebra::Vector3::from(target.b_minus_a_m);
+        let w_h_o = vservo_model::target::object_frame(&a, &b);
+        let w_h_e = Isometry3::translation(0.0, -0.02, 0.0) * w_h_o * model.e_h_g.inverse();
+        (w_h_e, Gaze::looking_at(&a))
+    }
+
+    /// An image of the LEDs `lit` where the believed camera `side` sees
+    /// them: red Gaussian spots on black, at sub-pixel centres.
+    fn image(
+        frame: u64,
+        side: CameraSide,
+        w_h_e: &Isometry3<f64>,
+        gaze: Gaze,
+        lit: [bool; LED_COUNT],
+    ) -> (Incoming, [Point2<f64>; LED_COUNT]) {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let cam = model.rig.camera(side);
+        let uv = model
+            .e_g
+            .map(|e| cam.project_w(&gaze.w_h_c(), &(w_h_e * e)).unwrap());
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        let mut img = RgbImage::new(w, h);
+        for (p, _) in uv.iter().zip(lit).filter(|(_, on)| *on) {
+            for y in (p.y as u32).saturating_sub(4)..(p.y as u32 + 5).min(h) {
+                for x in (p.x as u32).saturating_sub(4)..(p.x as u32 + 5).min(w) {
+                    let r2 = (x as f64 - p.x).powi(2) + (y as f64 - p.y).powi(2);
+                    let v = (255.0 * (-r2 / (2.0 * 1.3f64.powi(2))).exp()) as u8;
+                    let px = img.get_pixel_mut(x, y);
+                    px.0[0] = px.0[0].max(v);
+                }
+            }
+        }
+        let header = ImageHeader {
+            frame,
+            t: frame as f64 * vservo_model::FRAME_DT_S,
+            side,
+            width: w,
+            height: h,
+            gaze: [gaze.pan, gaze.tilt],
+            lit: [true; LED_COUNT],
+        };
+        let mut bytes = Vec::new();
+        encode_image(&header, img.as_raw(), &mut bytes);
+        let msg = Incoming {
+            key: TaskKeys::new("t1").image(side).into(),
+            payload: bytes.into(),
+        };
+        (msg, uv)
+    }
+
+    fn estimate(frame: u64, w_h_e: &Isometry3<f64>) -> Incoming {
+        let e = Estimate {
+            frame,
+            t: frame as f64 * vservo_model::FRAME_DT_S,
+            controller: Controller::HybridVerge,
+            w_h_e: Pose::from(w_h_e),
+            velocity: Twist::default(),
+            b_h_w: Pose::from(&Isometry3::identity()),
+            k1: Some(1.0),
+            verge_correction_rad: Some(0.0),
+            focal_correction: Some(0.0),
+            covariance: Vec::new(),
+            gating: Gating::Stereo,
+            leds_used: [6, 6],
+            iterations: 1,
+            nis: 20.0,
+            dof: 24,
+        };
+        Incoming {
+            key: TaskKeys::new("t1").estimate().into(),
+            payload: encode(&e).into(),
+        }
+    }
+
+    fn vision(w_h_e: &Isometry3<f64>) -> Vision {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let init = InitResult {
+            frame: 0,
+            t: 0.0,
+            gaze: [0.0; 2],
+            found: true,
+            w_h_e: Some(Pose::from(w_h_e)),
+            k1: Some(1.0),
+            rms_px: Some(0.1),
+            frames: 7,
+            message: "gripper found".into(),
+            epoch: 0,
+            camera_correction: None,
+        };
+        Vision::new(&spec(), &model, ObjectTracker::for_leds(model.e_g), &init)
+    }
+
+    #[test]
+    fn a_frame_of_two_images_gives_each_camera_its_leds_by_identity() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let mut v = vision(&w_h_e);
+        let (left, uv_l) = image(1, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
+        let (right, uv_r) = image(1, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
+        assert!(
+            matches!(v.on(&left), Step::Wait),
+            "a frame waits for both images"
+        );
+        let garbage = Incoming {
+            key: TaskKeys::new("t1").image(CameraSide::Right).into(),
+            payload: b"not an image".to_vec().into(),
+        };
+        assert!(matches!(v.on(&garbage), Step::Wait));
+        let Step::Frame(leds, object) = v.on(&right) else {
+            panic!("frame 1 completes")
+        };
+        for (m, uv) in leds.iter().zip([uv_l, uv_r]) {
+            assert_eq!((m.frame, m.candidates), (1, LED_COUNT));
+            for (i, (seen, drawn)) in m.leds.iter().zip(uv).enumerate() {
+                let seen = seen.unwrap_or_else(|| panic!("{:?} LED {i} unseen", m.side));
+                let off = (Point2::from(seen) - drawn).norm();
+                assert!(off < 0.2, "{:?} LED {i}: {off} px off", m.side);
+            }
+        }
+        assert_eq!(object.frame, 1);
+        assert!(object.w_h_o.is_none(), "no markers drawn");
+        // In lockstep, frame 2 waits for frame 1's estimate before it is measured.
+        let (left, _) = image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
+        let (right, _) = image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
+        assert!(matches!(v.on(&left), Step::Wait));
+        assert!(matches!(v.on(&right), Step::Wait));
+        assert!(matches!(v.on(&estimate(1, &w_h_e)), Step::Frame(..)));
+    }
+
+    #[test]
+    fn a_camera_that_loses_the_gripper_where_it_should_be_seeks_it_keeping_the_cameras() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let mut v = vision(&w_h_e);
+        let mut lit = [true; LED_COUNT];
+        lit[..4].fill(false);
+        let mut seek = None;
+        for frame in 1..=UNSEEN_FRAMES as u64 {
+            v.on(&estimate(frame - 1, &w_h_e));
+            v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, lit).0);
+            match v.on(&image(frame, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0) {
+                Step::Frame(leds, _) if frame < UNSEEN_FRAMES as u64 => {
+                    assert!(leds[0].leds.iter().flatten().count() < 3);
+                }
+                Step::Seek(s) => seek = Some(s),
+                other => panic!("frame {frame}: {other:?}"),
+            }
+        }
+        let seek = seek.expect("sought after UNSEEN_FRAMES frames");
+        assert_eq!(
+            (seek.frame, seek.epoch, seek.kept),
+            (UNSEEN_FRAMES as u64, 1, Some((0.0, 0.0)))
+        );
+        // Nothing found: the frame goes out as measured, and the next
+        // attempt waits.
+        let Step::Frame(leds, _) = v.sought(seek, Err("no LED lit".into())).1 else {
+            panic!("the frame is published")
+        };
+        assert_eq!(leds[0].epoch, 0);
+        assert_eq!(
+            v.recovery
+                .due(UNSEEN_FRAMES as u64 + 1, Controller::HybridVerge),
+            None
+        );
+    }
 
     #[test]
     fn a_lost_gripper_is_sought_keeping_the_cameras_and_a_doubt_without() {
