@@ -1,4 +1,4 @@
-//! Unit tier: the geometry, the Puma, the scenario and the renderer, through
+//! Unit tier: the Puma, the scenario, the renderer, detection and fusion, through
 //! their public APIs and the `vservo` binary.
 
 mod cli;
@@ -9,7 +9,6 @@ mod kinematics;
 mod render;
 mod scenario;
 mod vision;
-mod world;
 
 use std::path::PathBuf;
 

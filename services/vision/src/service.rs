@@ -331,9 +331,13 @@ impl Detection {
         leds
     }
 
-    /// The LEDs of camera `k`, where the estimate predicts them; failing
-    /// that, where this camera last saw them, so that the measurement (and
-    /// the supervisor's e_T) does not depend on the estimator staying right.
+    /// The LEDs of camera `k`, where the estimate predicts them, or where
+    /// this camera last saw them when that finds more: the measurement (and
+    /// the supervisor's e_T) must not depend on the estimator staying right,
+    /// nor on its model fitting the images. ECL's rigid, unscaled LED model
+    /// predicts a pattern off by the calibration's scale, beyond the
+    /// matcher's tolerance: against its prediction alone it kept 3 of the 6
+    /// LEDs each camera saw.
     fn leds(&mut self, k: usize, prediction: Option<&Prediction>) -> LedMeasurement {
         let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Detect);
         let header = self.frames[k].header.clone().expect("a complete frame");
@@ -359,9 +363,12 @@ impl Detection {
         }
         let seen = |l: &Leds| l.iter().flatten().count();
         let last = self.last[k];
-        if seen(&leds) < 3 && seen(&last) >= 3 {
+        if seen(&last) >= 3 && seen(&leds) < seen(&last) {
             self.found.clear();
-            leds = self.associate(k, &last);
+            let tracked = self.associate(k, &last);
+            if seen(&leds) < 3 || seen(&tracked) > seen(&leds) {
+                leds = tracked;
+            }
         }
         self.last[k] = leds;
         LedMeasurement {
