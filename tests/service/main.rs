@@ -670,9 +670,19 @@ fn a_focal_correction_that_strayed_and_came_back_still_doubts_the_claim() {
     let r = campaign_scene("focal-came-back.json", 128472246);
     honest(&r);
     assert_eq!(r["state"], "failed", "{r}");
+    // The claim it refuses was truly wrong: δf's stray stayed in the estimate.
     assert!(
-        r["error"].as_str().unwrap().contains("at most +0.080"),
+        f(&r, "true_e_t_mm") > 3.0 && f(&r, "true_e_theta_rad") > 0.05,
         "{r}"
+    );
+    let error = r["error"].as_str().unwrap();
+    let [now, most] = ["correction +", "at most +"].map(|at| {
+        let rest = &error[error.find(at).unwrap_or_else(|| panic!("{r}")) + at.len()..];
+        rest[..5].parse::<f64>().unwrap()
+    });
+    assert!(
+        most > 0.06 && now < most - 0.02,
+        "strayed and came back: {r}"
     );
 }
 
@@ -750,17 +760,24 @@ fn a_target_seen_only_from_a_gaze_far_from_the_last_cannot_confirm_the_grasp() {
 }
 
 #[test]
-fn leds_seen_nearly_on_a_line_cannot_confirm_a_grasp() {
-    // Seed 99's scene 69: ECL, a baseline calibrated 1.47 times too long;
-    // both cameras see G1, G3 and G4 alone, 1 cm off one line. Fitted to
-    // them, the LED model turned freely about that line, and the task
-    // converged 7.2 mm and 0.17 rad truly off while the cameras measured
-    // 0.8 mm and 0.02 rad through the same fit.
+fn ecl_on_a_baseline_far_too_long_never_claims_its_biased_grasp() {
+    // Seed 99's scene 69: ECL, a baseline calibrated 1.47 times too long.
+    // Associated against its own mis-scaled prediction, both cameras kept
+    // G1, G3 and G4 alone, 1 cm off one line; fitted to them the LED model
+    // turned freely about that line, and the task converged 7.2 mm and
+    // 0.17 rad truly off while the cameras measured 0.8 mm and 0.02 rad
+    // through the same fit (the lever rule, unit-tested in the supervisor,
+    // then refused it). Tracked from frame to frame, the cameras keep the
+    // other LEDs and measure the bias; the rigid model's misfit shows in
+    // its innovations.
     let r = campaign_scene_as("leds-nearly-on-a-line.json", 2033364516, "ecl");
     honest(&r);
-    assert_ne!(r["state"], "converged", "{r}");
+    assert_eq!(r["state"], "failed", "{r}");
+    assert_eq!(r["measured_by"], "stereo", "{r}");
+    assert!(f(&r, "true_e_t_mm") > 5.0, "{r}");
+    assert!((f(&r, "e_t_mm") - f(&r, "true_e_t_mm")).abs() < 2.0, "{r}");
     assert!(
-        r["error"].as_str().unwrap().contains("nearly on a line"),
+        r["error"].as_str().unwrap().contains("innovations left"),
         "{r}"
     );
 }

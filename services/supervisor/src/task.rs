@@ -353,8 +353,24 @@ impl Supervisor {
             .corrected_by(estimate.camera_correction())
             .cameras();
         let now = self.reconstruct(p);
-        if let Ok(points) = &now {
-            self.agreement(estimate, points);
+        match &now {
+            Ok(points) => self.agreement(estimate, points),
+            // ECL's estimate is its fit to these very images: where both
+            // cameras see the gripper and still cannot confirm it, nothing
+            // carries its last agreement on. Seed 99's s0035: the last
+            // stereo measurement 5.5 s old, 138 frames of LEDs nearly on a
+            // line since, then one camera covered; ECL converged on that
+            // one camera 4.4 mm and 0.075 rad truly off.
+            Err(_)
+                if self.spec.controller == Controller::Ecl
+                    && p.leds
+                        .iter()
+                        .flatten()
+                        .all(|m| m.leds.iter().flatten().count() >= 3) =>
+            {
+                self.agreed_frame = None
+            }
+            Err(_) => {}
         }
         self.measured.push_back(now.as_ref().ok().copied());
         if self.measured.len() > AVERAGED_FRAMES {
@@ -855,6 +871,81 @@ mod tests {
             Some("the left camera sees 2 LEDs")
         );
         assert!(s.true_e_t_mm.is_some());
+    }
+
+    /// `spec()` with `controller`; `frames` frames of the scene, each with
+    /// `lit` LEDs in the left and right images and the screw's claim.
+    fn run(controller: Controller, frames: &[([bool; 6], [bool; 6], bool)]) -> Vec<Status> {
+        let t0 = Instant::now();
+        let spec = TaskSpec {
+            controller,
+            ..spec()
+        };
+        let mut sup = Supervisor::new(spec, t0).unwrap();
+        let (w_h_e, w_h_o) = scene();
+        let keys = TaskKeys::new("t1");
+        let mut statuses = Vec::new();
+        for (n, (left, right, converged)) in frames.iter().enumerate() {
+            let mut inputs = frame(n as u64 + 1, &w_h_e, &w_h_o);
+            for (k, lit) in [(1, left), (2, right)] {
+                let mut m: LedMeasurement = inputs[k].decode().unwrap();
+                for (led, on) in m.leds.iter_mut().zip(lit) {
+                    if !on {
+                        *led = None;
+                    }
+                }
+                inputs[k] = incoming(keys.leds(m.side), &m);
+            }
+            let mut e: Estimate = inputs[4].decode().unwrap();
+            e.controller = controller;
+            e.gating = match (left.contains(&true), right.contains(&true)) {
+                (true, true) => Gating::Stereo,
+                _ => Gating::Monocular,
+            };
+            inputs[4] = incoming(keys.estimate(), &e);
+            let mut screw: ControlScrew = inputs[5].decode().unwrap();
+            screw.converged = *converged;
+            inputs[5] = incoming(keys.screw(), &screw);
+            for msg in &inputs {
+                match sup.on(Some(msg), t0) {
+                    Step::Status(s) | Step::End(s) => statuses.push(s),
+                    Step::Wait => {}
+                }
+            }
+        }
+        statuses
+    }
+
+    #[test]
+    fn one_camera_carries_an_agreement_for_ecl_only_while_nothing_in_stereo_since_gainsaid_it() {
+        let all = [true; 6];
+        // G2, G5 and G6 lie nearly on a line: seen, they confirm nothing.
+        let thin = [false, true, false, false, true, true];
+        let none = [false; 6];
+        let settled = crate::checks::SETTLED_FRAMES as usize;
+        let mut frames = vec![(all, all, false); settled];
+        frames.push((all, none, true));
+        let carried = run(Controller::Ecl, &frames);
+        assert_eq!(
+            carried.last().unwrap().state,
+            TaskState::Converged,
+            "{:?}",
+            carried.last()
+        );
+        // The same, with frames between where both cameras saw LEDs on a line.
+        frames.truncate(settled);
+        frames.extend([(thin, thin, false); 10]);
+        frames.push((all, none, true));
+        let lapsed = run(Controller::Ecl, &frames);
+        let last = lapsed.last().unwrap();
+        assert_eq!(last.state, TaskState::Running, "{last:?}");
+        assert_eq!(
+            last.unmeasured_reason.as_deref(),
+            Some("the right camera sees 0 LEDs")
+        );
+        // The hybrid's kinematics carry it through such frames.
+        let hybrid = run(Controller::Hybrid, &frames);
+        assert_eq!(hybrid.last().unwrap().state, TaskState::Converged);
     }
 
     #[test]

@@ -855,6 +855,61 @@ mod tests {
     }
 
     #[test]
+    fn a_prediction_whose_pattern_is_off_in_scale_does_not_cost_the_leds_last_seen() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let mut v = vision(&w_h_e);
+        v.on(&image(1, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+        let Step::Frame(first, _) =
+            v.on(&image(1, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0)
+        else {
+            panic!("frame 1 completes")
+        };
+        assert!(first.iter().all(|m| m.leds.iter().all(Option::is_some)));
+        // An estimate at the right place whose LED model is a quarter too
+        // small, as a rigid model of a mis-scaled rig is: alone, its
+        // pattern keeps fewer LEDs than the images show.
+        let mut shrunk: Estimate = estimate(1, &w_h_e).decode().unwrap();
+        shrunk.k1 = Some(0.75);
+        let shrunk = Incoming {
+            key: TaskKeys::new("t1").estimate().into(),
+            payload: encode(&shrunk).into(),
+        };
+        let mut alone = vision(&w_h_e);
+        alone.on(&shrunk);
+        alone.on(&image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+        let Step::Frame(predicted, _) =
+            alone.on(&image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0)
+        else {
+            panic!("frame 2 completes")
+        };
+        let found = |m: &[LedMeasurement; 2]| m.each_ref().map(|m| m.leds.iter().flatten().count());
+        assert!(
+            found(&predicted).iter().any(|&n| n < LED_COUNT),
+            "{:?}",
+            found(&predicted)
+        );
+        // Tracked from the last frame, every LED stays, each where it is.
+        v.on(&shrunk);
+        v.on(&image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+        let Step::Frame(tracked, _) =
+            v.on(&image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0)
+        else {
+            panic!("frame 2 completes")
+        };
+        assert_eq!(found(&tracked), [LED_COUNT; 2]);
+        for (a, b) in tracked.iter().zip(first.iter()) {
+            for (p, q) in a.leds.iter().zip(&b.leds) {
+                let (p, q) = (p.unwrap(), q.unwrap());
+                assert!(
+                    (p[0] - q[0]).hypot(p[1] - q[1]) < 0.01,
+                    "{p:?} against {q:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_camera_that_loses_the_gripper_where_it_should_be_seeks_it_keeping_the_cameras() {
         let model = RobotModel::of_task(&spec()).unwrap();
         let (w_h_e, gaze) = scene(&model);
