@@ -43,8 +43,8 @@ fn table1_hybrid_beats_the_paper_and_both_baselines() {
             .contains("the cameras measure"),
         "{eol}"
     );
-    // ECL may settle, creep on to the time limit or be doubted: its rigid
-    // model fits the mis-calibrated images with half the LEDs (README, Table
+    // ECL's rigid model explains no image of the mis-calibrated rig: it
+    // settles at eq. 14's bias and its innovations doubt it (README, Table
     // I). Whatever it does, it is not converged without a reason.
     assert!(
         ecl["state"] == "converged" && f(&ecl, "true_e_t_mm") < 5.0
