@@ -111,6 +111,9 @@ async fn raw_put(session: &vservo_bus::zenoh::Session, key: &str, bytes: Vec<u8>
 
 #[test]
 fn garbage_on_every_key_is_dropped_and_the_task_ends_as_without_it() {
+    // A flood on every key loads the cores: never beside the TLS test,
+    // whose links drop under load (a CI run: eight tries of eight).
+    let _cores = common::shared();
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let mut up = Up::start(&["--listen", &zenoh, "--http", "127.0.0.1:0"]);
     let rt = tokio::runtime::Runtime::new().unwrap();
