@@ -166,11 +166,6 @@ impl Supervisor {
                     Err(e) => dropped(&msg.key, &e),
                 }
             }
-            if msg.key == self.keys.estimate()
-                && let Ok(e) = msg.decode::<Estimate>()
-            {
-                self.last_estimate = Some(e.frame);
-            }
             if msg.key == self.keys.init() {
                 match msg.decode::<InitResult>() {
                     Ok(init) => self.checks.initialised(
@@ -352,6 +347,11 @@ impl Supervisor {
             .rig
             .corrected_by(estimate.camera_correction())
             .cameras();
+        let visible = [0, 1].map(|k| {
+            p.leds[k]
+                .as_ref()
+                .map_or(0, |m| m.leds.iter().flatten().count())
+        });
         let now = self.reconstruct(p);
         match &now {
             Ok(points) => self.agreement(estimate, points),
@@ -362,11 +362,7 @@ impl Supervisor {
             // line since, then one camera covered; ECL converged on that
             // one camera 4.4 mm and 0.075 rad truly off.
             Err(_)
-                if self.spec.controller == Controller::Ecl
-                    && p.leds
-                        .iter()
-                        .flatten()
-                        .all(|m| m.leds.iter().flatten().count() >= 3) =>
+                if self.spec.controller == Controller::Ecl && visible.iter().all(|&n| n >= 3) =>
             {
                 self.agreed_frame = None
             }
@@ -458,11 +454,6 @@ impl Supervisor {
         };
         self.k1 = estimate.k1;
         self.frames = truth.frame;
-        let visible = [0, 1].map(|k| {
-            p.leds[k]
-                .as_ref()
-                .map_or(0, |m| m.leds.iter().flatten().count())
-        });
         Status {
             frame: truth.frame,
             t: truth.t,
@@ -562,6 +553,47 @@ impl Supervisor {
         s
     }
 
+    /// Files a frame's input where its frame waits.
+    fn take(&mut self, msg: &Incoming) {
+        let (pending, keys) = (&mut self.pending, &self.keys);
+        // The frame a message was filed under, if it decoded.
+        macro_rules! slot {
+            ($t:ty, $field:ident) => {
+                match msg.decode::<$t>() {
+                    Ok(m) => {
+                        let f = m.frame;
+                        pending.entry(f).or_default().$field = Some(m);
+                        Some(f)
+                    }
+                    Err(e) => {
+                        dropped(&msg.key, &e);
+                        None
+                    }
+                }
+            };
+        }
+        if msg.key == keys.truth() {
+            slot!(GroundTruth, truth);
+        } else if msg.key == keys.estimate() {
+            if let Some(f) = slot!(Estimate, estimate) {
+                self.last_estimate = Some(f);
+            }
+        } else if msg.key == keys.object() {
+            slot!(ObjectObservation, object);
+        } else if msg.key == keys.screw() {
+            slot!(ControlScrew, screw);
+        } else if msg.key == keys.leds(CameraSide::Left) || msg.key == keys.leds(CameraSide::Right)
+        {
+            match msg.decode::<LedMeasurement>() {
+                Ok(m) => {
+                    let (f, k) = (m.frame, m.side as usize);
+                    pending.entry(f).or_default().leds[k] = Some(m);
+                }
+                Err(e) => dropped(&msg.key, &e),
+            }
+        }
+    }
+
     pub fn result(&self, status: &Status) -> TaskResult {
         TaskResult {
             id: self.spec.id.clone(),
@@ -611,42 +643,6 @@ fn timed_out(
     match &truth.saturation {
         Some(held) => format!("{why}; the arm was held back: {held}"),
         None => why,
-    }
-}
-
-impl Supervisor {
-    /// Files a frame's input where its frame waits.
-    fn take(&mut self, msg: &Incoming) {
-        let (pending, keys) = (&mut self.pending, &self.keys);
-        macro_rules! slot {
-            ($t:ty, $field:ident) => {
-                match msg.decode::<$t>() {
-                    Ok(m) => {
-                        let f = m.frame;
-                        pending.entry(f).or_default().$field = Some(m);
-                    }
-                    Err(e) => dropped(&msg.key, &e),
-                }
-            };
-        }
-        if msg.key == keys.truth() {
-            slot!(GroundTruth, truth)
-        } else if msg.key == keys.estimate() {
-            slot!(Estimate, estimate)
-        } else if msg.key == keys.object() {
-            slot!(ObjectObservation, object)
-        } else if msg.key == keys.screw() {
-            slot!(ControlScrew, screw)
-        } else if msg.key == keys.leds(CameraSide::Left) || msg.key == keys.leds(CameraSide::Right)
-        {
-            match msg.decode::<LedMeasurement>() {
-                Ok(m) => {
-                    let (f, k) = (m.frame, m.side as usize);
-                    pending.entry(f).or_default().leds[k] = Some(m);
-                }
-                Err(e) => dropped(&msg.key, &e),
-            }
-        }
     }
 }
 

@@ -363,11 +363,12 @@ impl Detection {
         }
         let seen = |l: &Leds| l.iter().flatten().count();
         let last = self.last[k];
+        let mut candidates = self.found.len();
         if seen(&last) >= 3 && seen(&leds) < seen(&last) {
             self.found.clear();
             let tracked = self.associate(k, &last);
             if seen(&leds) < 3 || seen(&tracked) > seen(&leds) {
-                leds = tracked;
+                (leds, candidates) = (tracked, self.found.len());
             }
         }
         self.last[k] = leds;
@@ -377,7 +378,7 @@ impl Detection {
             side: header.side,
             gaze: header.gaze,
             leds,
-            candidates: self.found.len(),
+            candidates,
             epoch: self.epoch,
         }
     }
@@ -453,7 +454,7 @@ pub enum Step {
 }
 
 /// A re-initialisation to run, from where the head looks at `frame`.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Seek {
     pub frame: u64,
     pub t: f64,
@@ -673,11 +674,11 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         };
         let step = match vision.on(&msg) {
             Step::Seek(seek) => {
-                let (s, k, ask) = (session.clone(), keys.clone(), seek.clone());
+                let (s, k) = (session.clone(), keys.clone());
+                let (kept, gaze, frame, t, epoch) =
+                    (seek.kept, seek.gaze, seek.frame, seek.t, seek.epoch);
                 let outcome = tokio::task::spawn_blocking(move || {
-                    reinitialisation(
-                        s, &k, rig, e_g, ask.kept, ask.gaze, ask.frame, ask.t, ask.epoch,
-                    )
+                    reinitialisation(s, &k, rig, e_g, kept, gaze, frame, t, epoch)
                 })
                 .await??;
                 let (init, step) = vision.sought(seek, outcome);
