@@ -14,7 +14,7 @@ pub mod target;
 pub use calibration::{RobotModel, mount_w_h_b};
 pub use gripper::{Gripper, LED_COUNT};
 pub use head::{Camera, Gaze, Intrinsics, StereoRig};
-pub use puma::{CartesianController, Joints, MotionReport, Puma560};
+pub use puma::{CartesianController, JOINT_NAMES, Joints, MotionReport, Puma560};
 pub use target::Target;
 
 /// One camera frame at 25 Hz.

@@ -5,6 +5,9 @@
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use vservo_geometry::Screw;
 
+/// The joints' names, base to wrist, in `joint_states` and the URDF.
+pub const JOINT_NAMES: [&str; 6] = ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"];
+
 /// One standard DH link: A = Rz(q + offset) · Tz(d) · Tx(a) · Rx(alpha).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DhLink {

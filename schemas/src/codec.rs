@@ -79,6 +79,8 @@ pub enum DecodeError {
     },
     #[error("not an image message: {0}")]
     Image(String),
+    #[error("not a {ty} message: {reason}")]
+    Cdr { ty: &'static str, reason: String },
 }
 
 pub fn encode<T: Message>(msg: &T) -> Vec<u8> {

@@ -8,6 +8,7 @@ pub mod codec;
 pub mod config;
 pub mod keys;
 pub mod messages;
+pub mod ros2;
 pub mod scenario;
 
 pub use calibration::Calibration;

@@ -185,22 +185,27 @@ pub fn wait_task(up: &Up, id: &str, timeout: Duration) -> Value {
 /// How to get what the tests need, for the one line a missing tool prints.
 pub const SETUP: &str = "run the tests as the README says, tests/setup cargo test --workspace --locked, which installs them into a venv of its own";
 
-/// A `python3` that has the `mcap` package, the independent reader the
-/// tests check recordings with; a missing one fails in one line.
+/// A `python3` that has the independent readers the tests check with (mcap,
+/// mcap-ros2-support, rosbags, Zenoh's); a missing one fails in one line.
 pub fn python() -> Command {
     static READY: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     let ready = READY.get_or_init(|| {
         let out = Command::new("python3")
-            .args(["-c", "import mcap"])
+            .args(["-c", "import mcap, mcap_ros2, rosbags, zenoh"])
             .output()
             .map_err(|e| format!("python3 does not run ({e})"))?;
-        out.status
-            .success()
-            .then_some(())
-            .ok_or_else(|| "python3 has no `mcap` package".to_string())
+        out.status.success().then_some(()).ok_or_else(|| {
+            let why = String::from_utf8_lossy(&out.stderr);
+            format!(
+                "python3 lacks a package ({})",
+                why.trim().lines().last().unwrap_or("")
+            )
+        })
     });
     if let Err(why) = ready {
-        panic!("{why}: {SETUP} (or pip install mcap==1.6.0 into a venv on PATH)");
+        panic!(
+            "{why}: {SETUP} (or pip install mcap==1.6.0 mcap-ros2-support==0.6.0 rosbags==0.11.9 eclipse-zenoh==1.10.2 into a venv on PATH)"
+        );
     }
     Command::new("python3")
 }

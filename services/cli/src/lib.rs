@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 
 mod analyze;
+mod bag;
 mod bench;
 mod bench_detect;
 mod bench_fusion;
@@ -53,6 +54,9 @@ enum Command {
     /// Offline analysis of a recording: e_T and e_theta recomputed from the
     /// recorded messages, convergence time, LED visibility; CSV and plots.
     Analyze(analyze::AnalyzeArgs),
+    /// Write a recording as a ROS 2 bag (CDR channels, the `ros2` profile)
+    /// for `ros2 bag`, rosbags and RViz.
+    Bag(bag::BagArgs),
     /// Re-run the estimator on a recording's measurements: with its own
     /// controller bit for bit, or as another controller would have.
     Replay(replay::ReplayArgs),
@@ -150,6 +154,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Router(a) => router::command(a)?,
         Command::Analyze(a) => analyze::command(a)?,
         Command::Replay(a) => replay::command(a)?,
+        Command::Bag(a) => bag::command(a)?,
         Command::Experiment(a) => experiment::command(a)?,
         Command::Scenario(a) => scenario::command(a)?,
         Command::Calibration(args) => calibration::run(args)?,

@@ -113,6 +113,7 @@ pub(crate) fn run(
     recordings: &std::path::Path,
     worker: Option<String>,
     foxglove: Option<&str>,
+    ros2: Option<u32>,
     mut zenoh: vservo_bus::ZenohArgs,
 ) -> Result<()> {
     let names = stack::distinct(services);
@@ -165,6 +166,12 @@ pub(crate) fn run(
             let port = vservo_recorder::live::serve(session.clone(), addr).await?;
             let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
             eprintln!("vservo up: Foxglove live view on ws://{host}:{port}");
+        }
+        if let Some(domain) = ros2 {
+            vservo_recorder::ros2_live::serve(session.clone(), domain).await?;
+            eprintln!(
+                "vservo up: ROS 2 topics (rmw_zenoh) in domain {domain} under /vservo/<task>"
+            );
         }
         if names.contains(&Service::Api) {
             let limits = vservo_api::Limits {
@@ -273,6 +280,14 @@ pub(crate) struct UpArgs {
     /// protocol at this host:port (e.g. 127.0.0.1:8765; port 0 picks one).
     #[arg(long, env = "VSERVO_FOXGLOVE")]
     pub(crate) foxglove: Option<String>,
+    /// Publish every task's messages as ROS 2 topics, in rmw_zenoh's keys
+    /// and liveliness tokens, under /vservo/<task>/ (images, camera_info,
+    /// tf, estimate, screw, joint_states).
+    #[arg(long, env = "VSERVO_ROS2")]
+    pub(crate) ros2: bool,
+    /// The ROS 2 domain of --ros2 (ROS_DOMAIN_ID).
+    #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=232))]
+    pub(crate) ros_domain: u32,
     #[command(flatten)]
     pub(crate) zenoh: vservo_bus::ZenohArgs,
 }
@@ -284,6 +299,7 @@ pub(crate) fn command(a: UpArgs) -> anyhow::Result<()> {
         &a.recordings,
         a.worker,
         a.foxglove.as_deref(),
+        a.ros2.then_some(a.ros_domain),
         a.zenoh,
     )
 }

@@ -192,7 +192,7 @@ impl<S: Sink> Layout<S> {
             s.log_time,
             publish_time,
         )?;
-        if let Some(tf) = self.transforms(s) {
+        if let Some(tf) = transforms(&s.key, &s.payload, &self.cameras) {
             let schema = Some(<FrameTransforms as Message>::SCHEMA);
             self.put(
                 TF_TOPIC,
@@ -252,20 +252,18 @@ impl<S: Sink> Layout<S> {
             log_time,
             publish_time,
         )?;
-        let i = &self.cameras[h.side as usize].intrinsics;
-        let k = vec![i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0];
+        // The same calibration as ROS 2's camera_info.
+        let info = crate::ros2::camera_info(&self.cameras[h.side as usize], Default::default());
         let calibration = CameraCalibration {
             timestamp,
             frame_id,
-            width: i.width,
-            height: i.height,
-            distortion_model: "plumb_bob".into(),
-            d: vec![0.0; 5],
-            p: vec![
-                i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-            ],
-            k,
-            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            width: info.width,
+            height: info.height,
+            distortion_model: info.distortion_model,
+            d: info.d,
+            k: info.k.to_vec(),
+            r: info.r.to_vec(),
+            p: info.p.to_vec(),
         };
         self.put_foxglove(
             &format!("/camera/{side}/calibration"),
@@ -274,54 +272,47 @@ impl<S: Sink> Layout<S> {
             publish_time,
         )
     }
+}
 
-    /// The frames a sample places: the true W, B, E, G, O from ground truth;
-    /// C, L, R from an image's gaze; the estimated E and B from an estimate.
-    fn transforms(&self, s: &Sample) -> Option<FrameTransforms> {
-        let tf = |t: f64, child: &str, h: &nalgebra::Isometry3<f64>| {
-            FrameTransform::new(t, "W", child, h)
-        };
-        let transforms = if s.key.ends_with("/sim/truth") {
-            let g: GroundTruth = codec::decode(&s.payload).ok()?;
-            vec![
-                tf(g.t, "B", &g.b_h_w.isometry()?.inverse()),
-                tf(g.t, "E", &g.w_h_e.isometry()?),
-                tf(g.t, "G", &g.w_h_g.isometry()?),
-                tf(g.t, "O", &g.w_h_o.isometry()?),
-            ]
-        } else if s.key.ends_with("/sim/image/left") {
-            let (h, _) = codec::decode_image(&s.payload).ok()?;
-            let w_h_c = vservo_model::Gaze {
-                pan: h.gaze[0],
-                tilt: h.gaze[1],
-            }
-            .w_h_c();
-            vec![
-                tf(h.t, "C", &w_h_c),
-                FrameTransform::new(
-                    h.t,
-                    "C",
-                    frame_of(CameraSide::Left),
-                    &self.cameras[0].c_h_cam,
-                ),
-                FrameTransform::new(
-                    h.t,
-                    "C",
-                    frame_of(CameraSide::Right),
-                    &self.cameras[1].c_h_cam,
-                ),
-            ]
-        } else if s.key.ends_with("/fusion/estimate") {
-            let e: Estimate = codec::decode(&s.payload).ok()?;
-            vec![
-                tf(e.t, "E_estimated", &e.w_h_e.isometry()?),
-                tf(e.t, "B_estimated", &e.b_h_w.isometry()?.inverse()),
-            ]
-        } else {
-            return None;
-        };
-        Some(FrameTransforms { transforms })
-    }
+/// The frames a sample places: the true W, B, E, G, O from ground truth;
+/// C, L, R from an image's gaze; the estimated E and B from an estimate.
+pub(crate) fn transforms(
+    key: &str,
+    payload: &[u8],
+    cameras: &[vservo_model::Camera; 2],
+) -> Option<FrameTransforms> {
+    let tf =
+        |t: f64, child: &str, h: &nalgebra::Isometry3<f64>| FrameTransform::new(t, "W", child, h);
+    let transforms = if key.ends_with("/sim/truth") {
+        let g: GroundTruth = codec::decode(payload).ok()?;
+        vec![
+            tf(g.t, "B", &g.b_h_w.isometry()?.inverse()),
+            tf(g.t, "E", &g.w_h_e.isometry()?),
+            tf(g.t, "G", &g.w_h_g.isometry()?),
+            tf(g.t, "O", &g.w_h_o.isometry()?),
+        ]
+    } else if key.ends_with("/sim/image/left") {
+        let (h, _) = codec::decode_image(payload).ok()?;
+        let w_h_c = vservo_model::Gaze {
+            pan: h.gaze[0],
+            tilt: h.gaze[1],
+        }
+        .w_h_c();
+        vec![
+            tf(h.t, "C", &w_h_c),
+            FrameTransform::new(h.t, "C", frame_of(CameraSide::Left), &cameras[0].c_h_cam),
+            FrameTransform::new(h.t, "C", frame_of(CameraSide::Right), &cameras[1].c_h_cam),
+        ]
+    } else if key.ends_with("/fusion/estimate") {
+        let e: Estimate = codec::decode(payload).ok()?;
+        vec![
+            tf(e.t, "E_estimated", &e.w_h_e.isometry()?),
+            tf(e.t, "B_estimated", &e.b_h_w.isometry()?.inverse()),
+        ]
+    } else {
+        return None;
+    };
+    Some(FrameTransforms { transforms })
 }
 
 /// The camera's frame in `/tf`.

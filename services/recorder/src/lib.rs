@@ -8,13 +8,17 @@
 //! and `/camera/<side>/calibration` (CameraCalibration of the true camera).
 //! The same layout serves a live view over Foxglove's WebSocket (`live`).
 
+mod bag;
 mod layout;
 pub mod live;
 mod read;
 mod recording;
+pub mod ros2;
+pub mod ros2_live;
 mod service;
 mod sink;
 
+pub use bag::*;
 pub use layout::*;
 pub use read::*;
 pub use recording::*;

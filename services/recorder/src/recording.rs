@@ -1,9 +1,6 @@
 //! One task's MCAP file, the recording that stops at its first write
 //! failure, and where a spec's file may go.
 
-use std::collections::HashMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -23,15 +20,7 @@ impl Recording {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("creating the recordings folder {}", dir.display()))?;
         }
-        let file = File::create(path)
-            .with_context(|| format!("creating the recording {}", path.display()))?;
-        let mut writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(CHUNK_BYTES))
-            .profile("")
-            .library(concat!("vservo ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .context("starting the MCAP file")?;
+        let mut sink = McapSink::create(path, "")?;
         let metadata = [
             ("task_id", spec.id.clone()),
             ("controller", spec.controller.name().to_string()),
@@ -48,14 +37,10 @@ impl Recording {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        writer.write_metadata(&mcap::records::Metadata {
+        sink.writer.write_metadata(&mcap::records::Metadata {
             name: "vservo.task".into(),
             metadata,
         })?;
-        let sink = McapSink {
-            writer,
-            schemas: HashMap::new(),
-        };
         Ok(Recording {
             layout: Layout::new(sink, &spec.scenario.head),
             path: path.to_path_buf(),

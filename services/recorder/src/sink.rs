@@ -50,12 +50,34 @@ pub trait Sink {
         log_time: u64,
         publish_time: u64,
     ) -> Result<()>;
+    /// A channel no longer used (its task ended); a file keeps it.
+    fn close(&mut self, _channel: u32) {}
 }
 
 /// An MCAP file's writer, with its schemas by name.
 pub struct McapSink {
     pub(crate) writer: mcap::Writer<BufWriter<File>>,
     pub(crate) schemas: HashMap<String, u16>,
+}
+
+impl McapSink {
+    /// A new MCAP file, zstd-chunked and indexed; `profile` is `ros2` for
+    /// a ROS 2 bag, empty for a recording.
+    pub fn create(path: &std::path::Path, profile: &str) -> Result<McapSink> {
+        let file = File::create(path)
+            .with_context(|| format!("creating the MCAP file {}", path.display()))?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile(profile)
+            .library(concat!("vservo ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .context("starting the MCAP file")?;
+        Ok(McapSink {
+            writer,
+            schemas: HashMap::new(),
+        })
+    }
 }
 
 impl Sink for McapSink {

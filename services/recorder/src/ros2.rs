@@ -1,0 +1,276 @@
+//! vservo's messages as ROS 2 topics: the cameras (`sensor_msgs/Image` and
+//! `CameraInfo`), `/tf` (`tf2_msgs/TFMessage`), the estimate
+//! (`geometry_msgs/PoseWithCovarianceStamped`), the screw
+//! (`geometry_msgs/TwistStamped`) and the encoders (`sensor_msgs/JointState`),
+//! in CDR with `ros2msg` schemas, over any sink: a ROS 2 bag (`bag`) or
+//! rmw_zenoh's keys (`ros2_live`).
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+
+use anyhow::{Context, Result};
+use vservo_schemas::codec;
+use vservo_schemas::keys::task_of;
+use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose, TaskSpec};
+use vservo_schemas::ros2::{self, RosMessage, msg};
+
+use crate::layout::{frame_of, transforms};
+use crate::{SchemaDef, Sink};
+
+/// The joints' names in `joint_states`, as in the URDF (`vservo urdf`).
+pub use vservo_model::JOINT_NAMES;
+
+/// Where a task's topics go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Names {
+    /// At the root (`/tf`, `/camera/left/image_raw`): a bag of one task.
+    Root,
+    /// Under `/vservo/<task>`: a live graph with tasks running at once.
+    PerTask,
+}
+
+/// The most tasks shown at once.
+const MAX_TASKS: usize = 64;
+
+/// One channel: its id in the sink and next sequence number.
+struct Channel {
+    id: u32,
+    sequence: u32,
+}
+
+/// vservo's samples as ROS 2 messages, written to a sink.
+pub struct Ros2Layout<S: Sink> {
+    pub sink: S,
+    names: Names,
+    /// By topic.
+    channels: HashMap<String, Channel>,
+    /// Each task's true cameras (from its spec), for `camera_info` and `/tf`.
+    cameras: HashMap<String, [vservo_model::Camera; 2]>,
+    /// The tasks in `cameras`, oldest first.
+    tasks: VecDeque<String>,
+    scratch: Vec<u8>,
+    pub messages: u64,
+}
+
+impl<S: Sink> Ros2Layout<S> {
+    pub fn new(sink: S, names: Names) -> Self {
+        Ros2Layout {
+            sink,
+            names,
+            channels: HashMap::new(),
+            cameras: HashMap::new(),
+            tasks: VecDeque::new(),
+            scratch: Vec::new(),
+            messages: 0,
+        }
+    }
+
+    fn topic(&self, task: &str, name: &str) -> String {
+        match self.names {
+            Names::Root => format!("/{name}"),
+            Names::PerTask => format!("/vservo/{}/{name}", ros2::rmw::name_token(task)),
+        }
+    }
+
+    fn put<T: RosMessage>(&mut self, task: &str, name: &str, m: &T, time_ns: u64) -> Result<()> {
+        let topic = self.topic(task, name);
+        if !self.channels.contains_key(&topic) {
+            let text = ros2::schema_text(T::TYPE);
+            let schema = SchemaDef {
+                name: T::TYPE,
+                encoding: "ros2msg",
+                data: text.as_bytes(),
+            };
+            let id = self
+                .sink
+                .channel(&topic, Some(schema), "cdr", &BTreeMap::new())
+                .with_context(|| format!("declaring the ROS 2 topic {topic}"))?;
+            self.channels
+                .insert(topic.clone(), Channel { id, sequence: 0 });
+        }
+        let c = self.channels.get_mut(&topic).expect("declared above");
+        c.sequence += 1;
+        let (id, sequence) = (c.id, c.sequence);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        ros2::encode(m, &mut scratch);
+        let logged = self.sink.log(id, sequence, &scratch, time_ns, time_ns);
+        self.scratch = scratch;
+        self.messages += 1;
+        logged
+    }
+
+    /// Writes what one of a task's samples says in ROS 2 terms, stamped
+    /// with its sim time; a sample ROS 2 has no message for writes nothing.
+    pub fn write(&mut self, key: &str, payload: &[u8]) -> Result<()> {
+        let Some(task) = task_of(key).map(str::to_string) else {
+            return Ok(());
+        };
+        if key.ends_with("/task") {
+            if let Ok(spec) = codec::decode::<TaskSpec>(payload) {
+                let rig = vservo_model::StereoRig::from_setup(&spec.scenario.head);
+                if !self.cameras.contains_key(&task) {
+                    // Tasks that never end (their peer gone) give way.
+                    while self.tasks.len() >= MAX_TASKS {
+                        let oldest = self.tasks.pop_front().expect("not empty");
+                        self.end(&oldest);
+                    }
+                    self.tasks.push_back(task.clone());
+                }
+                self.cameras.insert(task, rig.cameras());
+            }
+            return Ok(());
+        }
+        if key.ends_with("/result") {
+            self.end(&task);
+            return Ok(());
+        }
+        let Some(cameras) = self.cameras.get(&task).cloned() else {
+            return Ok(());
+        };
+        if let Some(tf) = transforms(key, payload, &cameras) {
+            let t = tf.transforms.first().map_or(0.0, |f| {
+                f.timestamp.sec as f64 + f.timestamp.nsec as f64 * 1e-9
+            });
+            let m = msg::TfMessage {
+                transforms: tf
+                    .transforms
+                    .iter()
+                    .map(|f| msg::TransformStamped {
+                        header: msg::Header {
+                            stamp: msg::Time {
+                                sec: f.timestamp.sec as i32,
+                                nanosec: f.timestamp.nsec,
+                            },
+                            frame_id: f.parent_frame_id.clone(),
+                        },
+                        child_frame_id: f.child_frame_id.clone(),
+                        transform: msg::Transform {
+                            translation: msg::Vector3 {
+                                x: f.translation.x,
+                                y: f.translation.y,
+                                z: f.translation.z,
+                            },
+                            rotation: msg::Quaternion {
+                                x: f.rotation.x,
+                                y: f.rotation.y,
+                                z: f.rotation.z,
+                                w: f.rotation.w,
+                            },
+                        },
+                    })
+                    .collect(),
+            };
+            self.put(&task, "tf", &m, ns(t))?;
+        }
+        if key.contains("/sim/image/") {
+            if let Ok((h, rgb)) = codec::decode_image(payload) {
+                let side = h.side.name();
+                let header = msg::Header::at(h.t, frame_of(h.side));
+                let image = msg::Image {
+                    header: header.clone(),
+                    height: h.height,
+                    width: h.width,
+                    encoding: "rgb8".into(),
+                    is_bigendian: 0,
+                    step: 3 * h.width,
+                    data: msg::Bytes(rgb.to_vec()),
+                };
+                self.put(&task, &format!("camera/{side}/image_raw"), &image, ns(h.t))?;
+                let info = camera_info(&cameras[h.side as usize], header);
+                self.put(&task, &format!("camera/{side}/camera_info"), &info, ns(h.t))?;
+            }
+        } else if key.ends_with("/fusion/estimate") {
+            if let Ok(e) = codec::decode::<Estimate>(payload) {
+                let mut covariance = [0.0; 36];
+                // The filter's state starts with position, then rotation, as ROS's does.
+                if e.covariance.len() == 21 * 21 {
+                    for r in 0..6 {
+                        for c in 0..6 {
+                            covariance[6 * r + c] = e.covariance[21 * r + c];
+                        }
+                    }
+                }
+                let m = msg::PoseWithCovarianceStamped {
+                    header: msg::Header::at(e.t, "W"),
+                    pose: msg::PoseWithCovariance {
+                        pose: (&e.w_h_e).into(),
+                        covariance: msg::Fixed(covariance),
+                    },
+                };
+                self.put(&task, "estimate", &m, ns(e.t))?;
+            }
+        } else if key.ends_with("/control/screw") {
+            if let Ok(s) = codec::decode::<ControlScrew>(payload) {
+                let v = |a: [f64; 3]| msg::Vector3 {
+                    x: a[0],
+                    y: a[1],
+                    z: a[2],
+                };
+                let m = msg::TwistStamped {
+                    header: msg::Header::at(s.t, "E"),
+                    twist: msg::Twist {
+                        linear: v(s.e_screw.v),
+                        angular: v(s.e_screw.omega),
+                    },
+                };
+                self.put(&task, "screw", &m, ns(s.t))?;
+            }
+        } else if key.ends_with("/sim/kinematics")
+            && let Ok(k) = codec::decode::<KinematicPose>(payload)
+        {
+            let m = msg::JointState {
+                header: msg::Header::at(k.t, ""),
+                name: JOINT_NAMES.iter().map(|n| n.to_string()).collect(),
+                position: k.encoders_rad.to_vec(),
+                velocity: Vec::new(),
+                effort: Vec::new(),
+            };
+            self.put(&task, "joint_states", &m, ns(k.t))?;
+        }
+        Ok(())
+    }
+
+    /// A task ended: its topics go (live, their publishers and tokens).
+    fn end(&mut self, task: &str) {
+        self.cameras.remove(task);
+        self.tasks.retain(|t| t != task);
+        if self.names == Names::PerTask {
+            let prefix = self.topic(task, "");
+            let gone: Vec<String> = self
+                .channels
+                .keys()
+                .filter(|t| t.starts_with(&prefix))
+                .cloned()
+                .collect();
+            for topic in gone {
+                if let Some(c) = self.channels.remove(&topic) {
+                    self.sink.close(c.id);
+                }
+            }
+        }
+    }
+}
+
+/// Sim time (s) as ns, the bag's log and publish time.
+fn ns(t: f64) -> u64 {
+    (t.max(0.0) * 1e9) as u64
+}
+
+/// A camera as ROS's pinhole `camera_info`: no distortion, P = K [I | 0].
+pub(crate) fn camera_info(camera: &vservo_model::Camera, header: msg::Header) -> msg::CameraInfo {
+    let i = &camera.intrinsics;
+    msg::CameraInfo {
+        header,
+        height: i.height,
+        width: i.width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [
+            i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    }
+}

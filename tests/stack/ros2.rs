@@ -1,0 +1,162 @@
+//! ROS 2's view: `vservo up --ros2` read live by a client in rmw_zenoh's
+//! format (Python Zenoh plus rosbags), and `vservo bag` read by rosbags and
+//! mcap-ros2-support, each value checked against vservo's own messages.
+
+use serde_json::Value;
+
+use crate::common::{Up, free_port, python, run_embedded, vservo};
+
+const TOPICS: [(&str, &str); 8] = [
+    ("tf", "tf2_msgs/msg/TFMessage"),
+    ("camera/left/image_raw", "sensor_msgs/msg/Image"),
+    ("camera/left/camera_info", "sensor_msgs/msg/CameraInfo"),
+    ("camera/right/image_raw", "sensor_msgs/msg/Image"),
+    ("camera/right/camera_info", "sensor_msgs/msg/CameraInfo"),
+    ("joint_states", "sensor_msgs/msg/JointState"),
+    ("estimate", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+    ("screw", "geometry_msgs/msg/TwistStamped"),
+];
+
+fn script(name: &str) -> String {
+    format!("{}/tests/stack/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn summary(out: std::process::Output) -> Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("the client's JSON summary")
+}
+
+#[test]
+fn a_live_task_reads_as_ros2_topics_in_rmw_zenohs_format() {
+    let _cores = crate::common::shared();
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let up = Up::start(&[
+        "--listen",
+        &zenoh,
+        "--http",
+        "127.0.0.1:0",
+        "--ros2",
+        "--ros-domain",
+        "7",
+    ]);
+    assert!(up.log().contains("ROS 2 topics (rmw_zenoh) in domain 7"));
+    let out = python()
+        .args([&script("ros2_live.py"), &zenoh, &up.url(""), "7"])
+        .output()
+        .unwrap();
+    let s = summary(out);
+    let task = s["task"].as_str().unwrap();
+    assert!(s["bad"].as_array().unwrap().is_empty(), "{}", s["bad"]);
+    let frames = s["own"]["sim/kinematics"].as_u64().unwrap();
+    assert!(frames > 100, "{s}");
+    let tokens: Vec<&str> = s["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert!(
+        tokens.iter().any(|t| t.ends_with("/NN/%/%vservo/bridge")),
+        "no node token: {tokens:?}"
+    );
+    for (leaf, ty) in TOPICS {
+        let topic = format!("/vservo/{task}/{leaf}");
+        let t = &s["topics"][&topic];
+        assert_eq!(t["type"], ty, "{topic}: {s}");
+        // Keep-all: nothing is dropped to a slow reader.
+        let per_frame = if leaf == "tf" { 3 } else { 1 };
+        assert_eq!(
+            t["count"].as_u64(),
+            Some(per_frame * frames),
+            "{topic} of {frames} frames"
+        );
+        let (package, name) = ty.split_once("/msg/").unwrap();
+        let token = format!(
+            "%vservo%{task}%{}/{package}::msg::dds_::{name}_/RIHS01_",
+            leaf.replace('/', "%")
+        );
+        assert!(
+            tokens.iter().any(|t| t.contains(&token)),
+            "no token for {topic}: {tokens:?}"
+        );
+    }
+    assert!(s["compared"].as_u64().unwrap() > 4 * frames, "{s}");
+}
+
+#[test]
+fn a_recording_becomes_a_ros2_bag_that_rosbags_and_mcap_ros2_decode() {
+    let _cores = crate::common::shared();
+    let dir = std::env::temp_dir().join(format!("vservo-bag-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let recording = dir.join("task.mcap");
+    let result = run_embedded(&["--seed", "2", "--record", recording.to_str().unwrap()]);
+    let bag = dir.join("task.ros2.mcap");
+    let (ok, out, err) = vservo(&["bag", recording.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    let written: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(written["path"], bag.to_str().unwrap());
+    assert_eq!(written["task_id"], result["id"]);
+    // The bag never takes the recording's place.
+    let (ok, _, err) = vservo(&[
+        "bag",
+        recording.to_str().unwrap(),
+        "--out",
+        recording.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && err.contains("would overwrite its recording"),
+        "{err}"
+    );
+
+    let out = python()
+        .args([
+            &script("ros2_bag.py"),
+            recording.to_str().unwrap(),
+            bag.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let s = summary(out);
+    assert!(s["hash_mismatch"].as_array().unwrap().is_empty(), "{s}");
+    assert!(s["value_mismatch"].as_array().unwrap().is_empty(), "{s}");
+    let frames = s["topics"]["/estimate"]["count"].as_u64().unwrap();
+    assert!(frames > 100, "{s}");
+    let mut total = 0;
+    for (leaf, ty) in TOPICS {
+        let t = &s["topics"][format!("/{leaf}")];
+        assert_eq!(t["type"], ty, "{leaf}: {s}");
+        let per_frame = if leaf == "tf" { 3 } else { 1 };
+        assert_eq!(t["count"].as_u64(), Some(per_frame * frames), "{leaf}: {s}");
+        total += per_frame * frames;
+    }
+    assert_eq!(written["messages"].as_u64(), Some(total));
+    assert_eq!(s["rosbags_decoded"].as_u64(), Some(total));
+    assert_eq!(s["mcap_ros2_decoded"].as_u64(), Some(total));
+    // Per frame: estimate (2 or 3 fields), screw, joints, image.
+    assert!(s["compared"].as_u64().unwrap() >= 6 * frames, "{s}");
+    let frames_seen: Vec<&str> = s["tf_frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        frames_seen,
+        [
+            "B",
+            "B_estimated",
+            "C",
+            "E",
+            "E_estimated",
+            "G",
+            "L",
+            "O",
+            "R"
+        ]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
