@@ -10,6 +10,7 @@ pub mod gripper;
 pub mod head;
 pub mod puma;
 pub mod target;
+pub mod urdf;
 
 pub use calibration::{RobotModel, mount_w_h_b};
 pub use gripper::{Gripper, LED_COUNT};

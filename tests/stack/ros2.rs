@@ -17,6 +17,16 @@ const TOPICS: [(&str, &str); 8] = [
     ("screw", "geometry_msgs/msg/TwistStamped"),
 ];
 
+/// Messages per frame: `/tf` from ground truth, an image and an estimate;
+/// `joint_states` from the encoders and the head.
+fn per_frame(leaf: &str) -> u64 {
+    match leaf {
+        "tf" => 3,
+        "joint_states" => 2,
+        _ => 1,
+    }
+}
+
 fn script(name: &str) -> String {
     format!("{}/tests/stack/{name}", env!("CARGO_MANIFEST_DIR"))
 }
@@ -68,7 +78,7 @@ fn a_live_task_reads_as_ros2_topics_in_rmw_zenohs_format() {
         let t = &s["topics"][&topic];
         assert_eq!(t["type"], ty, "{topic}: {s}");
         // Keep-all: nothing is dropped to a slow reader.
-        let per_frame = if leaf == "tf" { 3 } else { 1 };
+        let per_frame = per_frame(leaf);
         assert_eq!(
             t["count"].as_u64(),
             Some(per_frame * frames),
@@ -129,7 +139,7 @@ fn a_recording_becomes_a_ros2_bag_that_rosbags_and_mcap_ros2_decode() {
     for (leaf, ty) in TOPICS {
         let t = &s["topics"][format!("/{leaf}")];
         assert_eq!(t["type"], ty, "{leaf}: {s}");
-        let per_frame = if leaf == "tf" { 3 } else { 1 };
+        let per_frame = per_frame(leaf);
         assert_eq!(t["count"].as_u64(), Some(per_frame * frames), "{leaf}: {s}");
         total += per_frame * frames;
     }

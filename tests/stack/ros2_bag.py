@@ -81,6 +81,9 @@ with AnyReader([bag]) as reader:
             s = truth["screw"][t]["e_screw"]
             differ("screw linear", [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z], s["v"])
             differ("screw angular", [m.twist.angular.x, m.twist.angular.y, m.twist.angular.z], s["omega"])
+        elif c.topic == "/joint_states" and list(m.name) == ["head_pan", "head_tilt"]:
+            if t in truth["image"]:
+                differ("head", list(m.position), truth["image"][t][0]["gaze"])
         elif c.topic == "/joint_states" and t in truth["kinematics"]:
             differ("joints", list(m.position), truth["kinematics"][t]["encoders_rad"])
             differ("joint names", list(m.name), [f"joint{i}" for i in range(1, 7)])

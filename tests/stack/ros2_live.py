@@ -137,6 +137,9 @@ for key, payload, attachment in ros:
         differ("estimate position", [p.x, p.y, p.z], [w["position"][k] for k in "xyz"])
     elif leaf == "screw" and t in screws:
         differ("screw", [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z], screws[t]["e_screw"]["v"])
+    elif leaf == "joint_states" and list(m.name) == ["head_pan", "head_tilt"]:
+        if t in images:
+            differ("head", list(m.position), images[t][0]["gaze"])
     elif leaf == "joint_states" and t in kinematics:
         differ("joints", list(m.position), kinematics[t]["encoders_rad"])
     elif leaf == "camera/left/image_raw" and t in images:

@@ -26,6 +26,7 @@ mod run;
 mod scenario;
 pub mod stack;
 mod up;
+mod urdf;
 
 use clap::{Parser, Subcommand};
 
@@ -70,6 +71,9 @@ enum Command {
     /// that a scenario's robot believes, to edit and pass back with
     /// `vservo run --calibration FILE`.
     Calibration(calibration::CalibrationArgs),
+    /// Print the robot (head, cameras, Puma 560, gripper and LEDs) as a URDF
+    /// whose frames and joints are those of /tf and joint_states.
+    Urdf(urdf::UrdfArgs),
     /// LED candidates of one image; with --predict, their association with
     /// the predicted LEDs by global matching.
     Detect(detect::DetectArgs),
@@ -159,6 +163,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Scenario(a) => scenario::command(a)?,
         Command::Calibration(args) => calibration::run(args)?,
         Command::Kin(a) => kin::command(a)?,
+        Command::Urdf(a) => urdf::run(a)?,
         Command::Detect(a) => detect::command(a)?,
         Command::Completions(a) => completions::run(a.shell),
         Command::Run(args) => run::run(args)?,

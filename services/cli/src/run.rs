@@ -131,7 +131,10 @@ fn settings<T: serde::de::DeserializeOwned + Default + Check>(
 }
 
 /// A JSON document a flag names, read and checked.
-fn document<T: serde::de::DeserializeOwned + Check>(flag: &str, path: &Path) -> Result<T> {
+pub(crate) fn document<T: serde::de::DeserializeOwned + Check>(
+    flag: &str,
+    path: &Path,
+) -> Result<T> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{flag}: reading {}", path.display()))?;
     let mut de = serde_json::Deserializer::from_str(&text);

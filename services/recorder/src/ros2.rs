@@ -1,13 +1,15 @@
 //! vservo's messages as ROS 2 topics: the cameras (`sensor_msgs/Image` and
 //! `CameraInfo`), `/tf` (`tf2_msgs/TFMessage`), the estimate
 //! (`geometry_msgs/PoseWithCovarianceStamped`), the screw
-//! (`geometry_msgs/TwistStamped`) and the encoders (`sensor_msgs/JointState`),
+//! (`geometry_msgs/TwistStamped`) and the arm's encoders and the head's gaze
+//! (`sensor_msgs/JointState`, the joints of `vservo urdf`),
 //! in CDR with `ros2msg` schemas, over any sink: a ROS 2 bag (`bag`) or
 //! rmw_zenoh's keys (`ros2_live`).
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use anyhow::{Context, Result};
+use vservo_schemas::CameraSide;
 use vservo_schemas::codec;
 use vservo_schemas::keys::task_of;
 use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose, TaskSpec};
@@ -18,6 +20,7 @@ use crate::{SchemaDef, Sink};
 
 /// The joints' names in `joint_states`, as in the URDF (`vservo urdf`).
 pub use vservo_model::JOINT_NAMES;
+pub use vservo_model::urdf::HEAD_JOINTS;
 
 /// Where a task's topics go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -177,6 +180,17 @@ impl<S: Sink> Ros2Layout<S> {
                 self.put(&task, &format!("camera/{side}/image_raw"), &image, ns(h.t))?;
                 let info = camera_info(&cameras[h.side as usize], header);
                 self.put(&task, &format!("camera/{side}/camera_info"), &info, ns(h.t))?;
+                if h.side == CameraSide::Left {
+                    // The head's joints, where this image was taken from.
+                    let m = msg::JointState {
+                        header: msg::Header::at(h.t, ""),
+                        name: HEAD_JOINTS.iter().map(|n| n.to_string()).collect(),
+                        position: h.gaze.to_vec(),
+                        velocity: Vec::new(),
+                        effort: Vec::new(),
+                    };
+                    self.put(&task, "joint_states", &m, ns(h.t))?;
+                }
             }
         } else if key.ends_with("/fusion/estimate") {
             if let Ok(e) = codec::decode::<Estimate>(payload) {
