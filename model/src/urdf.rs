@@ -32,10 +32,10 @@ fn rod(out: &mut String, from: &Isometry3<f64>, length: f64, material: &str) {
         return;
     }
     let centre = from * at(0.0, 0.0, length / 2.0);
-    let _ = write!(
+    let _ = writeln!(
         out,
         "    <visual>{}<geometry><cylinder radius=\"0.03\" length=\"{:.6}\"/></geometry>\
-         <material name=\"{material}\"/></visual>\n",
+         <material name=\"{material}\"/></visual>",
         origin(&centre),
         length.abs()
     );
@@ -157,9 +157,9 @@ pub fn urdf(model: &RobotModel) -> String {
     let mut visuals = String::new();
     for b in Gripper::default().body() {
         let h = b.half_extents * 2.0;
-        let _ = write!(
+        let _ = writeln!(
             visuals,
-            "    <visual>{}<geometry><box size=\"{:.4} {:.4} {:.4}\"/></geometry><material name=\"arm\"/></visual>\n",
+            "    <visual>{}<geometry><box size=\"{:.4} {:.4} {:.4}\"/></geometry><material name=\"arm\"/></visual>",
             origin(&b.e_h_box),
             h.x,
             h.y,
@@ -167,9 +167,9 @@ pub fn urdf(model: &RobotModel) -> String {
         );
     }
     for g in &model.e_g {
-        let _ = write!(
+        let _ = writeln!(
             visuals,
-            "    <visual>{}<geometry><sphere radius=\"0.004\"/></geometry><material name=\"led\"/></visual>\n",
+            "    <visual>{}<geometry><sphere radius=\"0.004\"/></geometry><material name=\"led\"/></visual>",
             origin(&at(g.x, g.y, g.z))
         );
     }
