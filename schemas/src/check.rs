@@ -572,8 +572,6 @@ impl Check for Recorded {
     }
 }
 
-impl Check for FrameTransforms {}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -34,10 +34,7 @@ macro_rules! messages {
             vec![$((
                 <$t as Message>::SCHEMA,
                 serde_json::to_value(schemars::schema_for!($t)).expect("schema serialises"),
-            ),)* (
-                <FrameTransforms as Message>::SCHEMA,
-                serde_json::to_value(schemars::schema_for!(FrameTransforms)).expect("schema serialises"),
-            )]
+            ),)*]
         }
     };
 }
@@ -61,11 +58,6 @@ messages!(
     TaskResult,
     Fault,
 );
-
-/// Foxglove knows `/tf` by this schema name.
-impl Message for FrameTransforms {
-    const SCHEMA: &'static str = "foxglove.FrameTransforms";
-}
 
 /// The schema name of binary images.
 pub const IMAGE_SCHEMA: &str = "vservo.Image";

@@ -336,7 +336,12 @@ fn a_recording_holds_every_message_and_the_python_mcap_reader_agrees() {
     // Foxglove's 3D panel: true frames from ground truth, C/L/R from each left
     // image's gaze, the estimated E and B from each estimate.
     assert_eq!(ch["/tf"]["schema"], "foxglove.FrameTransforms");
+    assert_eq!(ch["/tf"]["encoding"], "protobuf");
     assert_eq!(ch["/tf"]["count"].as_u64(), Some(3 * per_frame));
+    // And what it draws beside them: the gripper's LEDs and body on the true
+    // E and the markers, from ground truth; the LEDs on the estimated E.
+    assert_eq!(ch["/scene"]["schema"], "foxglove.SceneUpdate");
+    assert_eq!(ch["/scene"]["count"].as_u64(), Some(2 * per_frame));
     assert_eq!(ch["sim/image/left"]["encoding"], "vservo.image");
     // Foxglove's Image panel: each camera's pixels, its detected LEDs and its
     // calibration, once per frame, as the well-known protobuf schemas.

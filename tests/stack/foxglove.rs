@@ -29,6 +29,8 @@ fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
             .insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
         let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
         let id = post_task(&up, &json!({"clock": "realtime", "seed": 3}));
+        // A second task at once: the derived channels follow one of them.
+        let other = post_task(&up, &json!({"clock": "lockstep", "seed": 4}));
         let wanted = [
             "/status".to_string(),
             "/camera/left/image".to_string(),
@@ -90,7 +92,8 @@ fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
             channels[&format!("vservo/{id}/fusion/estimate")].1,
             "vservo.Estimate"
         );
-        // Live: the statuses follow one another in order. A realtime task
+        assert!(channels.contains_key(&format!("vservo/{other}/status")));
+        // Live: the statuses of one task, following one another in order. A realtime task
         // drops a frame that completes after a newer one (the supervisor's
         // rule), so on a loaded machine a gap or two is allowed, no more.
         let frames: Vec<u64> = statuses

@@ -1,6 +1,6 @@
 //! How samples become channels: one per Zenoh key with its schema, and
-//! the derived Foxglove ones (`/tf`, the cameras' images, LEDs and
-//! calibration, `/status`).
+//! the derived Foxglove ones (`/tf`, `/scene`, the cameras' images, LEDs
+//! and calibration, `/status`).
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -8,15 +8,15 @@ use anyhow::{Context, Result};
 use bytes::Bytes;
 use foxglove::Encode;
 use foxglove::messages::{
-    CameraCalibration, CircleAnnotation, Color, ImageAnnotations, Point2, RawImage, TextAnnotation,
-    Timestamp,
+    CameraCalibration, CircleAnnotation, Color, CubePrimitive, FrameTransform, FrameTransforms,
+    ImageAnnotations, Point2, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate,
+    SpherePrimitive, TextAnnotation, Timestamp, Vector3,
 };
+use nalgebra::Isometry3;
 use serde::Deserialize;
-use vservo_schemas::codec::Message;
 use vservo_schemas::codec::{self, IMAGE_SCHEMA};
-use vservo_schemas::messages::{
-    Estimate, FrameTransform, FrameTransforms, GroundTruth, ImageHeader, LedMeasurement,
-};
+use vservo_schemas::keys::task_of;
+use vservo_schemas::messages::{Estimate, GroundTruth, ImageHeader, LedMeasurement, TaskSpec};
 use vservo_schemas::scenario::CameraSide;
 
 use crate::*;
@@ -30,12 +30,29 @@ pub struct Layout<S: Sink> {
     pub(crate) messages: u64,
     /// The true cameras, for `/tf` and the calibrations.
     cameras: [vservo_model::Camera; 2],
+    /// Live, where tasks run at once: the one task the derived channels
+    /// show. None: every sample's (a recording holds one task).
+    follow: Option<Follow>,
     /// Reused for every derived Foxglove message.
     scratch: Vec<u8>,
 }
 
+/// Which task a live view's derived channels show: one from its start to
+/// its result, then whichever task speaks next.
+#[derive(Default)]
+struct Follow {
+    task: Option<String>,
+    /// The heads of tasks announced (bounded), to take one up mid-run.
+    heads: HashMap<String, vservo_schemas::HeadSetup>,
+}
+
+/// The most task heads a live view remembers.
+const LIVE_TASKS: usize = 64;
+
 /// The derived channel of frame transforms for Foxglove's 3D panel.
 pub const TF_TOPIC: &str = "/tf";
+/// The gripper's LEDs and body (true and estimated) and the target's markers.
+pub const SCENE_TOPIC: &str = "/scene";
 /// The task's status under a name that does not hold its id.
 pub const STATUS_TOPIC: &str = "/status";
 
@@ -60,13 +77,52 @@ impl<S: Sink> Layout<S> {
             json_schemas: codec::message_schemas().into_iter().collect(),
             messages: 0,
             cameras: vservo_model::StereoRig::from_setup(head).cameras(),
+            follow: None,
             scratch: Vec::new(),
         }
     }
 
-    /// The true cameras of a (new) task's head.
-    pub fn set_head(&mut self, head: &vservo_schemas::HeadSetup) {
-        self.cameras = vservo_model::StereoRig::from_setup(head).cameras();
+    /// A live view's layout: a channel per key of every task, the derived
+    /// channels of one task at a time.
+    pub fn live(sink: S) -> Self {
+        Layout {
+            follow: Some(Follow::default()),
+            ..Layout::new(sink, &Default::default())
+        }
+    }
+
+    /// Whether the derived channels show this sample's task; a live view
+    /// follows one task from its start to its result, then whichever task
+    /// speaks next.
+    fn shows(&mut self, key: &str, payload: &[u8]) -> bool {
+        let Some(follow) = &mut self.follow else {
+            return true;
+        };
+        let Some(task) = task_of(key) else {
+            return false;
+        };
+        if key.ends_with("/task")
+            && let Ok(spec) = codec::decode::<TaskSpec>(payload)
+        {
+            if follow.heads.len() >= LIVE_TASKS {
+                follow.heads.clear();
+            }
+            follow.heads.insert(task.to_string(), spec.scenario.head);
+        }
+        if follow.task.is_none()
+            && let Some(head) = follow.heads.get(task)
+        {
+            self.cameras = vservo_model::StereoRig::from_setup(head).cameras();
+            follow.task = Some(task.to_string());
+        }
+        let shown = follow.task.as_deref() == Some(task);
+        if key.ends_with("/result") {
+            follow.heads.remove(task);
+            if shown {
+                follow.task = None;
+            }
+        }
+        shown
     }
 
     /// A known channel's id and next sequence number.
@@ -192,15 +248,17 @@ impl<S: Sink> Layout<S> {
             s.log_time,
             publish_time,
         )?;
-        if let Some(tf) = transforms(&s.key, &s.payload, &self.cameras) {
-            let schema = Some(<FrameTransforms as Message>::SCHEMA);
-            self.put(
-                TF_TOPIC,
-                schema,
-                &codec::encode(&tf),
-                s.log_time,
-                publish_time,
-            )?;
+        if !self.shows(&s.key, &s.payload) {
+            return Ok(());
+        }
+        if let Some(placed) = transforms(&s.key, &s.payload, &self.cameras) {
+            let tf = FrameTransforms {
+                transforms: placed.iter().map(Placed::foxglove).collect(),
+            };
+            self.put_foxglove(TF_TOPIC, &tf, s.log_time, publish_time)?;
+        }
+        if let Some(scene) = scene(&s.key, &s.payload) {
+            self.put_foxglove(SCENE_TOPIC, &scene, s.log_time, publish_time)?;
         }
         if s.key.ends_with("/status") {
             // Under a fixed name too, so a layout's plots work for any task.
@@ -274,22 +332,59 @@ impl<S: Sink> Layout<S> {
     }
 }
 
+/// A frame a sample places: its pose in its parent at sim time `t`.
+pub(crate) struct Placed {
+    pub t: f64,
+    pub parent: &'static str,
+    pub child: &'static str,
+    pub parent_h_child: Isometry3<f64>,
+}
+
+impl Placed {
+    fn foxglove(&self) -> FrameTransform {
+        let (v, q) = (
+            self.parent_h_child.translation.vector,
+            self.parent_h_child.rotation,
+        );
+        FrameTransform {
+            timestamp: Some(sim_timestamp(self.t)),
+            parent_frame_id: self.parent.into(),
+            child_frame_id: self.child.into(),
+            translation: Some(Vector3 {
+                x: v.x,
+                y: v.y,
+                z: v.z,
+            }),
+            rotation: Some(Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            }),
+        }
+    }
+}
+
 /// The frames a sample places: the true W, B, E, G, O from ground truth;
 /// C, L, R from an image's gaze; the estimated E and B from an estimate.
 pub(crate) fn transforms(
     key: &str,
     payload: &[u8],
     cameras: &[vservo_model::Camera; 2],
-) -> Option<FrameTransforms> {
-    let tf =
-        |t: f64, child: &str, h: &nalgebra::Isometry3<f64>| FrameTransform::new(t, "W", child, h);
-    let transforms = if key.ends_with("/sim/truth") {
+) -> Option<Vec<Placed>> {
+    let placed = |t, parent, child, parent_h_child| Placed {
+        t,
+        parent,
+        child,
+        parent_h_child,
+    };
+    Some(if key.ends_with("/sim/truth") {
         let g: GroundTruth = codec::decode(payload).ok()?;
         vec![
-            tf(g.t, "B", &g.b_h_w.isometry()?.inverse()),
-            tf(g.t, "E", &g.w_h_e.isometry()?),
-            tf(g.t, "G", &g.w_h_g.isometry()?),
-            tf(g.t, "O", &g.w_h_o.isometry()?),
+            placed(g.t, "W", "B", g.b_h_w.isometry()?.inverse()),
+            placed(g.t, "W", "E", g.w_h_e.isometry()?),
+            placed(g.t, "W", "G", g.w_h_g.isometry()?),
+            placed(g.t, "W", "O", g.w_h_o.isometry()?),
         ]
     } else if key.ends_with("/sim/image/left") {
         let (h, _) = codec::decode_image(payload).ok()?;
@@ -299,20 +394,111 @@ pub(crate) fn transforms(
         }
         .w_h_c();
         vec![
-            tf(h.t, "C", &w_h_c),
-            FrameTransform::new(h.t, "C", frame_of(CameraSide::Left), &cameras[0].c_h_cam),
-            FrameTransform::new(h.t, "C", frame_of(CameraSide::Right), &cameras[1].c_h_cam),
+            placed(h.t, "W", "C", w_h_c),
+            placed(h.t, "C", frame_of(CameraSide::Left), cameras[0].c_h_cam),
+            placed(h.t, "C", frame_of(CameraSide::Right), cameras[1].c_h_cam),
         ]
     } else if key.ends_with("/fusion/estimate") {
         let e: Estimate = codec::decode(payload).ok()?;
         vec![
-            tf(e.t, "E_estimated", &e.w_h_e.isometry()?),
-            tf(e.t, "B_estimated", &e.b_h_w.isometry()?.inverse()),
+            placed(e.t, "W", "E_estimated", e.w_h_e.isometry()?),
+            placed(e.t, "W", "B_estimated", e.b_h_w.isometry()?.inverse()),
         ]
     } else {
         return None;
+    })
+}
+
+/// What Foxglove's 3D panel draws beside the frames: from ground truth, the
+/// gripper's body and LEDs on the true E and the target's markers A and B;
+/// from an estimate, the LEDs where the estimate puts E.
+fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
+    let colour = |r, g, b| Some(Color { r, g, b, a: 1.0 });
+    let pose = |h: &Isometry3<f64>| {
+        let (v, q) = (h.translation.vector, h.rotation);
+        Some(Pose {
+            position: Some(Vector3 {
+                x: v.x,
+                y: v.y,
+                z: v.z,
+            }),
+            orientation: Some(Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            }),
+        })
     };
-    Some(FrameTransforms { transforms })
+    let at = |x, y, z| pose(&Isometry3::translation(x, y, z));
+    let sphere = |p: Option<Pose>, d: f64, c| SpherePrimitive {
+        pose: p,
+        size: Some(Vector3 { x: d, y: d, z: d }),
+        color: c,
+    };
+    let gripper = vservo_model::Gripper::default();
+    let leds = |c| -> Vec<SpherePrimitive> {
+        gripper
+            .e_g()
+            .iter()
+            .map(|g| sphere(at(g.x, g.y, g.z), 0.008, c))
+            .collect()
+    };
+    let entity = |t, frame: &str, id: &str| SceneEntity {
+        timestamp: Some(sim_timestamp(t)),
+        frame_id: frame.into(),
+        id: id.into(),
+        frame_locked: true,
+        ..Default::default()
+    };
+    let entities = if key.ends_with("/sim/truth") {
+        let g: GroundTruth = codec::decode(payload).ok()?;
+        let body = gripper
+            .body()
+            .iter()
+            .map(|b| CubePrimitive {
+                pose: pose(&b.e_h_box),
+                size: Some(Vector3 {
+                    x: 2.0 * b.half_extents.x,
+                    y: 2.0 * b.half_extents.y,
+                    z: 2.0 * b.half_extents.z,
+                }),
+                color: Some(Color {
+                    r: 0.7,
+                    g: 0.7,
+                    b: 0.75,
+                    a: 0.6,
+                }),
+            })
+            .collect();
+        let markers = [g.a, g.b]
+            .iter()
+            .map(|m| sphere(at(m.x, m.y, m.z), 0.012, colour(0.1, 0.3, 1.0)))
+            .collect();
+        vec![
+            SceneEntity {
+                spheres: leds(colour(1.0, 0.1, 0.1)),
+                cubes: body,
+                ..entity(g.t, "E", "gripper")
+            },
+            SceneEntity {
+                spheres: markers,
+                ..entity(g.t, "W", "target")
+            },
+        ]
+    } else if key.ends_with("/fusion/estimate") {
+        let e: Estimate = codec::decode(payload).ok()?;
+        vec![SceneEntity {
+            spheres: leds(colour(0.1, 1.0, 0.2)),
+            ..entity(e.t, "E_estimated", "gripper_estimated")
+        }]
+    } else {
+        return None;
+    };
+    Some(SceneUpdate {
+        entities,
+        ..Default::default()
+    })
 }
 
 /// The camera's frame in `/tf`.

@@ -1,6 +1,9 @@
 //! `vservo up --foxglove ADDR`: every task's messages, live, over Foxglove's
 //! WebSocket protocol, laid out as a recording is (a channel per key, `/tf`,
-//! `/status`, the cameras), so a layout made for recordings works live too.
+//! `/scene`, `/status`, the cameras), so a layout made for recordings works
+//! live too. The derived channels show one task at a time, from its start to
+//! its result (then whichever task speaks next), so tasks running at once
+//! never mix; each task's own keys are channels of their own.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -8,8 +11,6 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use vservo_bus::zenoh::Session;
-use vservo_schemas::codec;
-use vservo_schemas::messages::TaskSpec;
 
 use crate::{Layout, Sample, SchemaDef, Sink};
 
@@ -96,14 +97,9 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
             context,
             channels: Vec::new(),
         };
-        let mut layout = Layout::new(sink, &Default::default());
+        let mut layout = Layout::live(sink);
         while let Ok(s) = rx.recv() {
             budget.release(s.cost());
-            if s.key.ends_with("/task")
-                && let Ok(spec) = codec::decode::<TaskSpec>(&s.payload)
-            {
-                layout.set_head(&spec.scenario.head);
-            }
             if let Err(e) = layout.write(&s) {
                 tracing::warn!(key = %s.key, "not shown live: {e:#}");
             }

@@ -129,36 +129,33 @@ impl<S: Sink> Ros2Layout<S> {
         let Some(cameras) = self.cameras.get(&task).cloned() else {
             return Ok(());
         };
-        if let Some(tf) = transforms(key, payload, &cameras) {
-            let t = tf.transforms.first().map_or(0.0, |f| {
-                f.timestamp.sec as f64 + f.timestamp.nsec as f64 * 1e-9
-            });
+        if let Some(placed) = transforms(key, payload, &cameras) {
+            let t = placed.first().map_or(0.0, |p| p.t);
             let m = msg::TfMessage {
-                transforms: tf
-                    .transforms
+                transforms: placed
                     .iter()
-                    .map(|f| msg::TransformStamped {
-                        header: msg::Header {
-                            stamp: msg::Time {
-                                sec: f.timestamp.sec as i32,
-                                nanosec: f.timestamp.nsec,
+                    .map(|p| {
+                        let (v, q) = (
+                            p.parent_h_child.translation.vector,
+                            p.parent_h_child.rotation,
+                        );
+                        msg::TransformStamped {
+                            header: msg::Header::at(p.t, p.parent),
+                            child_frame_id: p.child.to_string(),
+                            transform: msg::Transform {
+                                translation: msg::Vector3 {
+                                    x: v.x,
+                                    y: v.y,
+                                    z: v.z,
+                                },
+                                rotation: msg::Quaternion {
+                                    x: q.i,
+                                    y: q.j,
+                                    z: q.k,
+                                    w: q.w,
+                                },
                             },
-                            frame_id: f.parent_frame_id.clone(),
-                        },
-                        child_frame_id: f.child_frame_id.clone(),
-                        transform: msg::Transform {
-                            translation: msg::Vector3 {
-                                x: f.translation.x,
-                                y: f.translation.y,
-                                z: f.translation.z,
-                            },
-                            rotation: msg::Quaternion {
-                                x: f.rotation.x,
-                                y: f.rotation.y,
-                                z: f.rotation.z,
-                                w: f.rotation.w,
-                            },
-                        },
+                        }
                     })
                     .collect(),
             };
