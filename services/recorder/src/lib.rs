@@ -3,10 +3,12 @@
 //! (jsonschema for JSON messages), log time = receive time, publish time =
 //! sim time, per-channel sequence numbers, zstd chunks, summary and index,
 //! and a metadata record with the task. Derived channels make the file
-//! Foxglove-ready: `/tf` (FrameTransforms), and per camera `/camera/<side>/image`
+//! Foxglove-ready: `/tf` (FrameTransforms), `/scene` (SceneUpdate), and per camera `/camera/<side>/image`
 //! (RawImage), `/status` (the task's status, for plots), `/camera/<side>/leds` (ImageAnnotations of the detected LEDs)
 //! and `/camera/<side>/calibration` (CameraCalibration of the true camera).
 //! The same layout serves a live view over Foxglove's WebSocket (`live`).
+//! `ros2` lays the same samples out as ROS 2 topics, for a bag (`bag`) or
+//! rmw_zenoh's keys (`ros2_live`).
 
 mod bag;
 mod layout;
