@@ -1,7 +1,10 @@
 //! The robot as a URDF, for RViz and Foxglove: the head's pan and tilt with
 //! the two cameras, the Puma 560 from its DH table, the gripper with its
-//! LEDs. Frames are named as in `/tf` (W, C, L, R, B, E, G) and joints as in
-//! `joint_states`, so a bag or a live task moves it.
+//! LEDs. Its joints are those of `joint_states`, so a bag or a live task
+//! moves it. Its links are `/tf`'s frames under `model/` (`model/E`), hung
+//! from `/tf`'s W: the robot drawn where it believes itself (its encoders
+//! through its nominal kinematics, its hand-eye prior), beside the true
+//! frames, never in their place.
 
 use std::fmt::Write;
 
@@ -41,8 +44,19 @@ fn rod(out: &mut String, from: &Isometry3<f64>, length: f64, material: &str) {
     );
 }
 
+/// The links' prefix; W, the root, is `/tf`'s own.
+pub const PREFIX: &str = "model/";
+
+fn frame(name: &str) -> String {
+    if name == "W" {
+        name.to_string()
+    } else {
+        format!("{PREFIX}{name}")
+    }
+}
+
 fn link(out: &mut String, name: &str, visuals: &str) {
-    let _ = writeln!(out, "  <link name=\"{name}\">\n{visuals}  </link>");
+    let _ = writeln!(out, "  <link name=\"{}\">\n{visuals}  </link>", frame(name));
 }
 
 fn joint(
@@ -57,7 +71,9 @@ fn joint(
     let _ = writeln!(out, "  <joint name=\"{name}\" type=\"{kind}\">");
     let _ = writeln!(
         out,
-        "    <parent link=\"{parent}\"/>\n    <child link=\"{child}\"/>\n    {}",
+        "    <parent link=\"{}\"/>\n    <child link=\"{}\"/>\n    {}",
+        frame(parent),
+        frame(child),
         origin(o)
     );
     if let Some((axis, [lo, hi])) = axis {

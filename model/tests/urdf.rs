@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
-use vservo_model::urdf::{HEAD_JOINTS, urdf};
+use vservo_model::urdf::{HEAD_JOINTS, PREFIX, urdf};
 use vservo_model::{Gaze, JOINT_NAMES, RobotModel};
 use vservo_schemas::Preset;
 
@@ -117,7 +117,7 @@ fn every_frame_of_the_urdf_is_where_the_model_puts_it() {
                 ("L", w_h_c * cameras[0].c_h_cam),
                 ("R", w_h_c * cameras[1].c_h_cam),
             ] {
-                let got = pose(&tree, link, &values);
+                let got = pose(&tree, &format!("{PREFIX}{link}"), &values);
                 let d = got.inverse() * want;
                 assert!(
                     d.translation.vector.norm() < 1e-8 && d.rotation.angle() < 1e-9,

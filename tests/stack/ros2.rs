@@ -94,7 +94,21 @@ fn a_live_task_reads_as_ros2_topics_in_rmw_zenohs_format() {
             "no token for {topic}: {tokens:?}"
         );
     }
-    assert!(s["compared"].as_u64().unwrap() > 4 * frames, "{s}");
+    for what in [
+        "estimate",
+        "screw",
+        "joints",
+        "head",
+        "image",
+        "camera_info",
+    ] {
+        assert_eq!(
+            s["compared"][what].as_u64(),
+            Some(frames),
+            "{what}: {}",
+            s["compared"]
+        );
+    }
 }
 
 #[test]
@@ -146,8 +160,26 @@ fn a_recording_becomes_a_ros2_bag_that_rosbags_and_mcap_ros2_decode() {
     assert_eq!(written["messages"].as_u64(), Some(total));
     assert_eq!(s["rosbags_decoded"].as_u64(), Some(total));
     assert_eq!(s["mcap_ros2_decoded"].as_u64(), Some(total));
-    // Per frame: estimate (2 or 3 fields), screw, joints, image.
-    assert!(s["compared"].as_u64().unwrap() >= 6 * frames, "{s}");
+    // Every frame's value compared, each kind of it.
+    for (what, per_frame) in [
+        ("estimate position", 1),
+        ("estimate orientation", 1),
+        ("estimate covariance", 1),
+        ("screw linear", 1),
+        ("screw angular", 1),
+        ("joints", 1),
+        ("head", 1),
+        ("image pixels", 1),
+        ("camera_info", 2),
+        ("tf E", 1),
+    ] {
+        assert_eq!(
+            s["compared"][what].as_u64(),
+            Some(per_frame * frames),
+            "{what}: {}",
+            s["compared"]
+        );
+    }
     let frames_seen: Vec<&str> = s["tf_frames"]
         .as_array()
         .unwrap()

@@ -21,11 +21,17 @@ recording, bag = Path(sys.argv[1]), Path(sys.argv[2])
 jazzy = get_typestore(Stores.ROS2_JAZZY)
 
 # The recording's own JSON messages, by kind and frame.
-truth = {"estimate": {}, "screw": {}, "kinematics": {}, "image": {}}
+truth = {"estimate": {}, "screw": {}, "kinematics": {}, "image": {}, "truth": {}}
+spec = None
 with open(recording, "rb") as f:
     for _, channel, message in make_reader(f).iter_messages():
         key = channel.topic
-        if key.endswith("/fusion/estimate"):
+        if key.endswith("/task"):
+            spec = json.loads(message.data)
+        elif key.endswith("/sim/truth"):
+            g = json.loads(message.data)
+            truth["truth"][round(g["t"], 6)] = g
+        elif key.endswith("/fusion/estimate"):
             e = json.loads(message.data)
             truth["estimate"][round(e["t"], 6)] = e
         elif key.endswith("/control/screw"):
@@ -42,7 +48,7 @@ with open(recording, "rb") as f:
 
 # rosbags: a store holding only what the bag's schemas define.
 store = get_typestore(Stores.EMPTY)
-summary = {"topics": {}, "hash_mismatch": [], "value_mismatch": [], "compared": 0}
+summary = {"topics": {}, "hash_mismatch": [], "value_mismatch": [], "compared": {}}
 with AnyReader([bag]) as reader:
     for c in reader.connections:
         sections = c.msgdef.data.split("=" * 80 + "\n")
@@ -59,9 +65,12 @@ with AnyReader([bag]) as reader:
             summary["hash_mismatch"].append(c.msgtype)
 
     def differ(what, a, b):
-        if a != b:
+        if a != b and len(summary["value_mismatch"]) < 20:
             summary["value_mismatch"].append(f"{what}: {a} != {b}")
-        summary["compared"] += 1
+        summary["compared"][what] = summary["compared"].get(what, 0) + 1
+
+    head = spec["scenario"]["head"]
+    focal = head["focal_px"]
 
     decoded = 0
     frames = set()
@@ -91,9 +100,19 @@ with AnyReader([bag]) as reader:
             header, rgb = truth["image"][t]
             differ("image size", [m.width, m.height, m.step, m.encoding], [header["width"], header["height"], 3 * header["width"], "rgb8"])
             differ("image pixels", bytes(m.data) == rgb, True)
+        elif c.topic in ("/camera/left/camera_info", "/camera/right/camera_info"):
+            # The true camera of the task's head: centred, focal_px.
+            differ("camera_info", [m.width, m.height, list(m.k)], [384, 288, [focal, 0, 191.5, 0, focal, 143.5, 0, 0, 1]])
         elif c.topic == "/tf":
             for tr in m.transforms:
                 frames.add(tr.child_frame_id)
+                stamp = round(tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9, 6)
+                g = truth["truth"].get(stamp)
+                if tr.child_frame_id == "E" and g is not None:
+                    p, q = tr.transform.translation, tr.transform.rotation
+                    w = g["w_h_e"]
+                    differ("tf E", [tr.header.frame_id, p.x, p.y, p.z, q.x, q.y, q.z, q.w],
+                           ["W"] + [w["position"][k] for k in "xyz"] + [w["orientation"][k] for k in "xyzw"])
     summary["rosbags_decoded"] = decoded
     summary["tf_frames"] = sorted(frames)
 

@@ -74,7 +74,7 @@ while time.time() < deadline and not done.is_set():
 done.wait(180)
 time.sleep(1.0)
 
-summary = {"task": task, "tokens": tokens, "topics": {}, "bad": [], "compared": 0}
+summary = {"task": task, "tokens": tokens, "topics": {}, "bad": [], "compared": {}}
 
 
 def bad(what):
@@ -83,7 +83,7 @@ def bad(what):
 
 
 def differ(what, a, b):
-    summary["compared"] += 1
+    summary["compared"][what] = summary["compared"].get(what, 0) + 1
     if a != b:
         bad(f"{what}: {a} != {b}")
 
@@ -102,6 +102,7 @@ def by_time(kind):
 
 
 estimates, screws = by_time("fusion/estimate"), by_time("control/screw")
+FOCAL = json.loads(own["task"][0])["scenario"]["head"]["focal_px"]
 kinematics, images = by_time("sim/kinematics"), by_time("sim/image/left")
 last_sequence = {}
 for key, payload, attachment in ros:
@@ -134,9 +135,13 @@ for key, payload, attachment in ros:
     if leaf == "estimate" and t in estimates:
         w = estimates[t]["w_h_e"]
         p = m.pose.pose.position
-        differ("estimate position", [p.x, p.y, p.z], [w["position"][k] for k in "xyz"])
+        q = m.pose.pose.orientation
+        differ("estimate", [p.x, p.y, p.z, q.x, q.y, q.z, q.w],
+               [w["position"][k] for k in "xyz"] + [w["orientation"][k] for k in "xyzw"])
     elif leaf == "screw" and t in screws:
-        differ("screw", [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z], screws[t]["e_screw"]["v"])
+        tw, e = m.twist, screws[t]["e_screw"]
+        differ("screw", [tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z],
+               e["v"] + e["omega"])
     elif leaf == "joint_states" and list(m.name) == ["head_pan", "head_tilt"]:
         if t in images:
             differ("head", list(m.position), images[t][0]["gaze"])
@@ -145,8 +150,8 @@ for key, payload, attachment in ros:
     elif leaf == "camera/left/image_raw" and t in images:
         header, rgb = images[t]
         differ("image", [m.width, m.height, bytes(m.data) == rgb], [header["width"], header["height"], True])
-    elif leaf == "camera/left/camera_info":
-        differ("camera_info", [m.width, m.height, m.k[8], m.p[10]], [384, 288, 1.0, 1.0])
+    elif leaf == "camera/left/camera_info" and t in images:
+        differ("camera_info", [m.width, m.height, list(m.k)], [384, 288, [FOCAL, 0, 191.5, 0, FOCAL, 143.5, 0, 0, 1]])
 
 summary["own"] = {k: len(v) for k, v in own.items()}
 print(json.dumps(summary), flush=True)

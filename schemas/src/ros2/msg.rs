@@ -122,10 +122,6 @@ impl Time {
             nanosec: ((t - sec) * 1e9).round().min(999_999_999.0) as u32,
         }
     }
-
-    pub fn seconds(&self) -> f64 {
-        self.sec as f64 + self.nanosec as f64 * 1e-9
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -203,6 +199,25 @@ pub struct Transform {
     pub rotation: Quaternion,
 }
 
+impl From<&nalgebra::Isometry3<f64>> for Transform {
+    fn from(h: &nalgebra::Isometry3<f64>) -> Transform {
+        let (v, q) = (h.translation.vector, h.rotation);
+        Transform {
+            translation: Vector3 {
+                x: v.x,
+                y: v.y,
+                z: v.z,
+            },
+            rotation: Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TransformStamped {
     pub header: Header,
@@ -269,6 +284,19 @@ pub struct JointState {
     pub position: Vec<f64>,
     pub velocity: Vec<f64>,
     pub effort: Vec<f64>,
+}
+
+impl JointState {
+    /// Positions only, at sim time `t`.
+    pub fn positions(t: f64, names: &[&str], position: &[f64]) -> JointState {
+        JointState {
+            header: Header::at(t, ""),
+            name: names.iter().map(|n| n.to_string()).collect(),
+            position: position.to_vec(),
+            velocity: Vec::new(),
+            effort: Vec::new(),
+        }
+    }
 }
 
 /// `float64[N]` beyond serde's 32: N values, no length.

@@ -12,15 +12,23 @@ pub const ADMIN_SPACE: &str = "@ros2_lv";
 /// as the bridge blocks rather than drop a sample to a slow reader.
 pub const QOS: &str = "::2,:,:,:,,";
 
-/// A name as one ROS 2 name token: letters, digits and `_`, never starting
-/// with a digit (a task id `t-01` becomes `t_01`).
+/// A name as one ROS 2 name token (letters, digits and `_`, not starting
+/// with a digit), one to one: `_` becomes `__`, any other character and a
+/// leading digit `_` and its hex code (`t-01` is `t_2d01`, `1x` is `_31x`),
+/// so two task ids never share a topic.
 pub fn name_token(s: &str) -> String {
-    let mut out: String = s
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
-        .collect();
-    if !out.starts_with(|c: char| c.is_ascii_alphabetic()) {
-        out.insert(0, 't');
+    let mut out = String::with_capacity(s.len() + 2);
+    for (i, c) in s.chars().enumerate() {
+        match c {
+            '_' => out.push_str("__"),
+            c if c.is_ascii_alphabetic() || (c.is_ascii_digit() && i > 0) => out.push(c),
+            c => {
+                let mut utf8 = [0u8; 4];
+                for b in c.encode_utf8(&mut utf8).bytes() {
+                    out.push_str(&format!("_{b:02x}"));
+                }
+            }
+        }
     }
     out
 }
@@ -135,8 +143,22 @@ mod tests {
             "@ros2_lv/7/ab12/0/3/MP/%/%vservo/bridge/%vservo%t1%screw/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_"
         ));
         assert!(token.ends_with("/::2,:,:,:,,"));
-        assert_eq!(name_token("t-01"), "t_01");
-        assert_eq!(name_token("9x"), "t9x");
+        assert_eq!(name_token("t-01"), "t_2d01");
+        assert_eq!(name_token("9x"), "_39x");
+        assert_eq!(name_token("t18f25a"), "t18f25a");
+        // One to one over task ids, which could otherwise share topics.
+        let ids = [
+            "t-01", "t_01", "t__01", "t_2d01", "1", "t1", "_31", "a-", "a_",
+        ];
+        let tokens: std::collections::HashSet<String> = ids.iter().map(|i| name_token(i)).collect();
+        assert_eq!(tokens.len(), ids.len(), "{tokens:?}");
+        for t in &tokens {
+            assert!(
+                t.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+                "{t}"
+            );
+            assert!(!t.starts_with(|c: char| c.is_ascii_digit()), "{t}");
+        }
     }
 
     #[test]

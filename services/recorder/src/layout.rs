@@ -2,7 +2,7 @@
 //! the derived Foxglove ones (`/tf`, `/scene`, the cameras' images, LEDs
 //! and calibration, `/status`).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use anyhow::{Context, Result};
 use bytes::Bytes;
@@ -38,16 +38,56 @@ pub struct Layout<S: Sink> {
 }
 
 /// Which task a live view's derived channels show: one from its start to
-/// its result, then whichever task speaks next.
+/// its result (or to a silence of `QUIET_NS`), then whichever task speaks
+/// next.
 #[derive(Default)]
 struct Follow {
     task: Option<String>,
-    /// The heads of tasks announced (bounded), to take one up mid-run.
-    heads: HashMap<String, vservo_schemas::HeadSetup>,
+    /// When the followed task last spoke (receive time, ns).
+    last: u64,
+    heads: Heads,
 }
 
-/// The most task heads a live view remembers.
+/// A followed task silent this long (its supervisor gone) gives way.
+const QUIET_NS: u64 = 5_000_000_000;
+
+/// The most tasks a live view keeps the cameras of.
 const LIVE_TASKS: usize = 64;
+
+/// The true cameras of the tasks announced, at most `LIVE_TASKS`, the
+/// oldest giving way.
+#[derive(Default)]
+pub(crate) struct Heads {
+    order: VecDeque<String>,
+    cameras: HashMap<String, [vservo_model::Camera; 2]>,
+}
+
+impl Heads {
+    /// Takes a task's spec; returns a task that gave way for it.
+    pub(crate) fn announce(&mut self, key: &str, payload: &[u8]) -> Option<String> {
+        let task = task_of(key)?;
+        let spec = codec::decode::<TaskSpec>(payload).ok()?;
+        let cameras = vservo_model::StereoRig::from_setup(&spec.scenario.head).cameras();
+        if self.cameras.insert(task.to_string(), cameras).is_some() {
+            return None;
+        }
+        self.order.push_back(task.to_string());
+        (self.order.len() > LIVE_TASKS).then(|| {
+            let oldest = self.order.pop_front().expect("over the bound");
+            self.cameras.remove(&oldest);
+            oldest
+        })
+    }
+
+    pub(crate) fn get(&self, task: &str) -> Option<&[vservo_model::Camera; 2]> {
+        self.cameras.get(task)
+    }
+
+    pub(crate) fn remove(&mut self, task: &str) {
+        self.cameras.remove(task);
+        self.order.retain(|t| t != task);
+    }
+}
 
 /// The derived channel of frame transforms for Foxglove's 3D panel.
 pub const TF_TOPIC: &str = "/tf";
@@ -94,28 +134,28 @@ impl<S: Sink> Layout<S> {
     /// Whether the derived channels show this sample's task; a live view
     /// follows one task from its start to its result, then whichever task
     /// speaks next.
-    fn shows(&mut self, key: &str, payload: &[u8]) -> bool {
+    fn shows(&mut self, key: &str, payload: &[u8], now: u64) -> bool {
         let Some(follow) = &mut self.follow else {
             return true;
         };
         let Some(task) = task_of(key) else {
             return false;
         };
-        if key.ends_with("/task")
-            && let Ok(spec) = codec::decode::<TaskSpec>(payload)
-        {
-            if follow.heads.len() >= LIVE_TASKS {
-                follow.heads.clear();
-            }
-            follow.heads.insert(task.to_string(), spec.scenario.head);
+        if key.ends_with("/task") {
+            follow.heads.announce(key, payload);
         }
-        if follow.task.is_none()
-            && let Some(head) = follow.heads.get(task)
+        let quiet = now.saturating_sub(follow.last) > QUIET_NS;
+        if follow.task.as_deref() != Some(task)
+            && (follow.task.is_none() || quiet)
+            && let Some(cameras) = follow.heads.get(task)
         {
-            self.cameras = vservo_model::StereoRig::from_setup(head).cameras();
+            self.cameras = *cameras;
             follow.task = Some(task.to_string());
         }
         let shown = follow.task.as_deref() == Some(task);
+        if shown {
+            follow.last = now;
+        }
         if key.ends_with("/result") {
             follow.heads.remove(task);
             if shown {
@@ -248,7 +288,7 @@ impl<S: Sink> Layout<S> {
             s.log_time,
             publish_time,
         )?;
-        if !self.shows(&s.key, &s.payload) {
+        if !self.shows(&s.key, &s.payload, s.log_time) {
             return Ok(());
         }
         if let Some(placed) = transforms(&s.key, &s.payload, &self.cameras) {
@@ -342,26 +382,31 @@ pub(crate) struct Placed {
 
 impl Placed {
     fn foxglove(&self) -> FrameTransform {
-        let (v, q) = (
-            self.parent_h_child.translation.vector,
-            self.parent_h_child.rotation,
-        );
+        let pose = foxglove_pose(&self.parent_h_child);
         FrameTransform {
             timestamp: Some(sim_timestamp(self.t)),
             parent_frame_id: self.parent.into(),
             child_frame_id: self.child.into(),
-            translation: Some(Vector3 {
-                x: v.x,
-                y: v.y,
-                z: v.z,
-            }),
-            rotation: Some(Quaternion {
-                x: q.i,
-                y: q.j,
-                z: q.k,
-                w: q.w,
-            }),
+            translation: pose.position,
+            rotation: pose.orientation,
         }
+    }
+}
+
+fn foxglove_pose(h: &Isometry3<f64>) -> Pose {
+    let (v, q) = (h.translation.vector, h.rotation);
+    Pose {
+        position: Some(Vector3 {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }),
+        orientation: Some(Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
     }
 }
 
@@ -381,10 +426,10 @@ pub(crate) fn transforms(
     Some(if key.ends_with("/sim/truth") {
         let g: GroundTruth = codec::decode(payload).ok()?;
         vec![
-            placed(g.t, "W", "B", g.b_h_w.isometry()?.inverse()),
-            placed(g.t, "W", "E", g.w_h_e.isometry()?),
-            placed(g.t, "W", "G", g.w_h_g.isometry()?),
-            placed(g.t, "W", "O", g.w_h_o.isometry()?),
+            placed(g.t, "W", "B", g.b_h_w.exact_isometry()?.inverse()),
+            placed(g.t, "W", "E", g.w_h_e.exact_isometry()?),
+            placed(g.t, "W", "G", g.w_h_g.exact_isometry()?),
+            placed(g.t, "W", "O", g.w_h_o.exact_isometry()?),
         ]
     } else if key.ends_with("/sim/image/left") {
         let (h, _) = codec::decode_image(payload).ok()?;
@@ -401,8 +446,8 @@ pub(crate) fn transforms(
     } else if key.ends_with("/fusion/estimate") {
         let e: Estimate = codec::decode(payload).ok()?;
         vec![
-            placed(e.t, "W", "E_estimated", e.w_h_e.isometry()?),
-            placed(e.t, "W", "B_estimated", e.b_h_w.isometry()?.inverse()),
+            placed(e.t, "W", "E_estimated", e.w_h_e.exact_isometry()?),
+            placed(e.t, "W", "B_estimated", e.b_h_w.exact_isometry()?.inverse()),
         ]
     } else {
         return None;
@@ -411,25 +456,10 @@ pub(crate) fn transforms(
 
 /// What Foxglove's 3D panel draws beside the frames: from ground truth, the
 /// gripper's body and LEDs on the true E and the target's markers A and B;
-/// from an estimate, the LEDs where the estimate puts E.
+/// from an estimate, the LEDs where the estimate puts them (K1 ᴱG on E).
 fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
     let colour = |r, g, b| Some(Color { r, g, b, a: 1.0 });
-    let pose = |h: &Isometry3<f64>| {
-        let (v, q) = (h.translation.vector, h.rotation);
-        Some(Pose {
-            position: Some(Vector3 {
-                x: v.x,
-                y: v.y,
-                z: v.z,
-            }),
-            orientation: Some(Quaternion {
-                x: q.i,
-                y: q.j,
-                z: q.k,
-                w: q.w,
-            }),
-        })
-    };
+    let pose = |h: &Isometry3<f64>| Some(foxglove_pose(h));
     let at = |x, y, z| pose(&Isometry3::translation(x, y, z));
     let sphere = |p: Option<Pose>, d: f64, c| SpherePrimitive {
         pose: p,
@@ -437,11 +467,12 @@ fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
         color: c,
     };
     let gripper = vservo_model::Gripper::default();
-    let leds = |c| -> Vec<SpherePrimitive> {
+    // K1 scales the LED model where the estimate puts it (`State::w_g`).
+    let leds = |c, k1: f64| -> Vec<SpherePrimitive> {
         gripper
             .e_g()
             .iter()
-            .map(|g| sphere(at(g.x, g.y, g.z), 0.008, c))
+            .map(|g| sphere(at(k1 * g.x, k1 * g.y, k1 * g.z), 0.008, c))
             .collect()
     };
     let entity = |t, frame: &str, id: &str| SceneEntity {
@@ -477,7 +508,7 @@ fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
             .collect();
         vec![
             SceneEntity {
-                spheres: leds(colour(1.0, 0.1, 0.1)),
+                spheres: leds(colour(1.0, 0.1, 0.1), 1.0),
                 cubes: body,
                 ..entity(g.t, "E", "gripper")
             },
@@ -489,7 +520,7 @@ fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
     } else if key.ends_with("/fusion/estimate") {
         let e: Estimate = codec::decode(payload).ok()?;
         vec![SceneEntity {
-            spheres: leds(colour(0.1, 1.0, 0.2)),
+            spheres: leds(colour(0.1, 1.0, 0.2), e.k1.unwrap_or(1.0)),
             ..entity(e.t, "E_estimated", "gripper_estimated")
         }]
     } else {

@@ -193,4 +193,141 @@ mod tests {
         assert!(e.contains("not an MCAP file"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    /// A sink that keeps what was logged, by topic.
+    #[derive(Default)]
+    struct Kept {
+        topics: Vec<String>,
+        logged: Vec<(String, Vec<u8>)>,
+        closed: Vec<String>,
+    }
+
+    impl Sink for Kept {
+        fn channel(
+            &mut self,
+            topic: &str,
+            _schema: Option<SchemaDef>,
+            _encoding: &str,
+            _metadata: &std::collections::BTreeMap<String, String>,
+        ) -> anyhow::Result<u32> {
+            self.topics.push(topic.to_string());
+            Ok(self.topics.len() as u32 - 1)
+        }
+
+        fn log(
+            &mut self,
+            channel: u32,
+            _: u32,
+            payload: &[u8],
+            _: u64,
+            _: u64,
+        ) -> anyhow::Result<()> {
+            let topic = self.topics[channel as usize].clone();
+            self.logged.push((topic, payload.to_vec()));
+            Ok(())
+        }
+
+        fn close(&mut self, channel: u32) {
+            self.closed.push(self.topics[channel as usize].clone());
+        }
+    }
+
+    fn sample(key: &str, payload: Vec<u8>, log_time_s: u64) -> Sample {
+        Sample {
+            key: key.into(),
+            schema: None,
+            payload: payload.into(),
+            log_time: log_time_s * 1_000_000_000,
+        }
+    }
+
+    fn task_spec(id: &str) -> Vec<u8> {
+        vservo_schemas::codec::encode(&TaskSpec {
+            id: id.into(),
+            ..spec(None)
+        })
+    }
+
+    #[test]
+    fn a_live_view_shows_one_task_until_its_result_or_its_silence() {
+        let mut layout = Layout::live(Kept::default());
+        let status = |task: &str, t: u64| {
+            sample(
+                &format!("vservo/{task}/status"),
+                task.as_bytes().to_vec(),
+                t,
+            )
+        };
+        layout
+            .write(&sample("vservo/a/task", task_spec("a"), 0))
+            .unwrap();
+        layout
+            .write(&sample("vservo/b/task", task_spec("b"), 0))
+            .unwrap();
+        for t in 1..4 {
+            layout.write(&status("a", t)).unwrap();
+            layout.write(&status("b", t)).unwrap();
+        }
+        let shown = |l: &Layout<Kept>| -> Vec<String> {
+            l.sink
+                .logged
+                .iter()
+                .filter(|(topic, _)| topic == STATUS_TOPIC)
+                .map(|(_, p)| String::from_utf8(p.clone()).unwrap())
+                .collect()
+        };
+        assert_eq!(shown(&layout), ["a", "a", "a"]);
+        // a's result: b speaks next and takes the view.
+        layout
+            .write(&sample("vservo/a/result", b"{}".to_vec(), 4))
+            .unwrap();
+        layout.write(&status("b", 5)).unwrap();
+        assert_eq!(shown(&layout), ["a", "a", "a", "b"]);
+        // b falls silent (its supervisor gone): after 5 s, c takes over.
+        layout
+            .write(&sample("vservo/c/task", task_spec("c"), 6))
+            .unwrap();
+        layout.write(&status("c", 7)).unwrap();
+        layout.write(&status("c", 11)).unwrap();
+        assert_eq!(shown(&layout), ["a", "a", "a", "b", "c"]);
+        // Every task's own keys are channels all along.
+        assert!(layout.sink.topics.contains(&"vservo/b/status".to_string()));
+    }
+
+    #[test]
+    fn the_ros2_view_closes_a_tasks_topics_at_its_result_and_lets_the_oldest_go() {
+        use crate::ros2::{Names, Ros2Layout};
+        let mut layout = Ros2Layout::new(Kept::default(), Names::PerTask);
+        let screw = vservo_schemas::codec::encode(&vservo_schemas::messages::ControlScrew {
+            frame: 1,
+            t: 0.04,
+            e_screw: Default::default(),
+            error_m: None,
+            error_rad: None,
+            converged: false,
+            stale: false,
+        });
+        layout.write("vservo/t-1/task", &task_spec("t-1")).unwrap();
+        layout.write("vservo/t-1/control/screw", &screw).unwrap();
+        assert_eq!(layout.sink.topics, ["/vservo/t_2d1/screw"]);
+        layout.write("vservo/t-1/result", b"{}").unwrap();
+        assert_eq!(layout.sink.closed, ["/vservo/t_2d1/screw"]);
+        // A task never heard of publishes nothing.
+        layout.write("vservo/ghost/control/screw", &screw).unwrap();
+        assert_eq!(layout.sink.topics.len(), 1);
+        // 65 tasks announced and speaking: the first gives way, its topics closed.
+        for i in 0..65 {
+            let id = format!("x{i}");
+            layout
+                .write(&format!("vservo/{id}/task"), &task_spec(&id))
+                .unwrap();
+            layout
+                .write(&format!("vservo/{id}/control/screw"), &screw)
+                .unwrap();
+        }
+        assert_eq!(
+            layout.sink.closed,
+            ["/vservo/t_2d1/screw", "/vservo/x0/screw"]
+        );
+    }
 }

@@ -78,8 +78,31 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
         .await
         .map_err(|e| anyhow::anyhow!("starting the Foxglove WebSocket server on {addr}: {e}"))?;
     let bound = server.port();
+    let sink = LiveSink {
+        context,
+        channels: Vec::new(),
+    };
+    let mut layout = Layout::live(sink);
+    pump(&session, "the live view's queue", move |s| {
+        let _keep = &server;
+        if let Err(e) = layout.write(&s) {
+            tracing::warn!(key = %s.key, "not shown live: {e:#}");
+        }
+    })
+    .await?;
+    Ok(bound)
+}
+
+/// Every sample under `vservo/**`, in order, to `handle` on a thread of its
+/// own, behind a queue of at most 256 MiB (`what` names it when full), as
+/// long as the session lasts.
+pub(crate) async fn pump(
+    session: &Session,
+    what: &'static str,
+    mut handle: impl FnMut(Sample) + Send + 'static,
+) -> Result<()> {
     let (tx, rx) = std::sync::mpsc::channel::<Sample>();
-    let budget = vservo_bus::Budget::new("the live view's queue", 256 << 20);
+    let budget = vservo_bus::Budget::new(what, 256 << 20);
     let door = budget.clone();
     let subscriber = session
         .declare_subscriber("vservo/**")
@@ -92,18 +115,11 @@ pub async fn serve(session: Session, addr: &str) -> Result<u16> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to vservo/**: {e}"))?;
     tokio::task::spawn_blocking(move || {
-        let _keep = (server, subscriber);
-        let sink = LiveSink {
-            context,
-            channels: Vec::new(),
-        };
-        let mut layout = Layout::live(sink);
+        let _keep = subscriber;
         while let Ok(s) = rx.recv() {
             budget.release(s.cost());
-            if let Err(e) = layout.write(&s) {
-                tracing::warn!(key = %s.key, "not shown live: {e:#}");
-            }
+            handle(s);
         }
     });
-    Ok(bound)
+    Ok(())
 }

@@ -6,16 +6,16 @@
 //! in CDR with `ros2msg` schemas, over any sink: a ROS 2 bag (`bag`) or
 //! rmw_zenoh's keys (`ros2_live`).
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap};
 
 use anyhow::{Context, Result};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec;
 use vservo_schemas::keys::task_of;
-use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose, TaskSpec};
+use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose};
 use vservo_schemas::ros2::{self, RosMessage, msg};
 
-use crate::layout::{frame_of, transforms};
+use crate::layout::{Heads, frame_of, transforms};
 use crate::{SchemaDef, Sink};
 
 /// The joints' names in `joint_states`, as in the URDF (`vservo urdf`).
@@ -31,9 +31,6 @@ pub enum Names {
     PerTask,
 }
 
-/// The most tasks shown at once.
-const MAX_TASKS: usize = 64;
-
 /// One channel: its id in the sink and next sequence number.
 struct Channel {
     id: u32,
@@ -47,9 +44,7 @@ pub struct Ros2Layout<S: Sink> {
     /// By topic.
     channels: HashMap<String, Channel>,
     /// Each task's true cameras (from its spec), for `camera_info` and `/tf`.
-    cameras: HashMap<String, [vservo_model::Camera; 2]>,
-    /// The tasks in `cameras`, oldest first.
-    tasks: VecDeque<String>,
+    heads: Heads,
     scratch: Vec<u8>,
     pub messages: u64,
 }
@@ -60,8 +55,7 @@ impl<S: Sink> Ros2Layout<S> {
             sink,
             names,
             channels: HashMap::new(),
-            cameras: HashMap::new(),
-            tasks: VecDeque::new(),
+            heads: Heads::default(),
             scratch: Vec::new(),
             messages: 0,
         }
@@ -108,17 +102,9 @@ impl<S: Sink> Ros2Layout<S> {
             return Ok(());
         };
         if key.ends_with("/task") {
-            if let Ok(spec) = codec::decode::<TaskSpec>(payload) {
-                let rig = vservo_model::StereoRig::from_setup(&spec.scenario.head);
-                if !self.cameras.contains_key(&task) {
-                    // Tasks that never end (their peer gone) give way.
-                    while self.tasks.len() >= MAX_TASKS {
-                        let oldest = self.tasks.pop_front().expect("not empty");
-                        self.end(&oldest);
-                    }
-                    self.tasks.push_back(task.clone());
-                }
-                self.cameras.insert(task, rig.cameras());
+            // Tasks that never end (their peer gone) give way.
+            if let Some(oldest) = self.heads.announce(key, payload) {
+                self.end(&oldest);
             }
             return Ok(());
         }
@@ -126,7 +112,7 @@ impl<S: Sink> Ros2Layout<S> {
             self.end(&task);
             return Ok(());
         }
-        let Some(cameras) = self.cameras.get(&task).cloned() else {
+        let Some(cameras) = self.heads.get(&task).copied() else {
             return Ok(());
         };
         if let Some(placed) = transforms(key, payload, &cameras) {
@@ -134,28 +120,10 @@ impl<S: Sink> Ros2Layout<S> {
             let m = msg::TfMessage {
                 transforms: placed
                     .iter()
-                    .map(|p| {
-                        let (v, q) = (
-                            p.parent_h_child.translation.vector,
-                            p.parent_h_child.rotation,
-                        );
-                        msg::TransformStamped {
-                            header: msg::Header::at(p.t, p.parent),
-                            child_frame_id: p.child.to_string(),
-                            transform: msg::Transform {
-                                translation: msg::Vector3 {
-                                    x: v.x,
-                                    y: v.y,
-                                    z: v.z,
-                                },
-                                rotation: msg::Quaternion {
-                                    x: q.i,
-                                    y: q.j,
-                                    z: q.k,
-                                    w: q.w,
-                                },
-                            },
-                        }
+                    .map(|p| msg::TransformStamped {
+                        header: msg::Header::at(p.t, p.parent),
+                        child_frame_id: p.child.to_string(),
+                        transform: (&p.parent_h_child).into(),
                     })
                     .collect(),
             };
@@ -179,13 +147,7 @@ impl<S: Sink> Ros2Layout<S> {
                 self.put(&task, &format!("camera/{side}/camera_info"), &info, ns(h.t))?;
                 if h.side == CameraSide::Left {
                     // The head's joints, where this image was taken from.
-                    let m = msg::JointState {
-                        header: msg::Header::at(h.t, ""),
-                        name: HEAD_JOINTS.iter().map(|n| n.to_string()).collect(),
-                        position: h.gaze.to_vec(),
-                        velocity: Vec::new(),
-                        effort: Vec::new(),
-                    };
+                    let m = msg::JointState::positions(h.t, &HEAD_JOINTS, &h.gaze);
                     self.put(&task, "joint_states", &m, ns(h.t))?;
                 }
             }
@@ -228,13 +190,7 @@ impl<S: Sink> Ros2Layout<S> {
         } else if key.ends_with("/sim/kinematics")
             && let Ok(k) = codec::decode::<KinematicPose>(payload)
         {
-            let m = msg::JointState {
-                header: msg::Header::at(k.t, ""),
-                name: JOINT_NAMES.iter().map(|n| n.to_string()).collect(),
-                position: k.encoders_rad.to_vec(),
-                velocity: Vec::new(),
-                effort: Vec::new(),
-            };
+            let m = msg::JointState::positions(k.t, &JOINT_NAMES, &k.encoders_rad);
             self.put(&task, "joint_states", &m, ns(k.t))?;
         }
         Ok(())
@@ -242,8 +198,7 @@ impl<S: Sink> Ros2Layout<S> {
 
     /// A task ended: its topics go (live, their publishers and tokens).
     fn end(&mut self, task: &str) {
-        self.cameras.remove(task);
-        self.tasks.retain(|t| t != task);
+        self.heads.remove(task);
         if self.names == Names::PerTask {
             let prefix = self.topic(task, "");
             let gone: Vec<String> = self

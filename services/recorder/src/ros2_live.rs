@@ -3,7 +3,7 @@
 //! and `ros2 topic echo` (rmw_zenoh_cpp, through a Zenoh router) see them
 //! under `/vservo/<task>/...`.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 
 use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
@@ -14,7 +14,7 @@ use vservo_bus::zenoh::pubsub::Publisher;
 use vservo_schemas::ros2::rmw;
 
 use crate::ros2::{Names, Ros2Layout};
-use crate::{Sample, SchemaDef, Sink};
+use crate::{SchemaDef, Sink};
 
 /// One ROS 2 publisher: its Zenoh publisher, token and gid.
 struct Endpoint {
@@ -28,7 +28,9 @@ pub struct RmwSink {
     session: Session,
     node: rmw::Node,
     _node_token: LivelinessToken,
-    endpoints: Vec<Option<Endpoint>>,
+    /// By channel id; a task's go with its result.
+    endpoints: HashMap<u32, Endpoint>,
+    next: u32,
     attachment: Vec<u8>,
 }
 
@@ -51,7 +53,8 @@ impl RmwSink {
             session,
             node,
             _node_token: token,
-            endpoints: Vec::new(),
+            endpoints: HashMap::new(),
+            next: 0,
             attachment: Vec::new(),
         })
     }
@@ -66,7 +69,8 @@ impl Sink for RmwSink {
         _metadata: &BTreeMap<String, String>,
     ) -> Result<u32> {
         let ty = schema.context("a ROS 2 topic without its type")?.name;
-        let entity = self.endpoints.len() as u64 + 1;
+        self.next = self.next.checked_add(1).context("too many ROS 2 topics")?;
+        let (id, entity) = (self.next, u64::from(self.next));
         let key = rmw::data_key(self.node.domain, topic, ty);
         let publisher = self
             .session
@@ -87,12 +91,15 @@ impl Sink for RmwSink {
         let digest = Sha256::digest(token_key.as_bytes());
         let mut gid = [0u8; 16];
         gid.copy_from_slice(&digest[..16]);
-        self.endpoints.push(Some(Endpoint {
-            publisher,
-            _token: token,
-            gid,
-        }));
-        u32::try_from(self.endpoints.len() - 1).context("too many ROS 2 topics")
+        self.endpoints.insert(
+            id,
+            Endpoint {
+                publisher,
+                _token: token,
+                gid,
+            },
+        );
+        Ok(id)
     }
 
     fn log(
@@ -103,7 +110,7 @@ impl Sink for RmwSink {
         _log_time: u64,
         _publish_time: u64,
     ) -> Result<()> {
-        let Some(Some(e)) = self.endpoints.get(channel as usize) else {
+        let Some(e) = self.endpoints.get(&channel) else {
             return Ok(());
         };
         // rmw_zenoh stamps the source time as the wall clock.
@@ -117,38 +124,18 @@ impl Sink for RmwSink {
     }
 
     fn close(&mut self, channel: u32) {
-        if let Some(slot) = self.endpoints.get_mut(channel as usize) {
-            *slot = None;
-        }
+        self.endpoints.remove(&channel);
     }
 }
 
 /// Starts the bridge: every task under `vservo/**` republished in ROS 2's
 /// form in `domain`. It runs as long as the session.
 pub async fn serve(session: Session, domain: u32) -> Result<()> {
-    let sink = RmwSink::new(session.clone(), domain)?;
-    let (tx, rx) = std::sync::mpsc::channel::<Sample>();
-    let budget = vservo_bus::Budget::new("the ROS 2 bridge's queue", 256 << 20);
-    let door = budget.clone();
-    let subscriber = session
-        .declare_subscriber("vservo/**")
-        .callback(move |sample| {
-            let cost = vservo_bus::Budget::cost(sample.key_expr().as_str(), sample.payload().len());
-            if door.admit(cost) {
-                let _ = tx.send(Sample::received(&sample));
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to vservo/**: {e}"))?;
-    tokio::task::spawn_blocking(move || {
-        let _keep = subscriber;
-        let mut layout = Ros2Layout::new(sink, Names::PerTask);
-        while let Ok(s) = rx.recv() {
-            budget.release(s.cost());
-            if let Err(e) = layout.write(&s.key, &s.payload) {
-                tracing::warn!(key = %s.key, "not published to ROS 2: {e:#}");
-            }
+    let mut layout = Ros2Layout::new(RmwSink::new(session.clone(), domain)?, Names::PerTask);
+    crate::live::pump(&session, "the ROS 2 bridge's queue", move |s| {
+        if let Err(e) = layout.write(&s.key, &s.payload) {
+            tracing::warn!(key = %s.key, "not published to ROS 2: {e:#}");
         }
-    });
-    Ok(())
+    })
+    .await
 }

@@ -25,14 +25,15 @@ pub struct Sample {
     pub log_time: u64,
 }
 
-/// A channel's schema: name, encoding (`jsonschema`, `protobuf`) and text.
+/// A channel's schema: name, encoding (`jsonschema`, `protobuf`, `ros2msg`) and text.
 pub struct SchemaDef<'a> {
     pub name: &'a str,
     pub encoding: &'a str,
     pub data: &'a [u8],
 }
 
-/// Where the channels go: an MCAP file, or Foxglove's live WebSocket.
+/// Where the channels go: an MCAP file (a recording or a ROS 2 bag),
+/// Foxglove's live WebSocket, or rmw_zenoh's keys.
 pub trait Sink {
     /// Declares `topic`, once; returns its id for `log`.
     fn channel(
