@@ -157,6 +157,15 @@ fn a_recording_becomes_a_ros2_bag_that_rosbags_and_mcap_ros2_decode() {
         assert_eq!(t["count"].as_u64(), Some(per_frame * frames), "{leaf}: {s}");
         total += per_frame * frames;
     }
+    // The robot's URDF, once, latched as rosbag2 records robot_description.
+    let description = &s["topics"]["/robot_description"];
+    assert_eq!(description["type"], "std_msgs/msg/String", "{s}");
+    assert_eq!(description["count"], 1);
+    assert_eq!(description["durability"], "transient_local");
+    assert_eq!(s["robot_description"]["xml"], true);
+    // 2 head, 6 arm, mount, 2 cameras, flange, grasp.
+    assert_eq!(s["robot_description"]["joints"], 13);
+    total += 1;
     assert_eq!(written["messages"].as_u64(), Some(total));
     assert_eq!(s["rosbags_decoded"].as_u64(), Some(total));
     assert_eq!(s["mcap_ros2_decoded"].as_u64(), Some(total));

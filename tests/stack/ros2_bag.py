@@ -60,6 +60,9 @@ with AnyReader([bag]) as reader:
             types.update(get_types_from_msg(text, f"{pkg}/msg/{base}"))
         store.register(types)
         summary["topics"][c.topic] = {"type": c.msgtype, "count": c.msgcount}
+        qos = c.ext.offered_qos_profiles
+        if qos:
+            summary["topics"][c.topic]["durability"] = qos[0].durability.name.lower()
     for c in reader.connections:
         if store.hash_rihs01(c.msgtype) != jazzy.hash_rihs01(c.msgtype):
             summary["hash_mismatch"].append(c.msgtype)
@@ -103,6 +106,8 @@ with AnyReader([bag]) as reader:
         elif c.topic in ("/camera/left/camera_info", "/camera/right/camera_info"):
             # The true camera of the task's head: centred, focal_px.
             differ("camera_info", [m.width, m.height, list(m.k)], [384, 288, [focal, 0, 191.5, 0, focal, 143.5, 0, 0, 1]])
+        elif c.topic == "/robot_description":
+            summary["robot_description"] = {"joints": m.data.count("<joint "), "xml": m.data.startswith("<?xml")}
         elif c.topic == "/tf":
             for tr in m.transforms:
                 frames.add(tr.child_frame_id)

@@ -8,7 +8,8 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use super::RosMessage;
 
 /// Every type here, by its full name.
-pub const ALL: [&str; 17] = [
+pub const ALL: [&str; 18] = [
+    "std_msgs/msg/String",
     "builtin_interfaces/msg/Time",
     "std_msgs/msg/Header",
     "geometry_msgs/msg/Vector3",
@@ -31,6 +32,7 @@ pub const ALL: [&str; 17] = [
 /// A type's `.msg` definition.
 pub fn definition(ty: &str) -> Option<&'static str> {
     Some(match ty {
+        "std_msgs/msg/String" => "string data\n",
         "builtin_interfaces/msg/Time" => "int32 sec\nuint32 nanosec\n",
         "std_msgs/msg/Header" => "builtin_interfaces/Time stamp\nstring frame_id\n",
         "geometry_msgs/msg/Vector3" | "geometry_msgs/msg/Point" => {
@@ -84,6 +86,7 @@ macro_rules! ros_message {
 }
 
 ros_message! {
+    Text => "std_msgs/msg/String",
     Time => "builtin_interfaces/msg/Time",
     Header => "std_msgs/msg/Header",
     Vector3 => "geometry_msgs/msg/Vector3",
@@ -100,6 +103,12 @@ ros_message! {
     CameraInfo => "sensor_msgs/msg/CameraInfo",
     Image => "sensor_msgs/msg/Image",
     JointState => "sensor_msgs/msg/JointState",
+}
+
+/// `std_msgs/msg/String`, e.g. `robot_description`'s URDF.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Text {
+    pub data: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec;
 use vservo_schemas::keys::task_of;
-use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose};
+use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose, TaskSpec};
 use vservo_schemas::ros2::{self, RosMessage, msg};
 
 use crate::layout::{Heads, frame_of, transforms};
@@ -30,6 +30,15 @@ pub enum Names {
     /// Under `/vservo/<task>`: a live graph with tasks running at once.
     PerTask,
 }
+
+/// The URDF's topic.
+const ROBOT_DESCRIPTION: &str = "robot_description";
+
+/// rosbag2's `offered_qos_profiles` (version 9) of a latched topic.
+const LATCHED_QOS: &str = "- history: keep_last\n  depth: 1\n  reliability: reliable\n  \
+    durability: transient_local\n  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    \
+    sec: 0\n    nsec: 0\n  liveliness: automatic\n  liveliness_lease_duration:\n    sec: 0\n    \
+    nsec: 0\n  avoid_ros_namespace_conventions: false\n";
 
 /// One channel: its id in the sink and next sequence number.
 struct Channel {
@@ -71,6 +80,12 @@ impl<S: Sink> Ros2Layout<S> {
     fn put<T: RosMessage>(&mut self, task: &str, name: &str, m: &T, time_ns: u64) -> Result<()> {
         let topic = self.topic(task, name);
         if !self.channels.contains_key(&topic) {
+            // A latched topic (`robot_description`) is offered transient-local,
+            // as rosbag2 records it, so `ros2 bag play` gives it to late joiners.
+            let mut metadata = BTreeMap::new();
+            if name == ROBOT_DESCRIPTION {
+                metadata.insert("offered_qos_profiles".to_string(), LATCHED_QOS.to_string());
+            }
             let text = ros2::schema_text(T::TYPE);
             let schema = SchemaDef {
                 name: T::TYPE,
@@ -79,7 +94,7 @@ impl<S: Sink> Ros2Layout<S> {
             };
             let id = self
                 .sink
-                .channel(&topic, Some(schema), "cdr", &BTreeMap::new())
+                .channel(&topic, Some(schema), "cdr", &metadata)
                 .with_context(|| format!("declaring the ROS 2 topic {topic}"))?;
             self.channels
                 .insert(topic.clone(), Channel { id, sequence: 0 });
@@ -105,6 +120,15 @@ impl<S: Sink> Ros2Layout<S> {
             // Tasks that never end (their peer gone) give way.
             if let Some(oldest) = self.heads.announce(key, payload) {
                 self.end(&oldest);
+            }
+            // The robot as the task's services believe it, for RViz and Foxglove.
+            if let Ok(spec) = codec::decode::<TaskSpec>(payload)
+                && let Ok(model) = vservo_model::RobotModel::of_task(&spec)
+            {
+                let urdf = msg::Text {
+                    data: vservo_model::urdf::urdf(&model),
+                };
+                self.put(&task, ROBOT_DESCRIPTION, &urdf, 0)?;
             }
             return Ok(());
         }
