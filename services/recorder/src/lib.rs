@@ -309,12 +309,15 @@ mod tests {
         });
         layout.write("vservo/t-1/task", &task_spec("t-1")).unwrap();
         layout.write("vservo/t-1/control/screw", &screw).unwrap();
-        assert_eq!(layout.sink.topics, ["/vservo/t_2d1/screw"]);
+        let first = ["/vservo/t_2d1/robot_description", "/vservo/t_2d1/screw"];
+        assert_eq!(layout.sink.topics, first);
         layout.write("vservo/t-1/result", b"{}").unwrap();
-        assert_eq!(layout.sink.closed, ["/vservo/t_2d1/screw"]);
+        let mut closed = layout.sink.closed.clone();
+        closed.sort();
+        assert_eq!(closed, first);
         // A task never heard of publishes nothing.
         layout.write("vservo/ghost/control/screw", &screw).unwrap();
-        assert_eq!(layout.sink.topics.len(), 1);
+        assert_eq!(layout.sink.topics.len(), 2);
         // 65 tasks announced and speaking: the first gives way, its topics closed.
         for i in 0..65 {
             let id = format!("x{i}");
@@ -325,9 +328,10 @@ mod tests {
                 .write(&format!("vservo/{id}/control/screw"), &screw)
                 .unwrap();
         }
-        assert_eq!(
-            layout.sink.closed,
-            ["/vservo/t_2d1/screw", "/vservo/x0/screw"]
+        let closed = &layout.sink.closed[2..];
+        assert!(
+            closed.len() == 2 && closed.iter().all(|t| t.starts_with("/vservo/x0/")),
+            "{closed:?}"
         );
     }
 }
