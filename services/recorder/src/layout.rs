@@ -64,9 +64,7 @@ pub(crate) struct Heads {
 
 impl Heads {
     /// Takes a task's spec; returns a task that gave way for it.
-    pub(crate) fn announce(&mut self, key: &str, payload: &[u8]) -> Option<String> {
-        let task = task_of(key)?;
-        let spec = codec::decode::<TaskSpec>(payload).ok()?;
+    pub(crate) fn announce(&mut self, task: &str, spec: &TaskSpec) -> Option<String> {
         let cameras = vservo_model::StereoRig::from_setup(&spec.scenario.head).cameras();
         if self.cameras.insert(task.to_string(), cameras).is_some() {
             return None;
@@ -141,8 +139,10 @@ impl<S: Sink> Layout<S> {
         let Some(task) = task_of(key) else {
             return false;
         };
-        if key.ends_with("/task") {
-            follow.heads.announce(key, payload);
+        if key.ends_with("/task")
+            && let Ok(spec) = codec::decode::<TaskSpec>(payload)
+        {
+            follow.heads.announce(task, &spec);
         }
         let quiet = now.saturating_sub(follow.last) > QUIET_NS;
         if follow.task.as_deref() != Some(task)

@@ -307,8 +307,11 @@ mod tests {
             converged: false,
             stale: false,
         });
+        // A recording may hold its task twice: one URDF all the same.
+        layout.write("vservo/t-1/task", &task_spec("t-1")).unwrap();
         layout.write("vservo/t-1/task", &task_spec("t-1")).unwrap();
         layout.write("vservo/t-1/control/screw", &screw).unwrap();
+        assert_eq!(layout.messages, 2);
         let first = ["/vservo/t_2d1/robot_description", "/vservo/t_2d1/screw"];
         assert_eq!(layout.sink.topics, first);
         layout.write("vservo/t-1/result", b"{}").unwrap();

@@ -2,8 +2,8 @@
 //! `CameraInfo`), `/tf` (`tf2_msgs/TFMessage`), the estimate
 //! (`geometry_msgs/PoseWithCovarianceStamped`), the screw
 //! (`geometry_msgs/TwistStamped`) and the arm's encoders and the head's gaze
-//! (`sensor_msgs/JointState`, the joints of `vservo urdf`),
-//! in CDR with `ros2msg` schemas, over any sink: a ROS 2 bag (`bag`) or
+//! (`sensor_msgs/JointState`, the joints of `vservo urdf`), and that URDF
+//! (`robot_description`), in CDR with `ros2msg` schemas, over any sink: a ROS 2 bag (`bag`) or
 //! rmw_zenoh's keys (`ros2_live`).
 
 use std::collections::{BTreeMap, HashMap};
@@ -117,14 +117,17 @@ impl<S: Sink> Ros2Layout<S> {
             return Ok(());
         };
         if key.ends_with("/task") {
+            let Ok(spec) = codec::decode::<TaskSpec>(payload) else {
+                return Ok(());
+            };
+            // A recording may hold its task twice (announced, then heard).
+            let new = self.heads.get(&task).is_none();
             // Tasks that never end (their peer gone) give way.
-            if let Some(oldest) = self.heads.announce(key, payload) {
+            if let Some(oldest) = self.heads.announce(&task, &spec) {
                 self.end(&oldest);
             }
             // The robot as the task's services believe it, for RViz and Foxglove.
-            if let Ok(spec) = codec::decode::<TaskSpec>(payload)
-                && let Ok(model) = vservo_model::RobotModel::of_task(&spec)
-            {
+            if new && let Ok(model) = vservo_model::RobotModel::of_task(&spec) {
                 let urdf = msg::Text {
                     data: vservo_model::urdf::urdf(&model),
                 };
