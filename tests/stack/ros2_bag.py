@@ -23,23 +23,21 @@ jazzy = get_typestore(Stores.ROS2_JAZZY)
 # The recording's own JSON messages, by kind and frame.
 truth = {"estimate": {}, "screw": {}, "kinematics": {}, "image": {}, "truth": {}}
 spec = None
+# The recording's JSON messages compared, by the key's ending.
+JSON_KINDS = {
+    "truth": "/sim/truth",
+    "estimate": "/fusion/estimate",
+    "screw": "/control/screw",
+    "kinematics": "/sim/kinematics",
+}
 with open(recording, "rb") as f:
     for _, channel, message in make_reader(f).iter_messages():
         key = channel.topic
         if key.endswith("/task"):
             spec = json.loads(message.data)
-        elif key.endswith("/sim/truth"):
-            g = json.loads(message.data)
-            truth["truth"][round(g["t"], 6)] = g
-        elif key.endswith("/fusion/estimate"):
-            e = json.loads(message.data)
-            truth["estimate"][round(e["t"], 6)] = e
-        elif key.endswith("/control/screw"):
-            s = json.loads(message.data)
-            truth["screw"][round(s["t"], 6)] = s
-        elif key.endswith("/sim/kinematics"):
-            k = json.loads(message.data)
-            truth["kinematics"][round(k["t"], 6)] = k
+        elif kind := next((k for k, suffix in JSON_KINDS.items() if key.endswith(suffix)), None):
+            m = json.loads(message.data)
+            truth[kind][round(m["t"], 6)] = m
         elif key.endswith("/sim/image/left"):
             # vservo.Image: u32 header length, JSON header, RGB bytes.
             n = int.from_bytes(message.data[:4], "little")

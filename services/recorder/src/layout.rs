@@ -16,7 +16,9 @@ use nalgebra::Isometry3;
 use serde::Deserialize;
 use vservo_schemas::codec::{self, IMAGE_SCHEMA};
 use vservo_schemas::keys::task_of;
-use vservo_schemas::messages::{Estimate, GroundTruth, ImageHeader, LedMeasurement, TaskSpec};
+use vservo_schemas::messages::{
+    ControlScrew, Estimate, GroundTruth, ImageHeader, KinematicPose, LedMeasurement, TaskSpec,
+};
 use vservo_schemas::scenario::CameraSide;
 
 use crate::*;
@@ -268,16 +270,12 @@ impl<S: Sink> Layout<S> {
 
     /// Writes one sample; publish time is its sim time where it has one.
     pub fn write(&mut self, s: &Sample) -> Result<()> {
-        let image = (s.schema.as_deref() == Some(IMAGE_SCHEMA))
-            .then(|| codec::decode_image(&s.payload).ok())
-            .flatten();
-        let t = if let Some((h, _)) = &image {
-            Some(h.t)
-        } else {
+        let d = Decoded::of(&s.key, &s.payload);
+        let t = d.t().or_else(|| {
             serde_json::from_slice::<SimTime>(&s.payload)
                 .ok()
                 .and_then(|x| x.t)
-        };
+        });
         let publish_time = t
             .filter(|t| t.is_finite() && *t >= 0.0)
             .map_or(s.log_time, |t| (t * 1e9) as u64);
@@ -291,13 +289,13 @@ impl<S: Sink> Layout<S> {
         if !self.shows(&s.key, &s.payload, s.log_time) {
             return Ok(());
         }
-        if let Some(placed) = transforms(&s.key, &s.payload, &self.cameras) {
+        if let Some(placed) = transforms(&d, &self.cameras) {
             let tf = FrameTransforms {
                 transforms: placed.iter().map(Placed::foxglove).collect(),
             };
             self.put_foxglove(TF_TOPIC, &tf, s.log_time, publish_time)?;
         }
-        if let Some(scene) = scene(&s.key, &s.payload) {
+        if let Some(scene) = scene(&d) {
             self.put_foxglove(SCENE_TOPIC, &scene, s.log_time, publish_time)?;
         }
         if s.key.ends_with("/status") {
@@ -310,16 +308,18 @@ impl<S: Sink> Layout<S> {
                 publish_time,
             )?;
         }
-        if let Some((h, rgb)) = image {
-            // The pixels are shared with the sample, not copied.
-            let offset = rgb.as_ptr() as usize - s.payload.as_ptr() as usize;
-            let data = s.payload.slice(offset..offset + rgb.len());
-            self.write_camera(&h, data, s.log_time, publish_time)?;
-        } else if s.key.contains("/vision/leds/")
-            && let Ok(m) = codec::decode::<LedMeasurement>(&s.payload)
-        {
-            let topic = format!("/camera/{}/leds", m.side.name());
-            self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
+        match d {
+            Decoded::Image(h, rgb) => {
+                // The pixels are shared with the sample, not copied.
+                let offset = rgb.as_ptr() as usize - s.payload.as_ptr() as usize;
+                let data = s.payload.slice(offset..offset + rgb.len());
+                self.write_camera(&h, data, s.log_time, publish_time)?;
+            }
+            Decoded::Leds(m) => {
+                let topic = format!("/camera/{}/leds", m.side.name());
+                self.put_foxglove(&topic, &led_annotations(&m), s.log_time, publish_time)?;
+            }
+            _ => {}
         }
         Ok(())
     }
@@ -372,6 +372,55 @@ impl<S: Sink> Layout<S> {
     }
 }
 
+/// A task's sample as the derived channels read it, decoded once.
+pub(crate) enum Decoded<'a> {
+    Truth(GroundTruth),
+    Image(ImageHeader, &'a [u8]),
+    Estimate(Estimate),
+    Leds(LedMeasurement),
+    Screw(ControlScrew),
+    Kinematics(KinematicPose),
+    /// Any other key, or a payload that does not decode.
+    Other,
+}
+
+impl<'a> Decoded<'a> {
+    /// The sample on `key`, by what its key holds.
+    pub(crate) fn of(key: &str, payload: &'a [u8]) -> Decoded<'a> {
+        let d = if key.ends_with("/sim/truth") {
+            codec::decode(payload).ok().map(Decoded::Truth)
+        } else if key.contains("/sim/image/") {
+            codec::decode_image(payload)
+                .ok()
+                .map(|(h, rgb)| Decoded::Image(h, rgb))
+        } else if key.ends_with("/fusion/estimate") {
+            codec::decode(payload).ok().map(Decoded::Estimate)
+        } else if key.contains("/vision/leds/") {
+            codec::decode(payload).ok().map(Decoded::Leds)
+        } else if key.ends_with("/control/screw") {
+            codec::decode(payload).ok().map(Decoded::Screw)
+        } else if key.ends_with("/sim/kinematics") {
+            codec::decode(payload).ok().map(Decoded::Kinematics)
+        } else {
+            None
+        };
+        d.unwrap_or(Decoded::Other)
+    }
+
+    /// Its sim time, where it has one.
+    fn t(&self) -> Option<f64> {
+        match self {
+            Decoded::Truth(m) => Some(m.t),
+            Decoded::Image(h, _) => Some(h.t),
+            Decoded::Estimate(m) => Some(m.t),
+            Decoded::Leds(m) => Some(m.t),
+            Decoded::Screw(m) => Some(m.t),
+            Decoded::Kinematics(m) => Some(m.t),
+            Decoded::Other => None,
+        }
+    }
+}
+
 /// A frame a sample places: its pose in its parent at sim time `t`.
 pub(crate) struct Placed {
     pub t: f64,
@@ -412,52 +461,44 @@ fn foxglove_pose(h: &Isometry3<f64>) -> Pose {
 
 /// The frames a sample places: the true W, B, E, G, O from ground truth;
 /// C, L, R from an image's gaze; the estimated E and B from an estimate.
-pub(crate) fn transforms(
-    key: &str,
-    payload: &[u8],
-    cameras: &[vservo_model::Camera; 2],
-) -> Option<Vec<Placed>> {
+pub(crate) fn transforms(d: &Decoded, cameras: &[vservo_model::Camera; 2]) -> Option<Vec<Placed>> {
     let placed = |t, parent, child, parent_h_child| Placed {
         t,
         parent,
         child,
         parent_h_child,
     };
-    Some(if key.ends_with("/sim/truth") {
-        let g: GroundTruth = codec::decode(payload).ok()?;
-        vec![
+    Some(match d {
+        Decoded::Truth(g) => vec![
             placed(g.t, "W", "B", g.b_h_w.exact_isometry()?.inverse()),
             placed(g.t, "W", "E", g.w_h_e.exact_isometry()?),
             placed(g.t, "W", "G", g.w_h_g.exact_isometry()?),
             placed(g.t, "W", "O", g.w_h_o.exact_isometry()?),
-        ]
-    } else if key.ends_with("/sim/image/left") {
-        let (h, _) = codec::decode_image(payload).ok()?;
-        let w_h_c = vservo_model::Gaze {
-            pan: h.gaze[0],
-            tilt: h.gaze[1],
+        ],
+        Decoded::Image(h, _) if h.side == CameraSide::Left => {
+            let w_h_c = vservo_model::Gaze {
+                pan: h.gaze[0],
+                tilt: h.gaze[1],
+            }
+            .w_h_c();
+            vec![
+                placed(h.t, "W", "C", w_h_c),
+                placed(h.t, "C", frame_of(CameraSide::Left), cameras[0].c_h_cam),
+                placed(h.t, "C", frame_of(CameraSide::Right), cameras[1].c_h_cam),
+            ]
         }
-        .w_h_c();
-        vec![
-            placed(h.t, "W", "C", w_h_c),
-            placed(h.t, "C", frame_of(CameraSide::Left), cameras[0].c_h_cam),
-            placed(h.t, "C", frame_of(CameraSide::Right), cameras[1].c_h_cam),
-        ]
-    } else if key.ends_with("/fusion/estimate") {
-        let e: Estimate = codec::decode(payload).ok()?;
-        vec![
+        Decoded::Estimate(e) => vec![
             placed(e.t, "W", "E_estimated", e.w_h_e.exact_isometry()?),
             placed(e.t, "W", "B_estimated", e.b_h_w.exact_isometry()?.inverse()),
-        ]
-    } else {
-        return None;
+        ],
+        _ => return None,
     })
 }
 
 /// What Foxglove's 3D panel draws beside the frames: from ground truth, the
 /// gripper's body and LEDs on the true E and the target's markers A and B;
 /// from an estimate, the LEDs where the estimate puts them (K1 ᴱG on E).
-fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
+fn scene(d: &Decoded) -> Option<SceneUpdate> {
     let colour = |r, g, b| Some(Color { r, g, b, a: 1.0 });
     let pose = |h: &Isometry3<f64>| Some(foxglove_pose(h));
     let at = |x, y, z| pose(&Isometry3::translation(x, y, z));
@@ -482,49 +523,47 @@ fn scene(key: &str, payload: &[u8]) -> Option<SceneUpdate> {
         frame_locked: true,
         ..Default::default()
     };
-    let entities = if key.ends_with("/sim/truth") {
-        let g: GroundTruth = codec::decode(payload).ok()?;
-        let body = gripper
-            .body()
-            .iter()
-            .map(|b| CubePrimitive {
-                pose: pose(&b.e_h_box),
-                size: Some(Vector3 {
-                    x: 2.0 * b.half_extents.x,
-                    y: 2.0 * b.half_extents.y,
-                    z: 2.0 * b.half_extents.z,
-                }),
-                color: Some(Color {
-                    r: 0.7,
-                    g: 0.7,
-                    b: 0.75,
-                    a: 0.6,
-                }),
-            })
-            .collect();
-        let markers = [g.a, g.b]
-            .iter()
-            .map(|m| sphere(at(m.x, m.y, m.z), 0.012, colour(0.1, 0.3, 1.0)))
-            .collect();
-        vec![
-            SceneEntity {
-                spheres: leds(colour(1.0, 0.1, 0.1), 1.0),
-                cubes: body,
-                ..entity(g.t, "E", "gripper")
-            },
-            SceneEntity {
-                spheres: markers,
-                ..entity(g.t, "W", "target")
-            },
-        ]
-    } else if key.ends_with("/fusion/estimate") {
-        let e: Estimate = codec::decode(payload).ok()?;
-        vec![SceneEntity {
+    let entities = match d {
+        Decoded::Truth(g) => {
+            let body = gripper
+                .body()
+                .iter()
+                .map(|b| CubePrimitive {
+                    pose: pose(&b.e_h_box),
+                    size: Some(Vector3 {
+                        x: 2.0 * b.half_extents.x,
+                        y: 2.0 * b.half_extents.y,
+                        z: 2.0 * b.half_extents.z,
+                    }),
+                    color: Some(Color {
+                        r: 0.7,
+                        g: 0.7,
+                        b: 0.75,
+                        a: 0.6,
+                    }),
+                })
+                .collect();
+            let markers = [g.a, g.b]
+                .iter()
+                .map(|m| sphere(at(m.x, m.y, m.z), 0.012, colour(0.1, 0.3, 1.0)))
+                .collect();
+            vec![
+                SceneEntity {
+                    spheres: leds(colour(1.0, 0.1, 0.1), 1.0),
+                    cubes: body,
+                    ..entity(g.t, "E", "gripper")
+                },
+                SceneEntity {
+                    spheres: markers,
+                    ..entity(g.t, "W", "target")
+                },
+            ]
+        }
+        Decoded::Estimate(e) => vec![SceneEntity {
             spheres: leds(colour(0.1, 1.0, 0.2), e.k1.unwrap_or(1.0)),
             ..entity(e.t, "E_estimated", "gripper_estimated")
-        }]
-    } else {
-        return None;
+        }],
+        _ => return None,
     };
     Some(SceneUpdate {
         entities,

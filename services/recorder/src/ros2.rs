@@ -12,10 +12,10 @@ use anyhow::{Context, Result};
 use vservo_schemas::CameraSide;
 use vservo_schemas::codec;
 use vservo_schemas::keys::task_of;
-use vservo_schemas::messages::{ControlScrew, Estimate, KinematicPose, TaskSpec};
+use vservo_schemas::messages::TaskSpec;
 use vservo_schemas::ros2::{self, RosMessage, msg};
 
-use crate::layout::{Heads, frame_of, transforms};
+use crate::layout::{Decoded, Heads, frame_of, transforms};
 use crate::{SchemaDef, Sink};
 
 /// The joints' names in `joint_states`, as in the URDF (`vservo urdf`).
@@ -30,6 +30,12 @@ pub enum Names {
     /// Under `/vservo/<task>`: a live graph with tasks running at once.
     PerTask,
 }
+
+/// Each camera's image and camera_info topics, left then right.
+const CAMERA_TOPICS: [(&str, &str); 2] = [
+    ("camera/left/image_raw", "camera/left/camera_info"),
+    ("camera/right/image_raw", "camera/right/camera_info"),
+];
 
 /// The URDF's topic.
 const ROBOT_DESCRIPTION: &str = "robot_description";
@@ -142,7 +148,8 @@ impl<S: Sink> Ros2Layout<S> {
         let Some(cameras) = self.heads.get(&task).copied() else {
             return Ok(());
         };
-        if let Some(placed) = transforms(key, payload, &cameras) {
+        let d = Decoded::of(key, payload);
+        if let Some(placed) = transforms(&d, &cameras) {
             let t = placed.first().map_or(0.0, |p| p.t);
             let m = msg::TfMessage {
                 transforms: placed
@@ -156,9 +163,9 @@ impl<S: Sink> Ros2Layout<S> {
             };
             self.put(&task, "tf", &m, ns(t))?;
         }
-        if key.contains("/sim/image/") {
-            if let Ok((h, rgb)) = codec::decode_image(payload) {
-                let side = h.side.name();
+        match d {
+            Decoded::Image(h, rgb) => {
+                let (image_topic, info_topic) = CAMERA_TOPICS[h.side as usize];
                 let header = msg::Header::at(h.t, frame_of(h.side));
                 let image = msg::Image {
                     header: header.clone(),
@@ -169,17 +176,16 @@ impl<S: Sink> Ros2Layout<S> {
                     step: 3 * h.width,
                     data: msg::Bytes(rgb.to_vec()),
                 };
-                self.put(&task, &format!("camera/{side}/image_raw"), &image, ns(h.t))?;
+                self.put(&task, image_topic, &image, ns(h.t))?;
                 let info = camera_info(&cameras[h.side as usize], header);
-                self.put(&task, &format!("camera/{side}/camera_info"), &info, ns(h.t))?;
+                self.put(&task, info_topic, &info, ns(h.t))?;
                 if h.side == CameraSide::Left {
                     // The head's joints, where this image was taken from.
                     let m = msg::JointState::positions(h.t, &HEAD_JOINTS, &h.gaze);
                     self.put(&task, "joint_states", &m, ns(h.t))?;
                 }
             }
-        } else if key.ends_with("/fusion/estimate") {
-            if let Ok(e) = codec::decode::<Estimate>(payload) {
+            Decoded::Estimate(e) => {
                 let mut covariance = [0.0; 36];
                 // The filter's state starts with position, then rotation, as ROS's does.
                 if e.covariance.len() == 21 * 21 {
@@ -198,8 +204,7 @@ impl<S: Sink> Ros2Layout<S> {
                 };
                 self.put(&task, "estimate", &m, ns(e.t))?;
             }
-        } else if key.ends_with("/control/screw") {
-            if let Ok(s) = codec::decode::<ControlScrew>(payload) {
+            Decoded::Screw(s) => {
                 let v = |a: [f64; 3]| msg::Vector3 {
                     x: a[0],
                     y: a[1],
@@ -214,11 +219,11 @@ impl<S: Sink> Ros2Layout<S> {
                 };
                 self.put(&task, "screw", &m, ns(s.t))?;
             }
-        } else if key.ends_with("/sim/kinematics")
-            && let Ok(k) = codec::decode::<KinematicPose>(payload)
-        {
-            let m = msg::JointState::positions(k.t, &JOINT_NAMES, &k.encoders_rad);
-            self.put(&task, "joint_states", &m, ns(k.t))?;
+            Decoded::Kinematics(k) => {
+                let m = msg::JointState::positions(k.t, &JOINT_NAMES, &k.encoders_rad);
+                self.put(&task, "joint_states", &m, ns(k.t))?;
+            }
+            _ => {}
         }
         Ok(())
     }
