@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
-use crate::common::{Up, post_task};
+use crate::common::{Up, post_task, wait_task};
 
 #[test]
 fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
@@ -93,21 +93,77 @@ fn foxglove_sees_a_running_task_live_in_the_recordings_layout() {
             "vservo.Estimate"
         );
         assert!(channels.contains_key(&format!("vservo/{other}/status")));
-        // Live: the statuses of one task, following one another in order. A realtime task
-        // drops a frame that completes after a newer one (the supervisor's
-        // rule), so on a loaded machine a gap or two is allowed, no more.
+        // Live: the statuses of one task, in order, none lost on the way. A
+        // realtime task drops a frame that completes after a newer one (the
+        // supervisor's rule), so the window is checked against the statuses
+        // the task's recording holds, not against consecutive numbers.
         let frames: Vec<u64> = statuses
             .iter()
             .map(|s| s["frame"].as_u64().unwrap())
             .collect();
-        assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
+        let recorded: Vec<Vec<u64>> = [&id, &other]
+            .into_iter()
+            .map(|task| recorded_status_frames(&up, task))
+            .collect();
         assert!(
-            frames[frames.len() - 1] - frames[0] <= frames.len() as u64 + 1,
-            "{frames:?}"
+            recorded
+                .iter()
+                .any(|r| r.windows(frames.len()).any(|w| w == frames.as_slice())),
+            "live {frames:?} is no run of either task's recorded statuses"
         );
         assert!(
             statuses.iter().all(|s| s["state"] == "running"),
             "{statuses:?}"
         );
     });
+}
+
+/// The frames of `task`'s statuses in its recording, once its result is in.
+fn recorded_status_frames(up: &Up, task: &str) -> Vec<u64> {
+    wait_task(up, task, Duration::from_secs(120));
+    let file = up.dir.join(format!("{task}.status.mcap"));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let bytes = loop {
+        let mut r = crate::common::http()
+            .get(&up.url(&format!("/api/v1/tasks/{task}/recording")))
+            .call()
+            .unwrap();
+        if r.status().as_u16() == 200 {
+            break r
+                .body_mut()
+                .with_config()
+                .limit(1 << 30)
+                .read_to_vec()
+                .unwrap();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{task}'s recording never finished"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    std::fs::write(&file, &bytes).unwrap();
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    frames = [json.loads(m.data)["frame"]
+              for _, c, m in make_reader(f).iter_messages(topics=[sys.argv[2]])]
+print(json.dumps(frames))
+"#;
+    let out = crate::common::python()
+        .args([
+            "-c",
+            script,
+            file.to_str().unwrap(),
+            &format!("vservo/{task}/status"),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
 }
