@@ -6,7 +6,7 @@ use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector
 use vservo_geometry::Screw;
 
 /// The joints' names, base to wrist, in `joint_states` and the URDF.
-pub const JOINT_NAMES: [&str; 6] = ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"];
+pub use vservo_schemas::ros2::robot::ARM_JOINTS as JOINT_NAMES;
 
 /// One standard DH link: A = Rz(q + offset) · Tz(d) · Tx(a) · Rx(alpha).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -14,7 +14,7 @@ use crate::puma::JOINT_NAMES;
 use crate::{Gripper, RobotModel};
 
 /// The head's joints: pan about W's y, tilt about −x (`Gaze::w_h_c`).
-pub const HEAD_JOINTS: [&str; 2] = ["head_pan", "head_tilt"];
+pub use vservo_schemas::ros2::robot::HEAD_JOINTS;
 
 fn origin(h: &Isometry3<f64>) -> String {
     let t = h.translation.vector;

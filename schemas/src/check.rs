@@ -130,7 +130,7 @@ fn vec3(field: &str, v: &Vec3) -> Result<(), Invalid> {
     values(field, &[v.x, v.y, v.z])
 }
 
-fn twist(field: &str, t: &Twist) -> Result<(), Invalid> {
+pub(crate) fn twist(field: &str, t: &Twist) -> Result<(), Invalid> {
     values(&format!("{field}.omega"), &t.omega)?;
     values(&format!("{field}.v"), &t.v)
 }

@@ -262,6 +262,12 @@ pub fn reach(up: &Up, id: &str, frames: u64) {
     }
 }
 
+/// A JSON array of strings, as strings.
+pub fn strings(v: &Value) -> Vec<&str> {
+    let items = v.as_array().unwrap_or_else(|| panic!("an array: {v}"));
+    items.iter().map(|t| t.as_str().unwrap()).collect()
+}
+
 /// A result without its task id, for comparing runs.
 pub fn without_id(mut v: Value) -> Value {
     v.as_object_mut().unwrap().remove("id");

@@ -6,6 +6,7 @@ mod api;
 mod common;
 mod dashboard;
 mod foxglove;
+mod robot;
 mod ros2;
 
 use std::time::Duration;

@@ -4,7 +4,7 @@
 
 use serde_json::Value;
 
-use crate::common::{Up, free_port, python, run_embedded, vservo};
+use crate::common::{Up, free_port, python, run_embedded, strings, vservo};
 
 const TOPICS: [(&str, &str); 8] = [
     ("tf", "tf2_msgs/msg/TFMessage"),
@@ -63,12 +63,7 @@ fn a_live_task_reads_as_ros2_topics_in_rmw_zenohs_format() {
     assert!(s["bad"].as_array().unwrap().is_empty(), "{}", s["bad"]);
     let frames = s["own"]["sim/kinematics"].as_u64().unwrap();
     assert!(frames > 100, "{s}");
-    let tokens: Vec<&str> = s["tokens"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t.as_str().unwrap())
-        .collect();
+    let tokens = strings(&s["tokens"]);
     assert!(
         tokens.iter().any(|t| t.ends_with("/NN/%/%vservo/bridge")),
         "no node token: {tokens:?}"

@@ -4,6 +4,7 @@
 
 pub mod msg;
 pub mod rmw;
+pub mod robot;
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;

@@ -80,9 +80,18 @@ impl Node {
 
     /// A publisher's token (`MP`): its topic, type, hash and QoS.
     pub fn publisher_token(&self, entity: u64, topic: &str, ty: &str) -> String {
+        self.endpoint_token(entity, "MP", topic, ty)
+    }
+
+    /// A subscription's token (`MS`), in the publisher's form.
+    pub fn subscriber_token(&self, entity: u64, topic: &str, ty: &str) -> String {
+        self.endpoint_token(entity, "MS", topic, ty)
+    }
+
+    fn endpoint_token(&self, entity: u64, kind: &str, topic: &str, ty: &str) -> String {
         format!(
             "{}/{}/{}/{}/{QOS}",
-            self.prefix(entity, "MP"),
+            self.prefix(entity, kind),
             mangle(topic),
             dds_type(ty),
             type_hash(ty)
@@ -143,6 +152,11 @@ mod tests {
             "@ros2_lv/7/ab12/0/3/MP/%/%vservo/bridge/%vservo%t1%screw/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_"
         ));
         assert!(token.ends_with("/::2,:,:,:,,"));
+        let sub = node.subscriber_token(4, "/robot/cmd_twist", "geometry_msgs/msg/TwistStamped");
+        assert!(
+            sub.starts_with("@ros2_lv/7/ab12/0/4/MS/%/%vservo/bridge/%robot%cmd_twist/"),
+            "{sub}"
+        );
         assert_eq!(name_token("t-01"), "t_2d01");
         assert_eq!(name_token("9x"), "_39x");
         assert_eq!(name_token("t18f25a"), "t18f25a");

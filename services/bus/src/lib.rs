@@ -15,6 +15,8 @@ use zenoh::{Config, Session, Wait};
 
 pub use zenoh;
 
+pub mod commands;
+pub mod ros2;
 pub mod stage;
 
 /// How a process joins the Zenoh network. Peer mode, explicit endpoints,
@@ -543,9 +545,11 @@ pub fn query_blocking<T: Message>(
         .timeout(timeout)
         .wait()
         .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
-    let reply = replies
-        .recv()
-        .map_err(|_| anyhow::anyhow!("no reply on {key} within {timeout:?}"))?;
+    let reply = replies.recv().map_err(|_| {
+        anyhow::anyhow!(
+            "no reply on {key}: none within {timeout:?}, or the service answering it went away"
+        )
+    })?;
     match reply.result() {
         Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
         Err(e) => anyhow::bail!(

@@ -21,6 +21,7 @@ pub mod experiment;
 mod kin;
 mod render;
 mod replay;
+mod robot;
 mod router;
 mod run;
 mod scenario;
@@ -49,6 +50,9 @@ enum Command {
     /// Run a long-lived stack: all services, or a subset so that the stack
     /// can be split over processes and machines that share Zenoh.
     Up(up::UpArgs),
+    /// The sim as a robot on ROS 2 (camera images and joint states out;
+    /// twists, head and LED commands in), for `vservo up --robot ros2`.
+    Robot(robot::RobotArgs),
     /// A Zenoh router (in place of zenohd) for processes that connect to it
     /// rather than to each other; default --listen tcp/127.0.0.1:7447.
     Router(router::RouterArgs),
@@ -155,6 +159,7 @@ fn one_line(e: &clap::Error) -> String {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Up(a) => up::command(a)?,
+        Command::Robot(a) => robot::command(a)?,
         Command::Router(a) => router::command(a)?,
         Command::Analyze(a) => analyze::command(a)?,
         Command::Replay(a) => replay::command(a)?,

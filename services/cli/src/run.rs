@@ -64,6 +64,7 @@ pub(crate) fn embedded_task(
             &shared,
             &shared,
             &recorders,
+            None,
         );
         let keys = vservo_schemas::keys::TaskKeys::new(&spec.id);
         let mut recorded = vservo_bus::Inbox::subscribe(&session, &[&keys.recorded()]).await?;

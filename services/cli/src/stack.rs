@@ -30,7 +30,8 @@ pub fn is_worker(names: &[Service]) -> bool {
 /// Starts the pipeline services among `names` on `session`, taking the
 /// tasks `placement` takes, the recorder writing into `recordings`, taking
 /// the tasks `recorder` takes and counting its files in `recorders` (the API
-/// is started by its caller, which knows the address).
+/// is started by its caller, which knows the address). The robot role is
+/// the sim's unless `robot` names a ROS 2 robot to drive in its place.
 pub fn spawn(
     session: &Session,
     names: &[Service],
@@ -38,13 +39,17 @@ pub fn spawn(
     placement: &Placement,
     recorder: &Placement,
     recorders: &vservo_recorder::Recorders,
+    robot: Option<&vservo_robot::Robot>,
 ) -> Vec<JoinHandle<Result<()>>> {
     names
         .iter()
         .filter_map(|n| {
             let (s, p) = (session.clone(), placement.clone());
             Some(match n {
-                Service::Sim => tokio::spawn(vservo_sim_service::serve(s, p)),
+                Service::Sim => match robot {
+                    Some(r) => tokio::spawn(vservo_robot::serve(s, p, r.clone())),
+                    None => tokio::spawn(vservo_sim_service::serve(s, p)),
+                },
                 Service::Vision => tokio::spawn(vservo_vision::service::serve(s, p)),
                 Service::Fusion => tokio::spawn(vservo_fusion::service::serve(s, p)),
                 Service::Control => tokio::spawn(vservo_control::service::serve(s, p)),

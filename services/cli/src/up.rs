@@ -107,16 +107,30 @@ fn default_worker_id() -> String {
     }
 }
 
-pub(crate) fn run(
-    http: &HttpArgs,
-    services: &[Service],
-    recordings: &std::path::Path,
-    worker: Option<String>,
-    foxglove: Option<&str>,
-    ros2: Option<u32>,
-    mut zenoh: vservo_bus::ZenohArgs,
-) -> Result<()> {
-    let names = stack::distinct(services);
+pub(crate) fn run(a: UpArgs) -> Result<()> {
+    let UpArgs {
+        http,
+        services,
+        recordings,
+        worker,
+        foxglove,
+        ros2,
+        ros_domain,
+        robot,
+        robot_namespace,
+        mut zenoh,
+    } = a;
+    let (recordings, foxglove) = (recordings.as_path(), foxglove.as_deref());
+    let ros2 = ros2.then_some(ros_domain);
+    let robot = match robot {
+        Backend::Sim => None,
+        Backend::Ros2 => Some(vservo_robot::Robot {
+            domain: ros_domain,
+            topics: vservo_schemas::ros2::robot::RobotTopics::new(&robot_namespace)
+                .map_err(|e| anyhow::anyhow!("--robot-namespace: {e}"))?,
+        }),
+    };
+    let names = stack::distinct(&services);
     if let Some(id) = &worker {
         anyhow::ensure!(
             vservo_schemas::keys::valid_task_id(id),
@@ -161,6 +175,7 @@ pub(crate) fn run(
             &placement,
             &vservo_bus::Placement::Shared,
             &recorders,
+            robot.as_ref(),
         );
         if let Some(addr) = foxglove {
             let port = vservo_recorder::live::serve(session.clone(), addr).await?;
@@ -171,6 +186,15 @@ pub(crate) fn run(
             vservo_recorder::ros2_live::serve(session.clone(), domain).await?;
             eprintln!(
                 "vservo up: ROS 2 topics (rmw_zenoh) in domain {domain} under /vservo/<task>"
+            );
+        }
+        if let Some(r) = &robot
+            && names.contains(&Service::Sim)
+        {
+            eprintln!(
+                "vservo up: the robot is the ROS 2 robot on {} in domain {} (not the sim)",
+                r.topics.namespace(),
+                r.domain
             );
         }
         if names.contains(&Service::Api) {
@@ -288,18 +312,27 @@ pub(crate) struct UpArgs {
     /// The ROS 2 domain of --ros2 (ROS_DOMAIN_ID).
     #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=232))]
     pub(crate) ros_domain: u32,
+    /// Who plays the robot (the `sim` service's part): the sim in this
+    /// stack, or a robot on ROS 2 (`vservo robot`, or a real one) that
+    /// publishes images and joint states and takes twists, in --ros-domain.
+    #[arg(long, env = "VSERVO_ROBOT", value_enum, default_value_t = Backend::Sim)]
+    pub(crate) robot: Backend,
+    /// The ROS 2 namespace of --robot ros2's topics.
+    #[arg(long, env = "VSERVO_ROBOT_NAMESPACE", default_value = "/robot")]
+    pub(crate) robot_namespace: String,
     #[command(flatten)]
     pub(crate) zenoh: vservo_bus::ZenohArgs,
 }
 
+/// The robot a stack drives.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Backend {
+    /// The simulated torso, in this process.
+    Sim,
+    /// A robot behind ROS 2 topics.
+    Ros2,
+}
+
 pub(crate) fn command(a: UpArgs) -> anyhow::Result<()> {
-    run(
-        &a.http,
-        &a.services,
-        &a.recordings,
-        a.worker,
-        a.foxglove.as_deref(),
-        a.ros2.then_some(a.ros_domain),
-        a.zenoh,
-    )
+    run(a)
 }

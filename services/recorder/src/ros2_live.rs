@@ -6,56 +6,27 @@
 use std::collections::{BTreeMap, HashMap};
 
 use anyhow::{Context, Result};
-use sha2::{Digest, Sha256};
+use vservo_bus::ros2::{Node, RawPublisher};
 use vservo_bus::zenoh::Session;
-use vservo_bus::zenoh::Wait;
-use vservo_bus::zenoh::liveliness::LivelinessToken;
-use vservo_bus::zenoh::pubsub::Publisher;
-use vservo_schemas::ros2::rmw;
 
 use crate::ros2::{Names, Ros2Layout};
 use crate::{SchemaDef, Sink};
 
-/// One ROS 2 publisher: its Zenoh publisher, token and gid.
-struct Endpoint {
-    publisher: Publisher<'static>,
-    _token: LivelinessToken,
-    gid: [u8; 16],
-}
-
 /// rmw_zenoh's keys as a sink: a publisher and a token per topic.
 pub struct RmwSink {
-    session: Session,
-    node: rmw::Node,
-    _node_token: LivelinessToken,
+    node: Node,
     /// By channel id; a task's go with its result.
-    endpoints: HashMap<u32, Endpoint>,
+    endpoints: HashMap<u32, RawPublisher>,
     next: u32,
-    attachment: Vec<u8>,
 }
 
 impl RmwSink {
     /// The node `/vservo/bridge` in `domain`, announced at once.
     pub fn new(session: Session, domain: u32) -> Result<RmwSink> {
-        let node = rmw::Node {
-            domain,
-            zid: session.zid().to_string(),
-            id: 0,
-            namespace: "/vservo".into(),
-            name: "bridge".into(),
-        };
-        let token = session
-            .liveliness()
-            .declare_token(node.token())
-            .wait()
-            .map_err(|e| anyhow::anyhow!("announcing the ROS 2 node: {e}"))?;
         Ok(RmwSink {
-            session,
-            node,
-            _node_token: token,
+            node: Node::new(&session, domain, "/vservo", "bridge")?,
             endpoints: HashMap::new(),
             next: 0,
-            attachment: Vec::new(),
         })
     }
 }
@@ -70,57 +41,25 @@ impl Sink for RmwSink {
     ) -> Result<u32> {
         let ty = schema.context("a ROS 2 topic without its type")?.name;
         self.next = self.next.checked_add(1).context("too many ROS 2 topics")?;
-        let (id, entity) = (self.next, u64::from(self.next));
-        let key = rmw::data_key(self.node.domain, topic, ty);
-        let publisher = self
-            .session
-            .declare_publisher(key.clone())
-            // Keep-all (`rmw::QOS`): a slow reader slows the bridge, whose
-            // queue in front (`serve`) bounds what waits.
-            .congestion_control(vservo_bus::zenoh::qos::CongestionControl::Block)
-            .reliability(vservo_bus::zenoh::qos::Reliability::Reliable)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring the publisher on {key}: {e}"))?;
-        let token_key = self.node.publisher_token(entity, topic, ty);
-        let token = self
-            .session
-            .liveliness()
-            .declare_token(token_key.clone())
-            .wait()
-            .map_err(|e| anyhow::anyhow!("announcing {topic}: {e}"))?;
-        let digest = Sha256::digest(token_key.as_bytes());
-        let mut gid = [0u8; 16];
-        gid.copy_from_slice(&digest[..16]);
-        self.endpoints.insert(
-            id,
-            Endpoint {
-                publisher,
-                _token: token,
-                gid,
-            },
-        );
-        Ok(id)
+        // Keep-all: a slow reader slows the bridge, whose queue in front
+        // (`serve`) bounds what waits.
+        let publisher = self.node.raw_publisher(topic, ty)?;
+        self.endpoints.insert(self.next, publisher);
+        Ok(self.next)
     }
 
     fn log(
         &mut self,
         channel: u32,
-        sequence: u32,
+        _sequence: u32,
         payload: &[u8],
         _log_time: u64,
         _publish_time: u64,
     ) -> Result<()> {
-        let Some(e) = self.endpoints.get(&channel) else {
-            return Ok(());
-        };
-        // rmw_zenoh stamps the source time as the wall clock.
-        let now = crate::now_ns() as i64;
-        rmw::attachment(sequence.into(), now, &e.gid, &mut self.attachment);
-        e.publisher
-            .put(payload.to_vec())
-            .attachment(self.attachment.clone())
-            .wait()
-            .map_err(|err| anyhow::anyhow!("publishing: {err}"))
+        match self.endpoints.get_mut(&channel) {
+            Some(p) => p.put_blocking(payload.to_vec()),
+            None => Ok(()),
+        }
     }
 
     fn close(&mut self, channel: u32) {

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use image::RgbImage;
+use vservo_bus::commands::{Captures, Commands, answers_recent_frame};
 use vservo_bus::zenoh::{self, Session};
 use vservo_bus::{Inbox, image_encoding, put, put_bytes};
 use vservo_geometry::Screw;
@@ -18,15 +19,17 @@ use vservo_schemas::messages::*;
 use vservo_sim::{FRAME_DT_S, Gaze, LED_COUNT, Renderer, RobotModel, World};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Sim;
-/// The arm stops when no fresh screw arrived within this time (realtime).
-pub const WATCHDOG: Duration = Duration::from_millis(100);
+pub use vservo_bus::commands::WATCHDOG;
 /// Head joint limits (rad).
 const PAN_LIMIT: f64 = 1.2;
 const TILT_LIMIT: f64 = 1.0;
+const SIDES: [CameraSide; 2] = [CameraSide::Left, CameraSide::Right];
 
 pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result<()> {
     vservo_bus::serve(session, NAME, placement, run_task).await
 }
+
+pub mod ros2;
 
 struct Sim {
     world: World,
@@ -36,18 +39,23 @@ struct Sim {
 }
 
 impl Sim {
-    /// Renders both cameras into the image buffers and their messages.
-    fn render(&mut self) -> [[bool; LED_COUNT]; 2] {
+    /// Renders both cameras into the images; which LEDs each sees.
+    fn render_images(&mut self) -> [[bool; LED_COUNT]; 2] {
         let _t = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Render);
         let mut visible = [[false; LED_COUNT]; 2];
-        for (k, side) in [CameraSide::Left, CameraSide::Right]
-            .into_iter()
-            .enumerate()
-        {
-            let truth = self
+        for (k, side) in SIDES.into_iter().enumerate() {
+            visible[k] = self
                 .world
-                .render(&mut self.renderer, side, &mut self.images[k]);
-            visible[k] = truth.visible;
+                .render(&mut self.renderer, side, &mut self.images[k])
+                .visible;
+        }
+        visible
+    }
+
+    /// Renders both cameras into the image buffers and their messages.
+    fn render(&mut self) -> [[bool; LED_COUNT]; 2] {
+        let visible = self.render_images();
+        for (k, side) in SIDES.into_iter().enumerate() {
             let header = ImageHeader {
                 frame: self.world.frame,
                 t: self.world.t,
@@ -60,6 +68,19 @@ impl Sim {
             encode_image(&header, self.images[k].as_raw(), &mut self.bufs[k]);
         }
         visible
+    }
+
+    /// Moves the arm by `screw` for a frame: what held it back, and its
+    /// fastest joint's speed (rad/s).
+    fn step(&mut self, screw: &Screw) -> (Option<String>, f64) {
+        let before = self.world.q;
+        let report = self.world.step(screw);
+        let speed = before
+            .iter()
+            .zip(&self.world.q)
+            .map(|(a, b)| (b - a).abs() / FRAME_DT_S)
+            .fold(0.0, f64::max);
+        (held_back(&report), speed)
     }
 
     fn look(&mut self, gaze: [f64; 2]) {
@@ -112,24 +133,7 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         images: [RgbImage::new(1, 1), RgbImage::new(1, 1)],
         bufs: [Vec::new(), Vec::new()],
     };
-    // Queryables first: a service may ask as soon as all are ready.
-    let captures = session
-        .declare_queryable(keys.capture().as_str())
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring {}: {e}", keys.capture()))?;
-    let mut inbox = Inbox::listen(
-        &session,
-        &keys,
-        NAME,
-        &[
-            &keys.init(),
-            &keys.head(),
-            &keys.screw(),
-            &keys.status(),
-            &keys.cancel(),
-        ],
-    )
-    .await?;
+    let (captures, mut inbox) = vservo_bus::commands::open(&session, &keys, NAME).await?;
 
     // The initialisation: frames on request, until its result.
     loop {
@@ -156,8 +160,6 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
     }
     run_loop(&session, &keys, &spec, &mut sim, &mut inbox, &captures).await
 }
-
-type Captures = zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>;
 
 impl Sim {
     /// Answers one capture: the head turned as asked, the LEDs lit as asked.
@@ -205,78 +207,6 @@ impl Sim {
             }
         }
     }
-}
-
-fn replayed(key: &str, of: u64, now: u64) {
-    static IGNORED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let n = IGNORED.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-    if n == 1 || n.is_multiple_of(1000) {
-        tracing::warn!(%key, "ignored a command for frame {of} at frame {now} ({n} so far): a replay, or from the future");
-    }
-}
-
-/// What came back for the frames.
-#[derive(Default)]
-struct Commands {
-    screw: Option<(ControlScrew, Instant)>,
-    head: Option<HeadCommand>,
-    status: Option<Status>,
-    cancelled: bool,
-}
-
-impl Commands {
-    /// Takes a command that answers a frame up to `frame` and no older than
-    /// the one held: a replayed command is ignored, so it can neither move
-    /// the arm nor push aside the frame's own.
-    fn take(&mut self, msg: vservo_bus::Incoming, keys: &TaskKeys, frame: u64) {
-        let bad = |e: &dyn std::fmt::Display| vservo_bus::dropped(&msg.key, e);
-        let fits = |f: u64, held: Option<u64>| f <= frame && held.is_none_or(|h| f >= h);
-        if msg.key == keys.screw() {
-            match msg.decode::<ControlScrew>() {
-                // The codec's check has refused non-finite and absurd screws.
-                Ok(s) if fits(s.frame, self.screw.as_ref().map(|(h, _)| h.frame)) => {
-                    self.screw = Some((s, Instant::now()))
-                }
-                Ok(s) => replayed(&msg.key, s.frame, frame),
-                Err(e) => bad(&e),
-            }
-        } else if msg.key == keys.head() {
-            match msg.decode::<HeadCommand>() {
-                Ok(h) if fits(h.frame, self.head.as_ref().map(|h| h.frame)) => self.head = Some(h),
-                Ok(h) => replayed(&msg.key, h.frame, frame),
-                Err(e) => bad(&e),
-            }
-        } else if msg.key == keys.status() {
-            match msg.decode::<Status>() {
-                Ok(s) if fits(s.frame, self.status.as_ref().map(|s| s.frame)) => {
-                    self.status = Some(s)
-                }
-                Ok(s) => replayed(&msg.key, s.frame, frame),
-                Err(e) => bad(&e),
-            }
-        } else if msg.ends_task(keys) {
-            self.cancelled = true;
-        }
-    }
-
-    fn finished(&self) -> bool {
-        self.cancelled || self.status.as_ref().is_some_and(|s| s.state.is_final())
-    }
-
-    /// Lockstep: the screw, head and status of `frame` are all in.
-    fn complete(&self, frame: u64) -> bool {
-        self.screw.as_ref().is_some_and(|(s, _)| s.frame == frame)
-            && self.head.as_ref().is_some_and(|h| h.frame == frame)
-            && self.status.as_ref().is_some_and(|s| s.frame == frame)
-    }
-}
-
-/// Freshness by content (realtime): a screw answers a frame of the last
-/// `WATCHDOG` of sim time, and none later, so a replayed screw stops the arm
-/// as surely as a missing one.
-fn answers_recent_frame(screw_t: f64, now: f64) -> bool {
-    const EPS: f64 = 1e-9;
-    screw_t <= now + EPS && now - screw_t <= WATCHDOG.as_secs_f64() + EPS
 }
 
 /// What held the arm back over a frame, in words; None when nothing did.
@@ -385,65 +315,6 @@ async fn run_loop(
             omega: t.omega,
             v: t.v,
         });
-        let before = sim.world.q;
-        let report = sim
-            .world
-            .step(if arm_stopped { &Screw::ZERO } else { &screw });
-        saturation = held_back(&report);
-        speed = before
-            .iter()
-            .zip(&sim.world.q)
-            .map(|(a, b)| (b - a).abs() / FRAME_DT_S)
-            .fold(0.0, f64::max);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_replayed_or_future_command_is_ignored_and_the_frame_s_own_stands() {
-        let keys = TaskKeys::new("t1");
-        let screw = |frame: u64, v: f64| vservo_bus::Incoming {
-            key: keys.screw().into(),
-            payload: codec::encode(&ControlScrew {
-                frame,
-                t: frame as f64 * FRAME_DT_S,
-                e_screw: Twist {
-                    omega: [0.0; 3],
-                    v: [v, 0.0, 0.0],
-                },
-                error_m: None,
-                error_rad: None,
-                converged: false,
-                stale: false,
-            })
-            .into(),
-        };
-        let mut c = Commands::default();
-        c.take(screw(5, 0.01), &keys, 5);
-        c.take(screw(3, 0.9), &keys, 5);
-        c.take(screw(6, 0.9), &keys, 5);
-        let (held, _) = c.screw.as_ref().unwrap();
-        assert_eq!((held.frame, held.e_screw.v[0]), (5, 0.01));
-        // Realtime: the previous frame's answer, arriving late, still counts.
-        c.take(screw(6, 0.02), &keys, 7);
-        assert_eq!(c.screw.as_ref().unwrap().0.frame, 6);
-    }
-
-    #[test]
-    fn a_replayed_or_future_screw_is_not_fresh() {
-        let now = 2.0;
-        assert!(answers_recent_frame(now, now));
-        assert!(answers_recent_frame(now - 2.0 * FRAME_DT_S, now));
-        assert!(
-            !answers_recent_frame(now - 3.0 * FRAME_DT_S, now),
-            "a replay"
-        );
-        assert!(
-            !answers_recent_frame(now + FRAME_DT_S, now),
-            "from the future"
-        );
+        (saturation, speed) = sim.step(if arm_stopped { &Screw::ZERO } else { &screw });
     }
 }

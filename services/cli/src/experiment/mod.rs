@@ -156,6 +156,7 @@ async fn sweep(
         &Placement::Shared,
         &Placement::Owned(format!("{prefix}-").into()),
         &recorders,
+        None,
     );
     let (tx, mut events) = mpsc::unbounded_channel();
     for k in 0..options.local {
@@ -169,6 +170,7 @@ async fn sweep(
             &placement,
             &Placement::Shared,
             &recorders,
+            None,
         );
         let _ = tx.send(WorkerEvent::Up(id));
     }

@@ -1,0 +1,306 @@
+//! A robot frame put together from its messages, matched by their stamp:
+//! the two images, the joints, the LEDs and the ground truth. A message
+//! that does not check out is refused and said why; a frame already whole
+//! (a lockstep robot repeats its frame while it waits) is not taken again.
+
+use std::collections::BTreeMap;
+
+use vservo_schemas::codec;
+use vservo_schemas::messages::GroundTruth;
+use vservo_schemas::ros2::msg::{Image, JointState, Text, Time};
+use vservo_schemas::ros2::robot::{self, ARM_JOINTS, HEAD_JOINTS};
+
+/// At most this many frames wait for their last messages.
+const OPEN: usize = 8;
+
+/// What the robot publishes.
+pub enum Heard {
+    /// 0 the left camera, 1 the right.
+    Image(usize, Image),
+    Joints(JointState),
+    Leds(JointState),
+    Truth(Text),
+}
+
+/// One whole frame.
+pub struct RobotFrame {
+    pub stamp: Time,
+    /// The robot's time (s).
+    pub t: f64,
+    pub images: [Image; 2],
+    pub arm: [f64; 6],
+    pub gaze: [f64; 2],
+    pub lit: [bool; 6],
+    pub truth: GroundTruth,
+}
+
+/// A checked message: its part of a frame.
+enum Part {
+    Image(usize, Image),
+    Joints([f64; 6], [f64; 2]),
+    Leds([bool; 6]),
+    Truth(Box<GroundTruth>),
+}
+
+#[derive(Default)]
+struct Partial {
+    images: [Option<Image>; 2],
+    joints: Option<([f64; 6], [f64; 2])>,
+    lit: Option<[bool; 6]>,
+    truth: Option<GroundTruth>,
+}
+
+pub struct Assembler {
+    /// The cameras' size the task's calibration gives.
+    size: [u32; 2],
+    open: BTreeMap<(i32, u32), Partial>,
+    done: Option<(i32, u32)>,
+    refused: Option<String>,
+}
+
+impl Assembler {
+    pub fn new(size: [u32; 2]) -> Assembler {
+        Assembler {
+            size,
+            open: BTreeMap::new(),
+            done: None,
+            refused: None,
+        }
+    }
+
+    /// Why the last message was refused, if one was.
+    pub fn refused(&self) -> Option<&str> {
+        self.refused.as_deref()
+    }
+
+    /// Takes a message; the frame it completes, if it does.
+    pub fn add(&mut self, m: Heard) -> Option<RobotFrame> {
+        let (stamp, part) = match self.check(m) {
+            Ok(x) => x,
+            Err(why) => {
+                vservo_bus::dropped("the robot's topics", &why);
+                self.refused = Some(why);
+                return None;
+            }
+        };
+        let key = (stamp.sec, stamp.nanosec);
+        if self.done.is_some_and(|d| key <= d) {
+            return None;
+        }
+        let p = self.open.entry(key).or_default();
+        match part {
+            Part::Image(k, image) => p.images[k] = Some(image),
+            Part::Joints(arm, head) => p.joints = Some((arm, head)),
+            Part::Leds(lit) => p.lit = Some(lit),
+            Part::Truth(truth) => p.truth = Some(*truth),
+        }
+        let p = &self.open[&key];
+        let whole = p.images.iter().all(Option::is_some)
+            && p.joints.is_some()
+            && p.lit.is_some()
+            && p.truth.is_some();
+        if !whole {
+            while self.open.len() > OPEN {
+                self.open.pop_first();
+            }
+            return None;
+        }
+        let mut p = self.open.remove(&key).expect("the frame");
+        self.done = Some(key);
+        self.open.retain(|k, _| *k > key);
+        let (arm, gaze) = p.joints.expect("whole");
+        Some(RobotFrame {
+            stamp,
+            t: robot::seconds(stamp),
+            images: [
+                p.images[0].take().expect("whole"),
+                p.images[1].take().expect("whole"),
+            ],
+            arm,
+            gaze,
+            lit: p.lit.expect("whole"),
+            truth: p.truth.expect("whole"),
+        })
+    }
+
+    /// A message's stamp and what it adds to its frame, or why it is refused.
+    fn check(&self, m: Heard) -> Result<(Time, Part), String> {
+        Ok(match m {
+            Heard::Image(k, image) => {
+                let [w, h] = self.size;
+                if image.encoding != "rgb8" || image.is_bigendian != 0 {
+                    return Err(format!(
+                        "an image in {} where rgb8 is wanted",
+                        image.encoding
+                    ));
+                }
+                if (image.width, image.height) != (w, h) {
+                    return Err(format!(
+                        "an image of {}x{} where the calibration's cameras are {w}x{h}",
+                        image.width, image.height
+                    ));
+                }
+                let row = 3 * w as usize;
+                if image.step as usize != row || image.data.0.len() != row * h as usize {
+                    return Err(format!(
+                        "an image whose step {} and {} bytes do not fit {w}x{h} rgb8",
+                        image.step,
+                        image.data.0.len()
+                    ));
+                }
+                (image.header.stamp, Part::Image(k, image))
+            }
+            Heard::Joints(j) => {
+                let arm = robot::positions_of(&j, &ARM_JOINTS);
+                let head = robot::positions_of(&j, &HEAD_JOINTS);
+                let (Some(arm), Some(head)) = (arm, head) else {
+                    return Err(
+                        "joint_states without finite joint1..joint6, head_pan and head_tilt".into(),
+                    );
+                };
+                (j.header.stamp, Part::Joints(arm, head))
+            }
+            Heard::Leds(j) => {
+                let lit = robot::lit_of(&j).ok_or("led_states without led_1..led_6")?;
+                (j.header.stamp, Part::Leds(lit))
+            }
+            Heard::Truth(text) => {
+                let truth = codec::decode::<GroundTruth>(text.data.as_bytes())
+                    .map_err(|e| format!("a ground truth that does not decode: {e}"))?;
+                (Time::from_seconds(truth.t), Part::Truth(Box::new(truth)))
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vservo_schemas::messages::{Pose, Vec3};
+    use vservo_schemas::ros2::msg::{Bytes, Header};
+
+    const SIZE: [u32; 2] = [4, 2];
+
+    fn stamp(t: f64) -> Time {
+        Time::from_seconds(t)
+    }
+
+    fn image(t: f64, width: u32) -> Image {
+        Image {
+            header: Header {
+                stamp: stamp(t),
+                frame_id: "left".into(),
+            },
+            height: SIZE[1],
+            width,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 3 * width,
+            data: Bytes(vec![7; (3 * width * SIZE[1]) as usize]),
+        }
+    }
+
+    fn joints(t: f64) -> JointState {
+        let names: Vec<&str> = ARM_JOINTS.iter().chain(&HEAD_JOINTS).copied().collect();
+        let mut j = JointState::positions(0.0, &names, &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, -0.1, 0.2]);
+        j.header.stamp = stamp(t);
+        j
+    }
+
+    fn truth(t: f64) -> Text {
+        let pose = Pose::from(&nalgebra::Isometry3::identity());
+        let v = Vec3 {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+        };
+        let truth = GroundTruth {
+            frame: (t / 0.04).round() as u64,
+            t,
+            w_h_e: pose,
+            w_h_g: pose,
+            w_h_o: pose,
+            b_h_w: pose,
+            g3: v,
+            g5: v,
+            a: v,
+            b: v,
+            visible: [[true; 6]; 2],
+            joints_rad: [0.0; 6],
+            arm_stopped: false,
+            max_joint_speed: 0.0,
+            saturation: None,
+        };
+        Text {
+            data: String::from_utf8(codec::encode(&truth)).unwrap(),
+        }
+    }
+
+    fn parts(t: f64) -> Vec<Heard> {
+        vec![
+            Heard::Truth(truth(t)),
+            Heard::Image(1, image(t, SIZE[0])),
+            Heard::Leds(robot::leds(
+                stamp(t),
+                &[true, false, true, true, true, true],
+            )),
+            Heard::Joints(joints(t)),
+            Heard::Image(0, image(t, SIZE[0])),
+        ]
+    }
+
+    #[test]
+    fn a_frame_is_whole_once_its_five_messages_are_in_whatever_their_order() {
+        let mut a = Assembler::new(SIZE);
+        // Two frames' messages interleaved.
+        let (mut first, mut second) = (parts(0.04), parts(0.08));
+        second.reverse();
+        let mut whole = Vec::new();
+        while let Some(m) = first.pop() {
+            whole.extend(a.add(m));
+            whole.extend(second.pop().and_then(|m| a.add(m)));
+        }
+        assert_eq!(whole.len(), 2);
+        assert_eq!(whole[0].truth.frame, 1);
+        assert_eq!(whole[1].truth.frame, 2);
+        let f = &whole[1];
+        assert_eq!(f.arm, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);
+        assert_eq!(f.gaze, [-0.1, 0.2]);
+        assert_eq!(f.lit, [true, false, true, true, true, true]);
+        assert!((f.t - 0.08).abs() < 1e-9);
+        // A lockstep robot repeats its frame while it waits: not taken again,
+        // nor an older one.
+        for m in parts(0.08).into_iter().chain(parts(0.04)) {
+            assert!(a.add(m).is_none());
+        }
+        assert!(a.refused().is_none());
+    }
+
+    #[test]
+    fn a_message_that_does_not_check_out_is_refused_and_said_why() {
+        let mut a = Assembler::new(SIZE);
+        for m in parts(0.04) {
+            let m = match m {
+                Heard::Image(0, _) => Heard::Image(0, image(0.04, 5)),
+                m => m,
+            };
+            assert!(a.add(m).is_none());
+        }
+        assert_eq!(
+            a.refused(),
+            Some("an image of 5x2 where the calibration's cameras are 4x2")
+        );
+        let mut bad = joints(0.04);
+        bad.position[7] = f64::NAN;
+        assert!(a.add(Heard::Joints(bad)).is_none());
+        assert!(a.refused().unwrap().contains("head_tilt"));
+        assert!(a.add(Heard::Truth(Text { data: "{".into() })).is_none());
+        assert!(
+            a.refused()
+                .unwrap()
+                .starts_with("a ground truth that does not decode")
+        );
+        // The frame completes once a good left image comes.
+        assert!(a.add(Heard::Image(0, image(0.04, SIZE[0]))).is_some());
+    }
+}
