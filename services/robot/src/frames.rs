@@ -56,7 +56,18 @@ pub struct Assembler {
     open: BTreeMap<(i32, u32), Partial>,
     done: Option<(i32, u32)>,
     refused: Option<String>,
+    /// Which of the five topics were heard at all.
+    heard: [bool; 5],
 }
+
+/// The five topics of a frame, as `heard` counts them.
+const PARTS: [&str; 5] = [
+    "camera/left/image_raw",
+    "camera/right/image_raw",
+    "joint_states",
+    "gripper/led_states",
+    "sim/ground_truth",
+];
 
 impl Assembler {
     pub fn new(size: [u32; 2]) -> Assembler {
@@ -65,12 +76,24 @@ impl Assembler {
             open: BTreeMap::new(),
             done: None,
             refused: None,
+            heard: [false; 5],
         }
     }
 
     /// Why the last message was refused, if one was.
     pub fn refused(&self) -> Option<&str> {
         self.refused.as_deref()
+    }
+
+    /// The frame's topics never heard, when some were and others not.
+    pub fn never_heard(&self) -> Option<String> {
+        let never: Vec<&str> = PARTS
+            .iter()
+            .zip(self.heard)
+            .filter(|(_, h)| !h)
+            .map(|(p, _)| *p)
+            .collect();
+        (!never.is_empty() && never.len() < PARTS.len()).then(|| never.join(", "))
     }
 
     /// Takes a message; the frame it completes, if it does.
@@ -88,12 +111,25 @@ impl Assembler {
             return None;
         }
         let p = self.open.entry(key).or_default();
-        match part {
-            Part::Image(k, image) => p.images[k] = Some(image),
-            Part::Joints(arm, head) => p.joints = Some((arm, head)),
-            Part::Leds(lit) => p.lit = Some(lit),
-            Part::Truth(truth) => p.truth = Some(*truth),
-        }
+        let n = match part {
+            Part::Image(k, image) => {
+                p.images[k] = Some(image);
+                k
+            }
+            Part::Joints(arm, head) => {
+                p.joints = Some((arm, head));
+                2
+            }
+            Part::Leds(lit) => {
+                p.lit = Some(lit);
+                3
+            }
+            Part::Truth(truth) => {
+                p.truth = Some(*truth);
+                4
+            }
+        };
+        self.heard[n] = true;
         let p = &self.open[&key];
         let whole = p.images.iter().all(Option::is_some)
             && p.joints.is_some()
@@ -274,6 +310,19 @@ mod tests {
             assert!(a.add(m).is_none());
         }
         assert!(a.refused().is_none());
+        assert_eq!(a.never_heard(), None);
+    }
+
+    #[test]
+    fn a_robot_without_ground_truth_is_told_what_it_never_sent() {
+        let mut a = Assembler::new(SIZE);
+        assert_eq!(a.never_heard(), None, "nothing heard: the robot is away");
+        for m in parts(0.04) {
+            if !matches!(m, Heard::Truth(_)) {
+                assert!(a.add(m).is_none());
+            }
+        }
+        assert_eq!(a.never_heard().as_deref(), Some("sim/ground_truth"));
     }
 
     #[test]

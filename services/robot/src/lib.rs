@@ -183,7 +183,10 @@ async fn run_task(session: Session, spec: TaskSpec, robot: Robot) -> Result<()> 
                 bridge.next_capture().await?;
             }
             _ = tokio::time::sleep_until(silent_since + SILENCE) => {
-                let why = assembler.refused().map(|r| format!(" (the last message refused: {r})")).unwrap_or_default();
+                let mut why = assembler.never_heard().map(|n| format!(" (nothing on {n})")).unwrap_or_default();
+                if let Some(r) = assembler.refused() {
+                    why += &format!(" (the last message refused: {r})");
+                }
                 let failure = format!(
                     "the robot on {} (ROS 2 domain {}) published no whole frame for {} s{why}: is it running, in this domain and namespace?",
                     robot.topics.namespace(),
