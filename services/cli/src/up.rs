@@ -130,6 +130,11 @@ pub(crate) fn run(a: UpArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("--robot-namespace: {e}"))?,
         }),
     };
+    anyhow::ensure!(
+        zenoh.acl.is_none() || (robot.is_none() && ros2.is_none()),
+        "--acl holds vservo's keys alone, and refuses the ROS 2 keys that --ros2 and --robot ros2 \
+         take: run those on a stack without --acl, on a network of their own"
+    );
     let names = stack::distinct(&services);
     if let Some(id) = &worker {
         anyhow::ensure!(
@@ -198,8 +203,19 @@ pub(crate) fn run(a: UpArgs) -> Result<()> {
             );
         }
         if names.contains(&Service::Api) {
+            // One robot takes one task at a time; the others wait in the
+            // queue rather than for the robot, past the supervisor's patience.
+            let at_once = match &robot {
+                Some(_) => 1,
+                None => http.max_running.into(),
+            };
+            if robot.is_some() && http.max_running > 1 {
+                eprintln!(
+                    "vservo up: one task runs at a time on the ROS 2 robot (--max-running 1)"
+                );
+            }
             let limits = vservo_api::Limits {
-                running: http.max_running.into(),
+                running: at_once,
                 queued: http.queue.into(),
                 connections: http.max_connections.into(),
                 header_timeout: std::time::Duration::from_secs_f64(http.header_timeout_s),

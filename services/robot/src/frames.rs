@@ -12,6 +12,29 @@ use vservo_schemas::ros2::robot::{self, ARM_JOINTS, HEAD_JOINTS};
 
 /// At most this many frames wait for their last messages.
 const OPEN: usize = 8;
+/// A frame stamped further than this after the last whole one is refused,
+/// so that one forged stamp cannot make the robot's frames look old.
+const AHEAD_NS: i64 = 2_000_000_000;
+/// How near a truth's time must be to its frame's stamp.
+const NEAR_NS: i64 = 1_000;
+
+fn nanos(key: (i32, u32)) -> i64 {
+    i64::from(key.0) * 1_000_000_000 + i64::from(key.1)
+}
+
+/// What became of a message.
+pub enum Added {
+    /// It completed this frame.
+    Frame(Box<RobotFrame>),
+    /// It belongs to a frame still missing a part.
+    Part,
+    /// It repeats the last whole frame: the robot is there, waiting.
+    Again,
+    /// It belongs to a frame older than the last whole one.
+    Stale,
+    /// It did not check out (`refused` says why).
+    Refused,
+}
 
 /// What the robot publishes.
 pub enum Heard {
@@ -96,19 +119,39 @@ impl Assembler {
         (!never.is_empty() && never.len() < PARTS.len()).then(|| never.join(", "))
     }
 
-    /// Takes a message; the frame it completes, if it does.
-    pub fn add(&mut self, m: Heard) -> Option<RobotFrame> {
+    /// Takes a message: the frame it completes, or what became of it.
+    pub fn add(&mut self, m: Heard) -> Added {
         let (stamp, part) = match self.check(m) {
             Ok(x) => x,
             Err(why) => {
                 vservo_bus::dropped("the robot's topics", &why);
                 self.refused = Some(why);
-                return None;
+                return Added::Refused;
             }
         };
-        let key = (stamp.sec, stamp.nanosec);
-        if self.done.is_some_and(|d| key <= d) {
-            return None;
+        // The truth's stamp comes back from its time in seconds: it names
+        // the frame stamped within a microsecond of it.
+        let key = match part {
+            Part::Truth(_) => self.near(stamp),
+            _ => (stamp.sec, stamp.nanosec),
+        };
+        if let Some(done) = self.done {
+            if key <= done {
+                // A lockstep robot says its frame again while it waits.
+                return if key == done {
+                    Added::Again
+                } else {
+                    Added::Stale
+                };
+            }
+            if nanos(key) - nanos(done) > AHEAD_NS {
+                self.refused = Some(format!(
+                    "a message stamped {:.3} s after the last whole frame",
+                    (nanos(key) - nanos(done)) as f64 * 1e-9
+                ));
+                vservo_bus::dropped("the robot's topics", &"a stamp too far ahead");
+                return Added::Refused;
+            }
         }
         let p = self.open.entry(key).or_default();
         let n = match part {
@@ -139,13 +182,13 @@ impl Assembler {
             while self.open.len() > OPEN {
                 self.open.pop_first();
             }
-            return None;
+            return Added::Part;
         }
         let mut p = self.open.remove(&key).expect("the frame");
         self.done = Some(key);
         self.open.retain(|k, _| *k > key);
         let (arm, gaze) = p.joints.expect("whole");
-        Some(RobotFrame {
+        Added::Frame(Box::new(RobotFrame {
             stamp,
             t: robot::seconds(stamp),
             images: [
@@ -156,7 +199,20 @@ impl Assembler {
             gaze,
             lit: p.lit.expect("whole"),
             truth: p.truth.expect("whole"),
-        })
+        }))
+    }
+
+    /// The key of the open or last whole frame within `NEAR_NS` of `stamp`,
+    /// else its own.
+    fn near(&self, stamp: Time) -> (i32, u32) {
+        let key = (stamp.sec, stamp.nanosec);
+        let close = |k: &(i32, u32)| (nanos(*k) - nanos(key)).abs() <= NEAR_NS;
+        self.open
+            .keys()
+            .chain(self.done.as_ref())
+            .find(|k| close(k))
+            .copied()
+            .unwrap_or(key)
     }
 
     /// A message's stamp and what it adds to its frame, or why it is refused.
@@ -216,6 +272,13 @@ mod tests {
     use vservo_schemas::ros2::msg::{Bytes, Header};
 
     const SIZE: [u32; 2] = [4, 2];
+
+    fn whole(added: Added) -> Option<RobotFrame> {
+        match added {
+            Added::Frame(f) => Some(*f),
+            _ => None,
+        }
+    }
 
     fn stamp(t: f64) -> Time {
         Time::from_seconds(t)
@@ -293,8 +356,8 @@ mod tests {
         second.reverse();
         let mut whole = Vec::new();
         while let Some(m) = first.pop() {
-            whole.extend(a.add(m));
-            whole.extend(second.pop().and_then(|m| a.add(m)));
+            whole.extend(self::whole(a.add(m)));
+            whole.extend(second.pop().and_then(|m| self::whole(a.add(m))));
         }
         assert_eq!(whole.len(), 2);
         assert_eq!(whole[0].truth.frame, 1);
@@ -304,10 +367,13 @@ mod tests {
         assert_eq!(f.gaze, [-0.1, 0.2]);
         assert_eq!(f.lit, [true, false, true, true, true, true]);
         assert!((f.t - 0.08).abs() < 1e-9);
-        // A lockstep robot repeats its frame while it waits: not taken again,
-        // nor an older one.
-        for m in parts(0.08).into_iter().chain(parts(0.04)) {
-            assert!(a.add(m).is_none());
+        // A lockstep robot repeats its frame while it waits: not taken again
+        // but heard as there, and an older one as stale.
+        for m in parts(0.08) {
+            assert!(matches!(a.add(m), Added::Again));
+        }
+        for m in parts(0.04) {
+            assert!(matches!(a.add(m), Added::Stale));
         }
         assert!(a.refused().is_none());
         assert_eq!(a.never_heard(), None);
@@ -319,7 +385,7 @@ mod tests {
         assert_eq!(a.never_heard(), None, "nothing heard: the robot is away");
         for m in parts(0.04) {
             if !matches!(m, Heard::Truth(_)) {
-                assert!(a.add(m).is_none());
+                assert!(matches!(a.add(m), Added::Part));
             }
         }
         assert_eq!(a.never_heard().as_deref(), Some("sim/ground_truth"));
@@ -333,7 +399,7 @@ mod tests {
                 Heard::Image(0, _) => Heard::Image(0, image(0.04, 5)),
                 m => m,
             };
-            assert!(a.add(m).is_none());
+            assert!(whole(a.add(m)).is_none());
         }
         assert_eq!(
             a.refused(),
@@ -341,15 +407,41 @@ mod tests {
         );
         let mut bad = joints(0.04);
         bad.position[7] = f64::NAN;
-        assert!(a.add(Heard::Joints(bad)).is_none());
+        assert!(matches!(a.add(Heard::Joints(bad)), Added::Refused));
         assert!(a.refused().unwrap().contains("head_tilt"));
-        assert!(a.add(Heard::Truth(Text { data: "{".into() })).is_none());
+        assert!(matches!(
+            a.add(Heard::Truth(Text { data: "{".into() })),
+            Added::Refused
+        ));
         assert!(
             a.refused()
                 .unwrap()
                 .starts_with("a ground truth that does not decode")
         );
         // The frame completes once a good left image comes.
-        assert!(a.add(Heard::Image(0, image(0.04, SIZE[0]))).is_some());
+        assert!(whole(a.add(Heard::Image(0, image(0.04, SIZE[0])))).is_some());
+    }
+
+    #[test]
+    fn a_wall_clock_truth_finds_its_frame_and_a_far_future_stamp_is_refused() {
+        // A robot's clock long past its start, where a time in seconds keeps
+        // a stamp to within a hundred nanoseconds or so only.
+        let t = 987_654_321.123_456_7;
+        let mut a = Assembler::new(SIZE);
+        let frames: Vec<RobotFrame> = parts(t)
+            .into_iter()
+            .filter_map(|m| whole(a.add(m)))
+            .collect();
+        assert_eq!(frames.len(), 1, "{:?}", a.refused());
+        // One forged frame 10 s on cannot push the robot's own aside.
+        for m in parts(t + 10.0) {
+            assert!(matches!(a.add(m), Added::Refused));
+        }
+        assert!(a.refused().unwrap().contains("after the last whole frame"));
+        let next: Vec<RobotFrame> = parts(t + 0.04)
+            .into_iter()
+            .filter_map(|m| whole(a.add(m)))
+            .collect();
+        assert_eq!(next.len(), 1);
     }
 }

@@ -28,13 +28,15 @@ use vservo_schemas::messages::*;
 use vservo_schemas::ros2::msg::{JointState, Time, TwistStamped};
 use vservo_schemas::ros2::robot::{self, HEAD_JOINTS, RobotTopics};
 
-use frames::{Assembler, Heard, RobotFrame};
+use frames::{Added, Assembler, Heard, RobotFrame};
 
 /// The role it plays: the sim's, so the pipeline cannot tell them apart.
 pub const NAME: Service = Service::Sim;
 /// A task fails when the robot says nothing whole for this long.
 pub const SILENCE: Duration = Duration::from_secs(5);
 const ALL_LIT: [bool; 6] = [true; 6];
+/// A capture the robot has not shown within this many frames fails.
+const CAPTURE_FRAMES: u64 = 50;
 const SIDES: [CameraSide; 2] = [CameraSide::Left, CameraSide::Right];
 
 /// Where the robot is: its ROS 2 domain and namespace.
@@ -96,8 +98,8 @@ struct Bridge {
     /// The newest whole frame, and how many came this task.
     latest: Option<RobotFrame>,
     seen: u64,
-    /// The robot time and frame of the task's first frame.
-    origin: Option<(f64, u64)>,
+    /// The robot time of the task's first frame.
+    origin: Option<f64>,
     captures: VecDeque<zenoh::query::Query>,
     capture: Option<Capture>,
     /// Set once the initialisation's result is in.
@@ -109,6 +111,8 @@ struct Bridge {
     /// Lockstep: the twist has gone; the next frame is the task's.
     awaiting: bool,
     gaze: [f64; 2],
+    /// The last twist sent, for a lockstep robot that says it waits still.
+    last_twist: Option<(Time, Twist)>,
     commands: Commands,
     bufs: [Vec<u8>; 2],
 }
@@ -158,6 +162,7 @@ async fn run_task(session: Session, spec: TaskSpec, robot: Robot) -> Result<()> 
         stamps: VecDeque::new(),
         awaiting: false,
         gaze: [0.0; 2],
+        last_twist: None,
         commands: Commands::default(),
         bufs: [Vec::new(), Vec::new()],
     };
@@ -166,9 +171,16 @@ async fn run_task(session: Session, spec: TaskSpec, robot: Robot) -> Result<()> 
         tokio::select! {
             m = heard.recv() => {
                 let Some(m) = m else { return Ok(()) };
-                if let Some(f) = assembler.add(m) {
-                    silent_since = tokio::time::Instant::now();
-                    bridge.on_frame(&session, f).await?;
+                match assembler.add(m) {
+                    Added::Frame(f) => {
+                        silent_since = tokio::time::Instant::now();
+                        bridge.on_frame(&session, *f).await?;
+                    }
+                    Added::Again => {
+                        silent_since = tokio::time::Instant::now();
+                        bridge.on_again().await?;
+                    }
+                    Added::Part | Added::Stale | Added::Refused => {}
                 }
             }
             msg = inbox.recv() => {
@@ -207,36 +219,36 @@ async fn run_task(session: Session, spec: TaskSpec, robot: Robot) -> Result<()> 
 impl Bridge {
     /// The task's time of a robot frame.
     fn task_time(&self, f: &RobotFrame) -> f64 {
-        self.origin.map_or(0.0, |(t0, _)| f.t - t0)
+        self.origin.map_or(0.0, |t0| f.t - t0)
     }
 
     async fn on_frame(&mut self, session: &Session, f: RobotFrame) -> Result<()> {
-        self.origin.get_or_insert((f.t, f.truth.frame));
+        self.origin.get_or_insert(f.t);
         self.seen += 1;
-        let stamp = f.stamp;
-        let lit = f.lit;
+        let (stamp, lit, gaze) = (f.stamp, f.lit, f.gaze);
+        // A head is still when two frames show it where it was.
+        let still = self.latest.as_ref().is_some_and(|l| l.gaze == gaze);
         self.latest = Some(f);
         if let Some(c) = &self.capture {
             // The second frame after the commands shows them on a realtime
             // robot too, which may have taken the first before they came.
-            if self.seen < c.since + 2 || lit != c.lit {
+            let shown = self.seen >= c.since + 2 && lit == c.lit && still;
+            if !shown {
+                if self.seen >= c.since + CAPTURE_FRAMES {
+                    let c = self.capture.take().expect("a capture");
+                    let why = format!(
+                        "the robot did not show the capture's LEDs {:?} with its head still within {CAPTURE_FRAMES} frames",
+                        c.lit
+                    );
+                    let _ = c.query.reply_err(why).await;
+                    return self.after_capture(stamp).await;
+                }
                 // The arm holds; a lockstep robot takes its next frame.
-                return self.out.drive(stamp, &Twist::default()).await;
+                return self.drive(stamp, Twist::default()).await;
             }
             let c = self.capture.take().expect("a capture");
             self.answer(c).await;
-            if self.running {
-                // The capture was a look: the head and LEDs go back.
-                self.out.look(stamp, self.gaze).await?;
-                self.out.light(stamp, &ALL_LIT).await?;
-            }
-            if !self.next_capture().await? && self.running {
-                match self.clock {
-                    Clock::Lockstep => self.drive_lockstep().await?,
-                    Clock::Realtime => self.out.drive(stamp, &Twist::default()).await?,
-                }
-            }
-            return Ok(());
+            return self.after_capture(stamp).await;
         }
         let forward = self.running
             && match self.clock {
@@ -245,16 +257,61 @@ impl Bridge {
             };
         if forward {
             self.publish(session).await?;
+        } else if self.running && self.clock == Clock::Realtime {
+            // Dark LEDs outside a capture (a lost or stray command): light
+            // them, and step a lockstep robot on to a frame that shows it.
+            self.out.light(stamp, &ALL_LIT).await?;
+            self.drive(stamp, Twist::default()).await?;
         }
         self.next_capture().await?;
         Ok(())
+    }
+
+    /// A capture answered or given up: during the task the head and LEDs go
+    /// back and the task's frames go on.
+    async fn after_capture(&mut self, stamp: Time) -> Result<()> {
+        if self.running {
+            self.out.look(stamp, self.gaze).await?;
+            self.out.light(stamp, &ALL_LIT).await?;
+        }
+        if !self.next_capture().await? && self.running {
+            match self.clock {
+                Clock::Lockstep => self.drive_lockstep().await?,
+                Clock::Realtime => self.drive(stamp, Twist::default()).await?,
+            }
+        }
+        Ok(())
+    }
+
+    /// The robot says its last frame again: it waits for a twist. The one
+    /// it waits for goes again (lost, or taken by another), or a zero one
+    /// steps it on to the frame the task waits for.
+    async fn on_again(&mut self) -> Result<()> {
+        let Some(stamp) = self.latest.as_ref().map(|f| f.stamp) else {
+            return Ok(());
+        };
+        match self.last_twist {
+            Some((at, screw)) if at == stamp => self.out.drive(stamp, &screw).await,
+            _ if self.capture.is_some() || (self.running && self.clock == Clock::Realtime) => {
+                self.drive(stamp, Twist::default()).await
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Sends a twist, remembered for a robot that did not take it.
+    async fn drive(&mut self, stamp: Time, screw: Twist) -> Result<()> {
+        self.last_twist = Some((stamp, screw));
+        self.out.drive(stamp, &screw).await
     }
 
     /// Publishes the latest robot frame as the task's next frame.
     async fn publish(&mut self, session: &Session) -> Result<()> {
         let f = self.latest.as_ref().expect("a frame");
         let t = self.task_time(f);
-        self.frame = f.truth.frame - self.origin.map_or(0, |(_, n)| n);
+        // The robot's frames of this task, counted here: a robot's own
+        // counter is not to be trusted to rise.
+        self.frame = self.seen - 1;
         let frame = self.frame;
         self.stamps.push_back((frame, f.stamp));
         if self.stamps.len() > 16 {
@@ -349,7 +406,7 @@ impl Bridge {
             }
             self.out.light(stamp, &req.lit).await?;
             // The arm holds while the robot takes the frames.
-            self.out.drive(stamp, &Twist::default()).await?;
+            self.drive(stamp, Twist::default()).await?;
             self.capture = Some(Capture {
                 query,
                 since: self.seen,
@@ -372,7 +429,7 @@ impl Bridge {
                     self.out.light(stamp, &ALL_LIT).await?;
                     // A lockstep robot takes the task's first frame on it.
                     self.awaiting = self.clock == Clock::Lockstep;
-                    self.out.drive(stamp, &Twist::default()).await?;
+                    self.drive(stamp, Twist::default()).await?;
                 }
                 Err(e) => vservo_bus::dropped(&msg.key, &e),
             }
@@ -396,15 +453,26 @@ impl Bridge {
                     && Some(h.frame) != was_head
                 {
                     self.gaze = h.gaze;
-                    let stamp = self.latest.as_ref().map_or_else(Time::default, |f| f.stamp);
-                    self.out.look(stamp, self.gaze).await?;
+                    // A capture's head stays until it is answered; the
+                    // head goes back to this gaze after it.
+                    if self.capture.is_none() {
+                        let stamp = self.latest.as_ref().map_or_else(Time::default, |f| f.stamp);
+                        self.out.look(stamp, self.gaze).await?;
+                    }
                 }
-                if let Some((s, _)) = &self.commands.screw
-                    && Some(s.frame) != was_screw
-                    && let Some(&(_, stamp)) = self.stamps.iter().find(|(f, _)| *f == s.frame)
+                let answer = self
+                    .commands
+                    .screw
+                    .as_ref()
+                    .filter(|(s, _)| Some(s.frame) != was_screw)
+                    .and_then(|(s, _)| {
+                        let (_, stamp) = self.stamps.iter().find(|(f, _)| *f == s.frame)?;
+                        Some((*stamp, if s.stale { Twist::default() } else { s.e_screw }))
+                    });
+                if let Some((stamp, screw)) = answer
+                    && self.capture.is_none()
                 {
-                    let screw = if s.stale { Twist::default() } else { s.e_screw };
-                    self.out.drive(stamp, &screw).await?;
+                    self.drive(stamp, screw).await?;
                 }
             }
         }
@@ -433,6 +501,6 @@ impl Bridge {
             _ => Twist::default(),
         };
         self.awaiting = true;
-        self.out.drive(stamp, &screw).await
+        self.drive(stamp, screw).await
     }
 }

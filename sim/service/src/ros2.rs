@@ -116,27 +116,35 @@ pub async fn serve(
         let stamp = frame(&mut sim, &mut out, &motion);
         out.publish().await?;
         let screw = match clock {
-            Clock::Lockstep => loop {
-                match tokio::time::timeout(REPEAT, rx.recv()).await {
-                    Ok(Some(Command::Twist(t))) if t.header.stamp == stamp => {
-                        match robot::screw_of(&t) {
-                            Ok(s) => break Some(s),
-                            Err(e) => vservo_bus::dropped(&topics.cmd_twist(), &e),
-                        }
+            Clock::Lockstep => {
+                // Said again on a clock of its own, however busy the
+                // commands keep it.
+                let first = tokio::time::Instant::now() + REPEAT;
+                let mut repeat = tokio::time::interval_at(first, REPEAT);
+                loop {
+                    tokio::select! {
+                        c = rx.recv() => match c {
+                            Some(Command::Twist(t)) if t.header.stamp == stamp => {
+                                match robot::screw_of(&t) {
+                                    Ok(s) => break Some(s),
+                                    Err(e) => vservo_bus::dropped(&topics.cmd_twist(), &e),
+                                }
+                            }
+                            Some(Command::Twist(_)) => {
+                                vservo_bus::dropped(&topics.cmd_twist(), &"not stamped with the frame");
+                            }
+                            Some(c) => sim.obey(c, topics),
+                            None => return Ok(()),
+                        },
+                        _ = repeat.tick() => out.publish().await?,
                     }
-                    Ok(Some(Command::Twist(_))) => {
-                        vservo_bus::dropped(&topics.cmd_twist(), &"not stamped with the frame");
-                    }
-                    Ok(Some(c)) => sim.obey(c, topics),
-                    Ok(None) => return Ok(()),
-                    Err(_) => out.publish().await?,
                 }
-            },
+            }
             Clock::Realtime => {
                 next_tick += Duration::from_secs_f64(FRAME_DT_S);
                 while let Ok(c) = tokio::time::timeout_at(next_tick.into(), rx.recv()).await {
                     match c {
-                        Some(Command::Twist(t)) => motion.hear(t, topics),
+                        Some(Command::Twist(t)) => motion.hear(t, stamp, topics),
                         Some(c) => sim.obey(c, topics),
                         None => return Ok(()),
                     }
@@ -165,11 +173,18 @@ struct Motion {
 
 impl Motion {
     /// Realtime: keeps the newest twist by its stamp, so a replay cannot
-    /// push aside a fresh one.
-    fn hear(&mut self, t: TwistStamped, topics: &RobotTopics) {
-        let newer = self.twist.as_ref().is_none_or(|(held, _)| {
-            robot::seconds(t.header.stamp) >= robot::seconds(held.header.stamp)
-        });
+    /// push aside a fresh one; one stamped after the current frame `now`
+    /// answers no frame yet, and could only push the real ones aside.
+    fn hear(&mut self, t: TwistStamped, now: Time, topics: &RobotTopics) {
+        let at = robot::seconds(t.header.stamp);
+        if at > robot::seconds(now) {
+            vservo_bus::dropped(&topics.cmd_twist(), &"stamped after the robot's frame");
+            return;
+        }
+        let newer = self
+            .twist
+            .as_ref()
+            .is_none_or(|(held, _)| at >= robot::seconds(held.header.stamp));
         if newer {
             self.twist = Some((t, Instant::now()));
         } else {
