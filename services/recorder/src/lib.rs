@@ -298,6 +298,7 @@ mod tests {
     fn the_ros2_view_closes_a_tasks_topics_at_its_result_and_lets_the_oldest_go() {
         use crate::ros2::{Names, Ros2Layout};
         let mut layout = Ros2Layout::new(Kept::default(), Names::PerTask);
+        layout.grace = std::time::Duration::ZERO;
         let screw = vservo_schemas::codec::encode(&vservo_schemas::messages::ControlScrew {
             frame: 1,
             t: 0.04,
@@ -336,5 +337,35 @@ mod tests {
             closed.len() == 2 && closed.iter().all(|t| t.starts_with("/vservo/x0/")),
             "{closed:?}"
         );
+    }
+
+    #[test]
+    fn a_sample_that_reaches_the_ros2_view_after_its_tasks_result_is_published() {
+        use crate::ros2::{Names, Ros2Layout};
+        let mut layout = Ros2Layout::new(Kept::default(), Names::PerTask);
+        layout.grace = std::time::Duration::from_millis(50);
+        let screw = |frame: u64| {
+            vservo_schemas::codec::encode(&vservo_schemas::messages::ControlScrew {
+                frame,
+                t: frame as f64 * 0.04,
+                e_screw: Default::default(),
+                error_m: None,
+                error_rad: None,
+                converged: false,
+                stale: false,
+            })
+        };
+        layout.write("vservo/a/task", &task_spec("a")).unwrap();
+        layout.write("vservo/a/control/screw", &screw(1)).unwrap();
+        layout.write("vservo/a/result", b"{}").unwrap();
+        // The last screw, overtaken by the result on the way.
+        layout.write("vservo/a/control/screw", &screw(2)).unwrap();
+        assert_eq!(layout.messages, 3, "the URDF and both screws");
+        assert!(layout.sink.closed.is_empty());
+        std::thread::sleep(std::time::Duration::from_millis(60));
+        layout.write("vservo/b/task", &task_spec("b")).unwrap();
+        let mut closed = layout.sink.closed.clone();
+        closed.sort();
+        assert_eq!(closed, ["/vservo/a/robot_description", "/vservo/a/screw"]);
     }
 }

@@ -62,6 +62,11 @@ pub struct Ros2Layout<S: Sink> {
     heads: Heads,
     scratch: Vec<u8>,
     pub messages: u64,
+    /// Live, a task's topics close this long after its result: a sample
+    /// published before the result may reach the bridge after it (its last
+    /// screw among them).
+    pub grace: std::time::Duration,
+    ending: Vec<(String, std::time::Instant)>,
 }
 
 impl<S: Sink> Ros2Layout<S> {
@@ -73,6 +78,8 @@ impl<S: Sink> Ros2Layout<S> {
             heads: Heads::default(),
             scratch: Vec::new(),
             messages: 0,
+            grace: std::time::Duration::from_secs(2),
+            ending: Vec::new(),
         }
     }
 
@@ -122,6 +129,7 @@ impl<S: Sink> Ros2Layout<S> {
         let Some(task) = task_of(key).map(str::to_string) else {
             return Ok(());
         };
+        self.close_ended();
         if key.ends_with("/task") {
             let Ok(spec) = codec::decode::<TaskSpec>(payload) else {
                 return Ok(());
@@ -142,7 +150,12 @@ impl<S: Sink> Ros2Layout<S> {
             return Ok(());
         }
         if key.ends_with("/result") {
-            self.end(&task);
+            // A bag is one task's: nothing closes, and a sample recorded
+            // after the result is in it all the same.
+            if self.names == Names::PerTask {
+                self.ending.push((task, std::time::Instant::now()));
+                self.close_ended();
+            }
             return Ok(());
         }
         let Some(cameras) = self.heads.get(&task).copied() else {
@@ -226,6 +239,18 @@ impl<S: Sink> Ros2Layout<S> {
             _ => {}
         }
         Ok(())
+    }
+
+    /// Closes the tasks whose result is older than the grace.
+    fn close_ended(&mut self) {
+        let grace = self.grace;
+        let (over, waiting): (Vec<_>, Vec<_>) = std::mem::take(&mut self.ending)
+            .into_iter()
+            .partition(|(_, at)| at.elapsed() >= grace);
+        self.ending = waiting;
+        for (task, _) in over {
+            self.end(&task);
+        }
     }
 
     /// A task ended: its topics go (live, their publishers and tokens).
