@@ -35,6 +35,35 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// A `vservo robot` process (the sim as a ROS 2 robot); killed when dropped.
+pub struct Robot(Child);
+
+impl Robot {
+    pub fn start(args: &[&str]) -> Robot {
+        let child = Command::new(VSERVO)
+            .arg("robot")
+            .args(args)
+            .env("VSERVO_LOG", "error")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("vservo robot starts");
+        Robot(child)
+    }
+
+    pub fn alive(&mut self) -> bool {
+        self.0.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Robot {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// One `vservo up` process; killed when dropped. Its stderr is kept.
 pub struct Up {
     pub child: Child,

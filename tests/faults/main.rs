@@ -4,6 +4,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 mod proxy;
+mod robot;
 mod trust;
 
 use std::time::{Duration, Instant};

@@ -2,39 +2,13 @@
 //! ROS 2 topics) in a process of its own, driven by an independent ROS 2
 //! client and by `vservo up --robot ros2` through a whole task.
 
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use serde_json::{Value, json};
 
 use crate::common::{
-    Up, VSERVO, free_port, post_task, python, reach, run_embedded, strings, wait_task,
+    Robot, Up, free_port, post_task, python, reach, run_embedded, strings, wait_task,
 };
-
-/// A `vservo robot` process; killed when dropped.
-struct Robot(Child);
-
-impl Robot {
-    fn start(args: &[&str]) -> Robot {
-        let child = Command::new(VSERVO)
-            .arg("robot")
-            .args(args)
-            .env("VSERVO_LOG", "error")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("vservo robot starts");
-        Robot(child)
-    }
-}
-
-impl Drop for Robot {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn f(v: &Value, field: &str) -> f64 {
     v[field]
