@@ -239,6 +239,22 @@ pub fn python() -> Command {
     Command::new("python3")
 }
 
+/// Runs a Python `script` (`python3 -c`) with `args`; its stdout as JSON.
+pub fn python_json<T: serde::de::DeserializeOwned>(script: &str, args: &[&str]) -> T {
+    let out = python()
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("the script's JSON")
+}
+
 /// Runs `vservo ARGS`; returns (success, stdout, stderr).
 pub fn vservo(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(VSERVO)

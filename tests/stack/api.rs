@@ -51,16 +51,7 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps({"messages": summary.statistics.message_count,
                   "task_id": meta["vservo.task"]["task_id"]}))
 "#;
-    let out = crate::common::python()
-        .args(["-c", script, path.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    crate::common::python_json(script, &[path.to_str().unwrap()])
 }
 
 #[test]

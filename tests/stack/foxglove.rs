@@ -151,19 +151,6 @@ with open(sys.argv[1], "rb") as f:
               for _, c, m in make_reader(f).iter_messages(topics=[sys.argv[2]])]
 print(json.dumps(frames))
 "#;
-    let out = crate::common::python()
-        .args([
-            "-c",
-            script,
-            file.to_str().unwrap(),
-            &format!("vservo/{task}/status"),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    let topic = format!("vservo/{task}/status");
+    crate::common::python_json(script, &[file.to_str().unwrap(), &topic])
 }
