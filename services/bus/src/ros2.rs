@@ -85,7 +85,7 @@ impl Node {
     pub fn publisher<T: RosMessage>(&mut self, topic: &str) -> Result<Publisher<T>> {
         Ok(Publisher {
             raw: self.raw_publisher(topic, T::TYPE)?,
-            buf: Vec::new(),
+            size: 0,
             payload: PhantomData,
         })
     }
@@ -186,13 +186,17 @@ impl RawPublisher {
 /// A publisher of one message type.
 pub struct Publisher<T> {
     raw: RawPublisher,
-    buf: Vec<u8>,
+    size: usize,
     payload: PhantomData<fn(&T)>,
 }
 
 impl<T: RosMessage> Publisher<T> {
+    /// Encodes into a buffer of the last message's size, which Zenoh then
+    /// takes as it is.
     pub async fn put(&mut self, msg: &T) -> Result<()> {
-        ros2::encode(msg, &mut self.buf);
-        self.raw.put(self.buf.clone()).await
+        let mut payload = Vec::with_capacity(self.size);
+        ros2::encode(msg, &mut payload);
+        self.size = payload.len();
+        self.raw.put(payload).await
     }
 }

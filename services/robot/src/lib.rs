@@ -35,6 +35,8 @@ pub const NAME: Service = Service::Sim;
 /// A task fails when the robot says nothing whole for this long.
 pub const SILENCE: Duration = Duration::from_secs(5);
 const ALL_LIT: [bool; 6] = [true; 6];
+/// At most this many captures wait for the one under way.
+const WAITING_CAPTURES: usize = 4;
 /// A capture the robot has not shown within this many frames fails.
 const CAPTURE_FRAMES: u64 = 50;
 const SIDES: [CameraSide; 2] = [CameraSide::Left, CameraSide::Right];
@@ -191,6 +193,12 @@ async fn run_task(session: Session, spec: TaskSpec, robot: Robot) -> Result<()> 
             }
             query = captures.recv_async() => {
                 let Ok(query) = query else { return Ok(()) };
+                // Vision asks one capture at a time: a flood of queries is
+                // answered, not kept.
+                if bridge.captures.len() >= WAITING_CAPTURES {
+                    let _ = query.reply_err("the robot has captures enough waiting; ask again").await;
+                    continue;
+                }
                 bridge.captures.push_back(query);
                 bridge.next_capture().await?;
             }
