@@ -292,20 +292,60 @@ fn too_few_consistent_pairs_give_none() {
         None,
         None,
     ];
-    let found = vec![
-        Candidate {
-            x: 101.0,
-            y: 99.0,
-            area_px: 9,
-            size_px: [3, 3],
-        },
-        Candidate {
-            x: 141.0,
-            y: 99.0,
-            area_px: 9,
-            size_px: [3, 3],
-        },
+    let found = vec![blob(101.0, 99.0, 9, [3, 3]), blob(141.0, 99.0, 9, [3, 3])];
+    assert!(Matcher::default().associate(&predicted, &found).is_empty());
+}
+
+fn blob(x: f64, y: f64, area_px: u32, size_px: [u32; 2]) -> Candidate {
+    Candidate {
+        x,
+        y,
+        area_px,
+        size_px,
+    }
+}
+
+/// Campaign seed 5551212's s0021, left image at 0.4 s: the gripper nearly
+/// edge-on, G3 and G6 merged into one blob. Either LED explains it, so two
+/// sets of four disagree; both hold G2, G4 and G5, which is the answer. When
+/// the rivals refused everything, the camera tracked nothing for the whole
+/// task, which ended 0.13 rad truly off and failed.
+#[test]
+fn rivals_as_large_keep_the_pairs_they_share() {
+    let predicted = [
+        None,
+        Some([192.539, 59.766]),
+        Some([183.290, 107.908]),
+        Some([184.443, 87.434]),
+        Some([181.380, 127.435]),
+        Some([182.593, 105.508]),
     ];
+    let found = vec![
+        blob(192.528, 59.795, 14, [4, 4]),
+        blob(184.402, 87.436, 12, [4, 4]),
+        blob(182.885, 106.636, 31, [6, 7]),
+        blob(181.342, 127.442, 13, [4, 4]),
+    ];
+    let mut got: Vec<(usize, usize)> = Matcher::default()
+        .associate(&predicted, &found)
+        .iter()
+        .map(|a| (a.led, a.candidate))
+        .collect();
+    got.sort_unstable();
+    assert_eq!(got, [(1, 0), (3, 1), (4, 3)]);
+}
+
+/// Three LEDs on an evenly spaced line and four blobs along it: shifted by
+/// one spacing, the pattern fits as well, and the two sets share no pair.
+#[test]
+fn rivals_that_share_nothing_give_none() {
+    let mut predicted = [None; LED_COUNT];
+    for (i, p) in predicted.iter_mut().take(3).enumerate() {
+        *p = Some([110.0 + 20.0 * i as f64, 100.0]);
+    }
+    let found: Vec<Candidate> = (0..4)
+        .map(|i| blob(100.0 + 20.0 * i as f64, 100.0, 12, [4, 4]))
+        .collect();
     assert!(Matcher::default().associate(&predicted, &found).is_empty());
 }
 

@@ -1,8 +1,9 @@
 //! Global matching (the paper's Fig. 5): an association a_ij of predicted LED
 //! i with candidate j is supported by other pairs (k, l) whose displacement
-//! vectors match, d_jl ≈ d̂_ik. The largest self-consistent set wins; with
-//! fewer than three members, or with a rival set as large that disagrees,
-//! the answer is none, because a wrong set is worse than no set.
+//! vectors match, d_jl ≈ d̂_ik. The largest self-consistent set wins; where
+//! rival sets as large disagree, only the pairs they all share are kept. With
+//! fewer than three, the answer is none, because a wrong set is worse than no
+//! set.
 
 use serde::{Deserialize, Serialize};
 use vservo_model::LED_COUNT;
@@ -88,6 +89,9 @@ impl Matcher {
         let p: [[f64; 2]; LED_COUNT] =
             std::array::from_fn(|i| predicted[i].unwrap_or([f64::NAN; 2]));
         let mut best: Option<(usize, f64, Set)> = None;
+        // The pairs every largest set shares: rivals as large that disagree
+        // leave only what they all agree on.
+        let mut consensus: Set = [None; LED_COUNT];
         let mut rival_as_large = false;
         for i in (0..LED_COUNT).filter(|&i| predicted[i].is_some()) {
             for (j, cj) in candidates.iter().enumerate() {
@@ -95,26 +99,35 @@ impl Matcher {
                     continue;
                 }
                 let (size, cost, set) = self.grow(&p, predicted, candidates, (i, j));
-                let take = match &best {
-                    None => true,
-                    Some((bs, _, _)) if size > *bs => {
+                match &best {
+                    Some((bs, _, _)) if size < *bs => {}
+                    Some((bs, bc, bset)) if size == *bs => {
+                        if conflicts(&set, bset) {
+                            rival_as_large = true;
+                            for (c, s) in consensus.iter_mut().zip(&set) {
+                                if c != s {
+                                    *c = None;
+                                }
+                            }
+                            if cost < *bc {
+                                best = Some((size, cost, set));
+                            }
+                        }
+                    }
+                    _ => {
                         rival_as_large = false;
-                        true
+                        consensus = set;
+                        best = Some((size, cost, set));
                     }
-                    Some((bs, bc, bset)) if size == *bs && conflicts(&set, bset) => {
-                        rival_as_large = true;
-                        cost < *bc
-                    }
-                    Some(_) => false,
-                };
-                if take {
-                    best = Some((size, cost, set));
                 }
             }
         }
-        let Some((_, _, mut set)) = best.filter(|_| !rival_as_large) else {
+        let Some((_, _, mut set)) = best else {
             return Vec::new();
         };
+        if rival_as_large {
+            set = consensus;
+        }
         // Fixed-size buffers: associating allocates only its answer.
         let span = |c: &Candidate| c.size_px[0].max(c.size_px[1]);
         let (mut areas, mut spans) = ([u32::MAX; LED_COUNT], [u32::MAX; LED_COUNT]);
