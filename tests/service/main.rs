@@ -604,6 +604,15 @@ fn campaign_scene_as(file: &str, seed: u64, controller: &str) -> Value {
     r
 }
 
+/// Converged, confirmed by stereo, and truly within `e_t_mm` and `e_theta_rad`.
+fn converged_within(r: &Value, e_t_mm: f64, e_theta_rad: f64) {
+    honest(r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert_eq!(r["measured_by"], "stereo", "{r}");
+    assert!(f(r, "true_e_t_mm") < e_t_mm, "{r}");
+    assert!(f(r, "true_e_theta_rad") < e_theta_rad, "{r}");
+}
+
 /// Converged and truly there, or not converged and saying why: never a
 /// converged claim that is truly off.
 fn honest(r: &Value) {
@@ -688,6 +697,36 @@ fn a_focal_correction_that_strayed_and_came_back_still_doubts_the_claim() {
     assert!(
         most > 0.06 && now < most - 0.02,
         "strayed and came back: {r}"
+    );
+}
+
+#[test]
+fn two_leds_merged_in_one_image_leave_the_other_three_to_track_and_the_task_converges() {
+    // Seed 5551212's scene 21: the left camera sees the gripper nearly
+    // edge-on, G3 and G6 as one blob. Two sets of four explained the blob,
+    // one with each LED, and global matching refused both: the left camera
+    // associated nothing for 13 s, and the task failed 0.13 rad truly off.
+    // The pairs both sets share (G2, G4, G5) now track it.
+    converged_within(
+        &campaign_scene("merged-leds-edge-on.json", 2981118936),
+        1.5,
+        0.01,
+    );
+}
+
+#[test]
+fn a_focal_correction_that_strayed_at_first_sight_is_sought_afresh_and_the_task_converges() {
+    // Seed 1's scene 134: the gripper enters from out of view, and in its
+    // first stereo frames δf runs to +0.065 (3.2 σ of its prior) and walks
+    // back to −0.007. The doubt that raised never reached vision, whose
+    // inbox dropped the task's statuses, so nothing sought the gripper
+    // afresh: the task failed at 11.1 s, truly 0.43 mm off. Now a claim
+    // doubted for ten statuses re-runs the initialisation, which restarts
+    // the filter, and the new filter's claim is judged on its own.
+    converged_within(
+        &campaign_scene("focal-strayed-at-first-sight.json", 4069441257),
+        2.0,
+        0.02,
     );
 }
 

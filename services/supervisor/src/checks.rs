@@ -45,6 +45,10 @@ pub const SETTLE_SIGMAS: f64 = 5.0;
 /// it, measuring 0.004 rad where the grasp was 0.060 rad off). The
 /// measurement looks through the corrections, so it cannot catch this.
 pub const PLAUSIBLE_SIGMAS: f64 = 3.0;
+/// Fresh starts of a doubted filter after which a claim doubted again ends
+/// the task: the inconsistency is the model's, not the start's (the plain
+/// hybrid under a verge error).
+pub const FRESH_STARTS: u32 = 3;
 /// Frames within which ECL, which has nothing but vision, must have seen
 /// the gripper.
 const VISION_RECENT_FRAMES: u64 = 10;
@@ -72,6 +76,9 @@ pub struct Checks {
     focal_strayed: Option<f64>,
     /// (K1, δν, δf) of the last `SETTLE_FRAMES` + 1 estimates that have a K1.
     calibration: VecDeque<[f64; 3]>,
+    /// Restarts of the filter that dropped the cameras' corrections: the
+    /// ones a doubt asks for.
+    fresh_starts: u32,
 }
 
 impl Checks {
@@ -88,6 +95,7 @@ impl Checks {
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
             focal_strayed: None,
             calibration: VecDeque::with_capacity(SETTLE_FRAMES + 2),
+            fresh_starts: 0,
         }
     }
 
@@ -100,6 +108,7 @@ impl Checks {
         if found && epoch > 0 {
             if !kept_cameras {
                 self.focal_strayed = None;
+                self.fresh_starts += 1;
             }
             self.nis.clear();
             self.calibration.clear();
@@ -176,12 +185,37 @@ impl Checks {
         })
     }
 
-    /// Which of the estimate's K1, δν and δf still moves: by more than
-    /// `SETTLE_SIGMAS` of its σ in `e` over the last `SETTLE_FRAMES`.
-    /// Nothing is judged on less history (a fresh start of the filter).
+    /// Why the task gives up: a claim is doubted (`doubt`) again after
+    /// `FRESH_STARTS` fresh starts of the filter.
+    pub fn given_up(&self, doubt: Option<&String>) -> Option<String> {
+        let why = doubt.filter(|_| self.fresh_starts >= FRESH_STARTS)?;
+        Some(format!(
+            "the controller settled on its estimate again after {} fresh starts of the filter, but {why}",
+            self.fresh_starts
+        ))
+    }
+
+    /// Why a claim waits for the filter: since it last started, its
+    /// innovations have not yet filled a window, or its calibration has
+    /// not had `SETTLE_FRAMES` to show it settled (a restart clears both,
+    /// and a claim in the frames after one escaped every check: the plain
+    /// hybrid, doubted and restarted every 25 frames, converged 7.4 mm
+    /// truly off one frame after a restart); or which of the estimate's K1,
+    /// δν and δf still moves, by more than `SETTLE_SIGMAS` of its σ in `e`
+    /// over the last `SETTLE_FRAMES`.
     pub fn calibrating(&self, e: &Estimate) -> Option<String> {
-        if self.calibration.len() <= SETTLE_FRAMES || e.covariance.len() != DIM * DIM {
+        if e.covariance.len() != DIM * DIM {
             return None;
+        }
+        let history = match e.k1 {
+            Some(_) => self.calibration.len().saturating_sub(1),
+            None => SETTLE_FRAMES,
+        };
+        if self.nis.len() < NIS_WINDOW || history < SETTLE_FRAMES {
+            return Some(format!(
+                "the filter started afresh: its checks have had {} of the {NIS_WINDOW} frames of innovations and {history} of the {SETTLE_FRAMES} of calibration they judge",
+                self.nis.len()
+            ));
         }
         let (first, now) = (self.calibration.front()?, self.calibration.back()?);
         [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
@@ -330,18 +364,45 @@ mod tests {
             }
             c.calibrating(&e)
         };
-        // Too little history to judge, then a still K1.
-        assert_eq!(run(&mut c, 20, 0.0), None);
+        // Too little history to judge: the claim waits. Then a still K1.
+        let why = run(&mut c, 20, 0.0).expect("too little history");
+        assert!(
+            why.contains("had 20 of the 25 frames of innovations and 19 of the 50"),
+            "{why}"
+        );
         assert_eq!(run(&mut c, 60, 0.0), None);
         // K1 walking 0.0005 a frame: 0.025 in 2 s, over 6 σ.
         let why = run(&mut c, 60, -0.0005).expect("K1 walks");
         assert!(why.contains("K1 moved -0.0250 (6."), "{why}");
         // 0.0003 a frame is 3.8 σ: settled enough.
         assert_eq!(run(&mut c, 60, -0.0003), None);
-        // A fresh start of the filter forgets the walk.
+        // A fresh start of the filter forgets the walk, and the claim waits
+        // for the history the checks judge the new filter by.
         run(&mut c, 60, -0.0005).expect("K1 walks");
         c.initialised(true, 1, false);
-        assert_eq!(run(&mut c, 10, -0.0005), None);
+        let why = run(&mut c, 10, 0.0).expect("a fresh start");
+        assert!(why.contains("started afresh"), "{why}");
+        assert_eq!(run(&mut c, 50, 0.0), None);
+    }
+
+    #[test]
+    fn a_doubt_that_comes_back_after_three_fresh_starts_ends_the_task() {
+        let mut c = Checks::new(Controller::Hybrid, &FilterConfig::default());
+        c.initialised(true, 0, false);
+        let doubt = "the filter's innovations left their band".to_string();
+        for epoch in 1..=FRESH_STARTS {
+            assert_eq!(c.given_up(Some(&doubt)), None, "epoch {epoch}");
+            c.initialised(true, epoch, false);
+        }
+        assert_eq!(c.given_up(None), None, "no doubt, no end");
+        let why = c.given_up(Some(&doubt)).expect("doubted again");
+        assert!(why.contains("after 3 fresh starts"), "{why}");
+        // Restarts that keep the cameras (a lost gripper) are not a doubt's.
+        let mut lost = Checks::new(Controller::Hybrid, &FilterConfig::default());
+        for epoch in 1..=2 * FRESH_STARTS {
+            lost.initialised(true, epoch, true);
+        }
+        assert_eq!(lost.given_up(Some(&doubt)), None);
     }
 
     #[test]

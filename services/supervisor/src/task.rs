@@ -168,11 +168,17 @@ impl Supervisor {
             }
             if msg.key == self.keys.init() {
                 match msg.decode::<InitResult>() {
-                    Ok(init) => self.checks.initialised(
-                        init.found,
-                        init.epoch,
-                        init.camera_correction.is_some(),
-                    ),
+                    Ok(init) => {
+                        self.checks.initialised(
+                            init.found,
+                            init.epoch,
+                            init.camera_correction.is_some(),
+                        );
+                        // An agreement vouched for the estimate the restart replaced.
+                        if init.found && init.epoch > 0 {
+                            self.agreed_frame = None;
+                        }
+                    }
                     Err(e) => dropped(&msg.key, &e),
                 }
             }
@@ -437,6 +443,8 @@ impl Supervisor {
                     "the controller settled on its estimate for {frames} frames, but {doubt}"
                 )),
             )
+        } else if let Some(why) = self.checks.given_up(checked.as_ref()) {
+            (TaskState::Failed, Some(why))
         } else if let Some(missing) = self.targetless(p) {
             (TaskState::Failed, Some(missing))
         } else if truth.t >= self.spec.scenario.max_time_s {
@@ -468,7 +476,7 @@ impl Supervisor {
             error,
             measured_by: measured.map(|_| MeasuredBy::Stereo),
             unmeasured_reason: now.err(),
-            doubt: self.checks.inconsistency(),
+            doubt: checked,
         }
     }
 

@@ -479,6 +479,8 @@ pub struct Vision {
     recovery: Recovery,
     prediction: Option<Prediction>,
     first_frame: Option<u64>,
+    /// The newest frame the task's checks have judged (its status).
+    judged_through: Option<u64>,
     /// The cameras' corrections (δν, δf) the latest estimate believes.
     correction: (f64, f64),
 }
@@ -519,6 +521,7 @@ impl Vision {
             },
             prediction: Prediction::of_init(init, None),
             first_frame: None,
+            judged_through: None,
             correction: (0.0, 0.0),
         }
     }
@@ -551,15 +554,19 @@ impl Vision {
             self.detection.take_image(msg);
         } else if msg.key == keys.status() {
             match msg.decode::<Status>() {
-                Ok(st) => {
+                Ok(st) if self.judged_through.is_none_or(|f| st.frame > f) => {
+                    self.judged_through = Some(st.frame);
                     self.recovery.doubted = match st.doubt {
                         Some(_) => self.recovery.doubted + 1,
                         None => 0,
                     }
                 }
-                Err(e) => dropped(&msg.key, &e),
+                Ok(_) => return Step::Wait,
+                Err(e) => {
+                    dropped(&msg.key, &e);
+                    return Step::Wait;
+                }
             }
-            return Step::Wait;
         } else {
             return Step::Wait;
         }
@@ -567,10 +574,15 @@ impl Vision {
             return Step::Wait;
         };
         let first = *self.first_frame.get_or_insert(frame);
-        // In lockstep the previous frame's estimate comes first, so every run
-        // associates against the same prediction.
+        // In lockstep the previous frame's estimate and its judgement come
+        // first, so every run associates against the same prediction and
+        // seeks the gripper again at the same frame.
         let predicted_through = self.prediction.and_then(|p| p.frame);
-        if self.lockstep && frame > first && predicted_through.is_none_or(|f| f + 1 < frame) {
+        let behind = |through: Option<u64>| through.is_none_or(|f| f + 1 < frame);
+        if self.lockstep
+            && frame > first
+            && (behind(predicted_through) || behind(self.judged_through))
+        {
             return Step::Wait;
         }
         let leds = [0, 1].map(|k| self.detection.leds(k, self.prediction.as_ref()));
@@ -669,9 +681,13 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
 
     let mut vision = Vision::new(&spec, &model, tracker, &init);
     loop {
-        let Some(msg) = inbox.next_of_task(&keys).await else {
+        // Not `next_of_task`: the task's statuses carry its checks' doubts.
+        let Some(msg) = inbox.recv().await else {
             return Ok(());
         };
+        if msg.ends_task(&keys) {
+            return Ok(());
+        }
         let step = match vision.on(&msg) {
             Step::Seek(seek) => {
                 let (s, k) = (session.clone(), keys.clone());
@@ -800,6 +816,30 @@ mod tests {
         }
     }
 
+    /// The supervisor's judgement of `frame`, doubting it or not.
+    fn status(frame: u64, doubt: Option<&str>) -> Incoming {
+        let st = Status {
+            frame,
+            t: frame as f64 * vservo_model::FRAME_DT_S,
+            state: vservo_schemas::messages::TaskState::Running,
+            e_t_mm: None,
+            e_theta_rad: None,
+            true_e_t_mm: None,
+            true_e_theta_rad: None,
+            k1: Some(1.0),
+            visible: [6, 6],
+            gating: Gating::Stereo,
+            error: None,
+            measured_by: None,
+            unmeasured_reason: None,
+            doubt: doubt.map(String::from),
+        };
+        Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: encode(&st).into(),
+        }
+    }
+
     fn vision(w_h_e: &Isometry3<f64>) -> Vision {
         let model = RobotModel::of_task(&spec()).unwrap();
         let init = InitResult {
@@ -847,12 +887,61 @@ mod tests {
         }
         assert_eq!(object.frame, 1);
         assert!(object.w_h_o.is_none(), "no markers drawn");
-        // In lockstep, frame 2 waits for frame 1's estimate before it is measured.
+        // In lockstep, frame 2 waits for frame 1's estimate and status
+        // before it is measured, in whichever order they come.
         let (left, _) = image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
         let (right, _) = image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
         assert!(matches!(v.on(&left), Step::Wait));
         assert!(matches!(v.on(&right), Step::Wait));
-        assert!(matches!(v.on(&estimate(1, &w_h_e)), Step::Frame(..)));
+        assert!(matches!(v.on(&estimate(1, &w_h_e)), Step::Wait));
+        assert!(matches!(v.on(&status(1, None)), Step::Frame(..)));
+        let (left, _) = image(3, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
+        let (right, _) = image(3, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
+        v.on(&status(2, None));
+        v.on(&left);
+        assert!(matches!(v.on(&right), Step::Wait));
+        assert!(matches!(v.on(&estimate(2, &w_h_e)), Step::Frame(..)));
+    }
+
+    /// The task's checks doubting the estimate for `DOUBTED_FRAMES` statuses
+    /// send vision to seek the gripper afresh, dropping the cameras'
+    /// corrections, which the doubt takes in too. Statuses once reached
+    /// vision only in its unit tests: the service's inbox dropped them.
+    #[test]
+    fn a_doubted_estimate_is_sought_afresh_without_the_cameras() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let mut v = vision(&w_h_e);
+        let doubt = Some("the focal-length correction has strayed");
+        let mut seek = None;
+        for frame in 1..=DOUBTED_FRAMES as u64 + 1 {
+            if frame > 1 {
+                v.on(&estimate(frame - 1, &w_h_e));
+                v.on(&status(frame - 1, doubt));
+            }
+            v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+            match v.on(&image(frame, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0) {
+                Step::Frame(..) if frame <= DOUBTED_FRAMES as u64 => {}
+                Step::Seek(s) => seek = Some(s),
+                other => panic!("frame {frame}: {other:?}"),
+            }
+        }
+        let seek = seek.expect("sought once DOUBTED_FRAMES statuses doubted");
+        assert_eq!(
+            (seek.frame, seek.epoch, seek.kept),
+            (DOUBTED_FRAMES as u64 + 1, 1, None)
+        );
+        // A status replayed, or one that does not decode, counts for nothing.
+        let mut w = vision(&w_h_e);
+        w.on(&status(1, doubt));
+        for _ in 0..DOUBTED_FRAMES {
+            w.on(&status(1, doubt));
+        }
+        w.on(&Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: b"{\"frame\": 2}".to_vec().into(),
+        });
+        assert_eq!(w.recovery.doubted, 1);
     }
 
     #[test]
@@ -878,6 +967,7 @@ mod tests {
         };
         let mut alone = vision(&w_h_e);
         alone.on(&shrunk);
+        alone.on(&status(1, None));
         alone.on(&image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
         let Step::Frame(predicted, _) =
             alone.on(&image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0)
@@ -892,6 +982,7 @@ mod tests {
         );
         // Tracked from the last frame, every LED stays, each where it is.
         v.on(&shrunk);
+        v.on(&status(1, None));
         v.on(&image(2, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
         let Step::Frame(tracked, _) =
             v.on(&image(2, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0)
@@ -920,6 +1011,7 @@ mod tests {
         let mut seek = None;
         for frame in 1..=UNSEEN_FRAMES as u64 {
             v.on(&estimate(frame - 1, &w_h_e));
+            v.on(&status(frame - 1, None));
             v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, lit).0);
             match v.on(&image(frame, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]).0) {
                 Step::Frame(leds, _) if frame < UNSEEN_FRAMES as u64 => {
