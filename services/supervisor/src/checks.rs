@@ -79,6 +79,11 @@ pub struct Checks {
     /// Restarts of the filter that dropped the cameras' corrections: the
     /// ones a doubt asks for.
     fresh_starts: u32,
+    /// The filter's last restart was such a fresh start: its claims wait
+    /// for the history the checks judge them by. A restart that re-found a
+    /// lost gripper keeps the cameras, and its claims do not wait (waiting
+    /// there cost grasps an occlusion then covered).
+    judged_afresh: bool,
 }
 
 impl Checks {
@@ -96,6 +101,7 @@ impl Checks {
             focal_strayed: None,
             calibration: VecDeque::with_capacity(SETTLE_FRAMES + 2),
             fresh_starts: 0,
+            judged_afresh: false,
         }
     }
 
@@ -110,6 +116,7 @@ impl Checks {
                 self.focal_strayed = None;
                 self.fresh_starts += 1;
             }
+            self.judged_afresh = !kept_cameras;
             self.nis.clear();
             self.calibration.clear();
             self.stereo_frames = 0;
@@ -195,7 +202,7 @@ impl Checks {
         ))
     }
 
-    /// Why a claim waits for the filter: since it last started, its
+    /// Why a claim waits for the filter: since a fresh start, its
     /// innovations have not yet filled a window, or its calibration has
     /// not had `SETTLE_FRAMES` to show it settled (a restart clears both,
     /// and a claim in the frames after one escaped every check: the plain
@@ -211,7 +218,7 @@ impl Checks {
             Some(_) => self.calibration.len().saturating_sub(1),
             None => SETTLE_FRAMES,
         };
-        if self.nis.len() < NIS_WINDOW || history < SETTLE_FRAMES {
+        if self.judged_afresh && (self.nis.len() < NIS_WINDOW || history < SETTLE_FRAMES) {
             return Some(format!(
                 "the filter started afresh: its checks have had {} of the {NIS_WINDOW} frames of innovations and {history} of the {SETTLE_FRAMES} of calibration they judge",
                 self.nis.len()
@@ -364,12 +371,8 @@ mod tests {
             }
             c.calibrating(&e)
         };
-        // Too little history to judge: the claim waits. Then a still K1.
-        let why = run(&mut c, 20, 0.0).expect("too little history");
-        assert!(
-            why.contains("had 20 of the 25 frames of innovations and 19 of the 50"),
-            "{why}"
-        );
+        // Too little history to judge, then a still K1.
+        assert_eq!(run(&mut c, 20, 0.0), None);
         assert_eq!(run(&mut c, 60, 0.0), None);
         // K1 walking 0.0005 a frame: 0.025 in 2 s, over 6 σ.
         let why = run(&mut c, 60, -0.0005).expect("K1 walks");
@@ -380,9 +383,16 @@ mod tests {
         // for the history the checks judge the new filter by.
         run(&mut c, 60, -0.0005).expect("K1 walks");
         c.initialised(true, 1, false);
-        let why = run(&mut c, 10, 0.0).expect("a fresh start");
-        assert!(why.contains("started afresh"), "{why}");
-        assert_eq!(run(&mut c, 50, 0.0), None);
+        let why = run(&mut c, 20, 0.0).expect("a fresh start");
+        assert!(
+            why.contains("had 20 of the 25 frames of innovations and 19 of the 50"),
+            "{why}"
+        );
+        assert_eq!(run(&mut c, 40, 0.0), None);
+        // A restart that re-found a lost gripper keeps the cameras, and its
+        // claims do not wait.
+        c.initialised(true, 2, true);
+        assert_eq!(run(&mut c, 10, 0.0), None);
     }
 
     #[test]

@@ -174,8 +174,9 @@ impl Supervisor {
                             init.epoch,
                             init.camera_correction.is_some(),
                         );
-                        // An agreement vouched for the estimate the restart replaced.
-                        if init.found && init.epoch > 0 {
+                        // An agreement vouched for the estimate a doubt's
+                        // fresh start replaced.
+                        if init.found && init.epoch > 0 && init.camera_correction.is_none() {
                             self.agreed_frame = None;
                         }
                     }
