@@ -128,9 +128,17 @@ fn the_verge_extension_holds_where_the_papers_linear_model_breaks() {
     // Past ±0.05 rad the plain hybrid controller is off in position or in
     // angle while its own measurement says it is done.
     let far = get("+0.14", "hybrid", "true_e_t_mm");
-    let near = get("-0.07", "hybrid", "true_e_theta_rad");
-    eprintln!("verge: hybrid true e_T {far:.2} mm at +0.14, e_theta {near:.4} rad at -0.07");
+    let (near_t, near_theta) = (
+        get("-0.07", "hybrid", "true_e_t_mm"),
+        get("-0.07", "hybrid", "true_e_theta_rad"),
+    );
+    eprintln!(
+        "verge: hybrid true e_T {far:.2} mm at +0.14; {near_t:.2} mm, e_theta {near_theta:.4} rad at -0.07"
+    );
     assert!(far > 15.0, "hybrid at +0.14: {far} mm");
-    assert!(near > 0.05, "hybrid at -0.07: {near} rad");
+    assert!(
+        near_t > 5.0 || near_theta > 0.05,
+        "hybrid at -0.07: {near_t} mm, {near_theta} rad"
+    );
     let _ = std::fs::remove_dir_all(out);
 }

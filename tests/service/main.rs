@@ -677,26 +677,17 @@ fn an_led_a_distractor_touches_leaves_the_set_and_the_task_converges() {
 }
 
 #[test]
-fn a_focal_correction_that_strayed_and_came_back_still_doubts_the_claim() {
+fn a_focal_correction_that_strayed_and_came_back_is_sought_afresh_and_the_task_converges() {
     // Seed 777's scene 40: δf ran to +0.080 (truly +0.002) and came back to
     // +0.040; the task converged 4.21 mm and 0.072 rad truly off while the
     // cameras measured 0.30 mm and 0.008 rad through the same corrections.
-    let r = campaign_scene("focal-came-back.json", 128472246);
-    honest(&r);
-    assert_eq!(r["state"], "failed", "{r}");
-    // The claim it refuses was truly wrong: δf's stray stayed in the estimate.
-    assert!(
-        f(&r, "true_e_t_mm") > 3.0 && f(&r, "true_e_theta_rad") > 0.05,
-        "{r}"
-    );
-    let error = r["error"].as_str().unwrap();
-    let [now, most] = ["correction +", "at most +"].map(|at| {
-        let rest = &error[error.find(at).unwrap_or_else(|| panic!("{r}")) + at.len()..];
-        rest[..5].parse::<f64>().unwrap()
-    });
-    assert!(
-        most > 0.06 && now < most - 0.02,
-        "strayed and came back: {r}"
+    // The stray then doubted the claim, and the task failed loudly, truly
+    // 4.2 mm off. Now the doubt re-initialises: the fresh filter, its
+    // corrections started again, converges truly there.
+    converged_within(
+        &campaign_scene("focal-came-back.json", 128472246),
+        1.5,
+        0.02,
     );
 }
 
