@@ -596,9 +596,9 @@ pub struct Status {
     /// Why they are null (e.g. `the left camera sees 2 LEDs`).
     #[serde(default)]
     pub unmeasured_reason: Option<String>,
-    /// What the task's own checks find wrong with the estimate the
-    /// controller has settled on (its innovations out of their χ² band, the
-    /// cameras measuring it off); vision re-initialises on 10 in a row.
+    /// What the task's own checks find inconsistent in the estimate the
+    /// controller has settled on (its innovations out of their χ² band, a
+    /// stray correction); vision re-initialises on 10 in a row.
     #[serde(default)]
     pub doubt: Option<String>,
 }

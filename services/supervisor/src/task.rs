@@ -477,7 +477,10 @@ impl Supervisor {
             error,
             measured_by: measured.map(|_| MeasuredBy::Stereo),
             unmeasured_reason: now.err(),
-            doubt: checked,
+            doubt: screw
+                .converged
+                .then(|| self.checks.inconsistency())
+                .flatten(),
         }
     }
 
