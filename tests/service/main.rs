@@ -706,6 +706,21 @@ fn two_leds_merged_in_one_image_leave_the_other_three_to_track_and_the_task_conv
 }
 
 #[test]
+fn a_gripper_that_enters_from_out_of_view_is_identified_by_lighting_and_the_task_converges() {
+    // Seed 271828's scene 29: the start's scan finds no gripper, and it
+    // enters both images at 1.28 s, 3 LEDs in each, matched to where the
+    // kinematics put them through the uncalibrated hand-eye prior. The first
+    // stereo update's NIS was 378 for 18 degrees of freedom, the next took
+    // K1 through 0, and the task failed 290 mm off. Now the LEDs are first
+    // identified by lighting them one by one, as at the start.
+    converged_within(
+        &campaign_scene("first-sight-out-of-view.json", 688787660),
+        1.5,
+        0.01,
+    );
+}
+
+#[test]
 fn a_focal_correction_that_strayed_at_first_sight_is_sought_afresh_and_the_task_converges() {
     // Seed 1's scene 134: the gripper enters from out of view, and in its
     // first stereo frames δf runs to +0.065 (3.2 σ of its prior) and walks

@@ -189,12 +189,15 @@ fn found(
 }
 
 /// When to run the initialisation again: the gripper should be in view but
-/// a camera does not find it, or the task's checks doubt the estimate.
+/// a camera does not find it, the task's checks doubt the estimate, or the
+/// gripper comes into both cameras' view for the first time.
 #[derive(Debug, Clone, Default)]
 struct Recovery {
     /// Frames in a row that a camera found fewer than 3 LEDs where the
     /// prediction puts at least 3 inside both images.
     unseen: u32,
+    /// Both cameras see at least 3 LEDs this frame.
+    in_view: bool,
     /// Statuses in a row that carried a doubt.
     doubted: u32,
     /// No attempt before this frame; the wait doubles after each failure.
@@ -210,6 +213,12 @@ enum Cause {
     Lost,
     /// The task's checks doubt the estimate, its corrections too.
     Doubted,
+    /// No initialisation has found the gripper, and both cameras now see
+    /// LEDs where the kinematics through the uncalibrated hand-eye prior
+    /// put them: identified by lighting them one by one, not by that
+    /// prediction. A first stereo update on LEDs matched to it took K1
+    /// through 0 (campaign seed 271828's s0012 and s0029).
+    FirstSight,
 }
 
 /// Frames of a missing gripper, or of doubt, before re-initialising.
@@ -227,6 +236,7 @@ impl Recovery {
         } else {
             0
         };
+        self.in_view = found.iter().all(|&n| n >= 3);
     }
 
     /// Whether to re-initialise at `frame`, and why. EOL keeps the
@@ -237,6 +247,8 @@ impl Recovery {
         }
         if self.doubted >= DOUBTED_FRAMES {
             Some(Cause::Doubted)
+        } else if !self.found_once && self.in_view {
+            Some(Cause::FirstSight)
         } else {
             (self.unseen >= UNSEEN_FRAMES).then_some(Cause::Lost)
         }
@@ -461,7 +473,8 @@ pub struct Seek {
     pub gaze: [f64; 2],
     pub epoch: u32,
     /// The cameras' corrections (δν, δf) it keeps, when the cameras lost
-    /// the gripper; none when the task's checks doubted the estimate.
+    /// the gripper or first see it; none when the task's checks doubted
+    /// the estimate.
     pub kept: Option<(f64, f64)>,
     leds: [LedMeasurement; 2],
 }
@@ -594,7 +607,7 @@ impl Vision {
                 t: leds[0].t,
                 gaze: leds[0].gaze,
                 epoch: self.detection.epoch + 1,
-                kept: (cause == Cause::Lost).then_some(self.correction),
+                kept: (cause != Cause::Doubted).then_some(self.correction),
                 leds,
             }),
             None => self.publish(leds),
@@ -1037,6 +1050,76 @@ mod tests {
                 .due(UNSEEN_FRAMES as u64 + 1, Controller::HybridVerge),
             None
         );
+    }
+
+    /// An initialisation that found nothing leaves the LEDs to the
+    /// kinematics' prediction; once both cameras see them, they are
+    /// identified by lighting, keeping the cameras, and then tracked.
+    #[test]
+    fn a_gripper_first_seen_by_both_cameras_is_identified_by_lighting() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let nothing = InitResult {
+            frame: 0,
+            t: 0.0,
+            gaze: [0.0; 2],
+            found: false,
+            w_h_e: None,
+            k1: None,
+            rms_px: None,
+            frames: 0,
+            message: "no gripper LEDs were found".into(),
+            epoch: 0,
+            camera_correction: None,
+        };
+        let mut v = Vision::new(
+            &spec(),
+            &model,
+            ObjectTracker::for_leds(model.e_g),
+            &nothing,
+        );
+        let mut frame_of = |v: &mut Vision, frame: u64, right: [bool; LED_COUNT]| {
+            v.on(&estimate(frame - 1, &w_h_e));
+            v.on(&status(frame - 1, None));
+            v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+            v.on(&image(frame, CameraSide::Right, &w_h_e, gaze, right).0)
+        };
+        // One camera alone cannot be identified by eq. 5: the frame goes out.
+        assert!(matches!(
+            frame_of(&mut v, 1, [false; LED_COUNT]),
+            Step::Frame(..)
+        ));
+        let Step::Seek(seek) = frame_of(&mut v, 2, [true; LED_COUNT]) else {
+            panic!("both cameras see the gripper: it is sought")
+        };
+        assert_eq!(
+            (seek.frame, seek.epoch, seek.kept),
+            (2, 1, Some((0.0, 0.0)))
+        );
+        let init = InitResult {
+            found: true,
+            w_h_e: Some(Pose::from(&w_h_e)),
+            k1: Some(1.0),
+            rms_px: Some(0.1),
+            frames: 7,
+            epoch: 1,
+            ..nothing
+        };
+        let (published, step) = v.sought(seek, Ok(init));
+        assert!(published.is_some());
+        let Step::Frame(leds, _) = step else {
+            panic!("the frame is published")
+        };
+        assert_eq!(
+            leds.each_ref()
+                .map(|m| (m.epoch, m.leds.iter().flatten().count())),
+            [(1, 6), (1, 6)]
+        );
+        // Found once: the next frames are tracked, not sought.
+        assert!(matches!(
+            frame_of(&mut v, 3, [true; LED_COUNT]),
+            Step::Frame(..)
+        ));
     }
 
     #[test]
