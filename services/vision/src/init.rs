@@ -85,7 +85,7 @@ pub fn initialise(
             gazes.push(Gaze { pan, tilt });
         }
     }
-    let mut gaze = None;
+    let mut found_at = None;
     for g in gazes {
         for (k, img) in source
             .capture(g, [false; LED_COUNT])
@@ -127,35 +127,56 @@ pub fn initialise(
                 let dir = w_h_cam.rotation * cams[k].intrinsics.ray(mean[k].x, mean[k].y);
                 Point3::from(dir * 0.6)
             });
-            gaze = Some(Gaze::looking_at(&look));
+            found_at = Some((Gaze::looking_at(&look), g, seen));
             break;
         }
     }
-    let gaze = gaze.ok_or(InitError::NotFound)?;
+    let (centred, g, seen) = found_at.ok_or(InitError::NotFound)?;
 
-    // 2. One LED at a time, against a dark frame.
-    for (k, img) in source
-        .capture(gaze, [false; LED_COUNT])
-        .into_iter()
-        .enumerate()
-    {
-        dark[k].clone_from(img);
-    }
-    frames += 1;
-    let mut leds = [[None; LED_COUNT]; 2];
-    for i in 0..LED_COUNT {
-        let lit = source.capture(gaze, std::array::from_fn(|j| j == i));
-        frames += 1;
-        for k in 0..2 {
-            difference(lit[k], &dark[k], &mut diff);
-            found.clear();
-            detector.detect(&diff, None, &mut found);
-            // The LED is the one blob that appeared; anything else is noise.
-            leds[k][i] = found
-                .iter()
-                .max_by_key(|c| c.area_px)
-                .filter(|c: &&Candidate| c.area_px >= 3)
-                .map(|c| Point2::new(c.x, c.y));
+    // 2. One LED at a time, against a dark frame, from the centred gaze;
+    // again from the gaze that found them when both cameras saw 3 there and
+    // the centred gaze shows fewer to both (something fixed in an image, a
+    // smudge or a nearer object, may cover the centre: a campaign scene's
+    // left camera, its middle covered, saw 4 LEDs where they were found
+    // and 2 once centred on them).
+    let mut identify = |gaze: Gaze, frames: &mut u32| {
+        for (k, img) in source
+            .capture(gaze, [false; LED_COUNT])
+            .into_iter()
+            .enumerate()
+        {
+            dark[k].clone_from(img);
+        }
+        *frames += 1;
+        let mut leds = [[None; LED_COUNT]; 2];
+        for i in 0..LED_COUNT {
+            let lit = source.capture(gaze, std::array::from_fn(|j| j == i));
+            *frames += 1;
+            for k in 0..2 {
+                difference(lit[k], &dark[k], &mut diff);
+                found.clear();
+                detector.detect(&diff, None, &mut found);
+                // The LED is the one blob that appeared; anything else is noise.
+                leds[k][i] = found
+                    .iter()
+                    .max_by_key(|c| c.area_px)
+                    .filter(|c: &&Candidate| c.area_px >= 3)
+                    .map(|c| Point2::new(c.x, c.y));
+            }
+        }
+        leds
+    };
+    let both = |leds: &[[Option<Point2<f64>>; LED_COUNT]; 2]| {
+        (0..LED_COUNT)
+            .filter(|&i| leds[0][i].is_some() && leds[1][i].is_some())
+            .count()
+    };
+    let mut gaze = centred;
+    let mut leds = identify(gaze, &mut frames);
+    if both(&leds) < 3 && seen.iter().all(|&n| n >= 3) && g != centred {
+        let there = identify(g, &mut frames);
+        if both(&there) > both(&leds) {
+            (gaze, leds) = (g, there);
         }
     }
     // 3. Pose and scale by Levenberg-Marquardt on eq. 5.
