@@ -1078,7 +1078,7 @@ mod tests {
             ObjectTracker::for_leds(model.e_g),
             &nothing,
         );
-        let mut frame_of = |v: &mut Vision, frame: u64, right: [bool; LED_COUNT]| {
+        let frame_of = |v: &mut Vision, frame: u64, right: [bool; LED_COUNT]| {
             v.on(&estimate(frame - 1, &w_h_e));
             v.on(&status(frame - 1, None));
             v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
