@@ -110,11 +110,14 @@ impl Checks {
     /// innovations are judged afresh; unless it `kept_cameras`, its focal
     /// length too.
     pub fn initialised(&mut self, found: bool, epoch: u32, kept_cameras: bool) {
+        let first = !self.init_found;
         self.init_found |= found;
         if found && epoch > 0 {
             if !kept_cameras {
                 self.focal_strayed = None;
-                self.fresh_starts += 1;
+                // The first find of a gripper the start's initialisation
+                // missed is no restart a doubt asked for.
+                self.fresh_starts += u32::from(!first);
             }
             self.judged_afresh = !kept_cameras;
             self.nis.clear();
@@ -413,6 +416,19 @@ mod tests {
             lost.initialised(true, epoch, true);
         }
         assert_eq!(lost.given_up(Some(&doubt)), None);
+        // Nor is the first find of a gripper the start missed.
+        let mut late = Checks::new(Controller::Hybrid, &FilterConfig::default());
+        late.initialised(false, 0, false);
+        for epoch in 1..FRESH_STARTS + 1 {
+            late.initialised(true, epoch, false);
+        }
+        assert_eq!(
+            late.given_up(Some(&doubt)),
+            None,
+            "two fresh starts of three"
+        );
+        late.initialised(true, FRESH_STARTS + 1, false);
+        assert!(late.given_up(Some(&doubt)).is_some());
     }
 
     #[test]

@@ -216,8 +216,10 @@ enum Cause {
     /// No initialisation has found the gripper, and both cameras now see
     /// LEDs where the kinematics through the uncalibrated hand-eye prior
     /// put them: identified by lighting them one by one, not by that
-    /// prediction. A first stereo update on LEDs matched to it took K1
-    /// through 0 (campaign seed 271828's s0012 and s0029).
+    /// prediction (a first stereo update on LEDs matched to it took K1
+    /// through 0: campaign seed 271828's s0012 and s0029), and afresh, as
+    /// at the start: keeping the corrections learnt through the prior
+    /// before, seed 777's s0040 converged 5.4 mm truly off.
     FirstSight,
 }
 
@@ -473,8 +475,8 @@ pub struct Seek {
     pub gaze: [f64; 2],
     pub epoch: u32,
     /// The cameras' corrections (δν, δf) it keeps, when the cameras lost
-    /// the gripper or first see it; none when the task's checks doubted
-    /// the estimate.
+    /// the gripper; none when the task's checks doubted the estimate or
+    /// the cameras first see it.
     pub kept: Option<(f64, f64)>,
     leds: [LedMeasurement; 2],
 }
@@ -607,7 +609,7 @@ impl Vision {
                 t: leds[0].t,
                 gaze: leds[0].gaze,
                 epoch: self.detection.epoch + 1,
-                kept: (cause != Cause::Doubted).then_some(self.correction),
+                kept: (cause == Cause::Lost).then_some(self.correction),
                 leds,
             }),
             None => self.publish(leds),
@@ -1054,7 +1056,7 @@ mod tests {
 
     /// An initialisation that found nothing leaves the LEDs to the
     /// kinematics' prediction; once both cameras see them, they are
-    /// identified by lighting, keeping the cameras, and then tracked.
+    /// identified by lighting, afresh, and then tracked.
     #[test]
     fn a_gripper_first_seen_by_both_cameras_is_identified_by_lighting() {
         let model = RobotModel::of_task(&spec()).unwrap();
@@ -1092,10 +1094,9 @@ mod tests {
         let Step::Seek(seek) = frame_of(&mut v, 2, [true; LED_COUNT]) else {
             panic!("both cameras see the gripper: it is sought")
         };
-        assert_eq!(
-            (seek.frame, seek.epoch, seek.kept),
-            (2, 1, Some((0.0, 0.0)))
-        );
+        // Afresh, as at the start: the corrections learnt through the
+        // prior before are not kept.
+        assert_eq!((seek.frame, seek.epoch, seek.kept), (2, 1, None));
         let init = InitResult {
             found: true,
             w_h_e: Some(Pose::from(&w_h_e)),
