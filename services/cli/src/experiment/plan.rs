@@ -382,10 +382,7 @@ pub struct SceneInfo {
     /// Why no controller can finish the scene, if so: a camera occluded
     /// whole from before the target's first stereo view to the end (the
     /// first view comes later when the gripper hides a marker at the
-    /// start), or both cameras at once (the generator redraws those); a
-    /// camera that sees fewer than 3 LEDs with the gripper at the goal, so
-    /// that the cameras can never measure the grasp; or the target's
-    /// markers overlapping in a camera's view.
+    /// start), or both cameras at once (the generator redraws those).
     pub impossible: Option<String>,
 }
 
@@ -541,9 +538,7 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
                     to.map_or("the end".into(), |t| format!("{t:.2} s"))
                 )
             })
-            .or_else(|| never_stereo(&scenario.occlusions, info_hidden))
-            .or_else(|| blind_at_goal(leds_at_goal))
-            .or_else(|| markers_overlap(&world)),
+            .or_else(|| never_stereo(&scenario.occlusions, info_hidden)),
     };
     Ok((scenario, info))
 }
@@ -706,48 +701,6 @@ fn never_stereo(occlusions: &[Occlusion], hidden_at_start: bool) -> Option<Strin
         })
 }
 
-/// A camera that sees fewer than 3 of the LEDs, which face away from it,
-/// with the gripper at the goal: e_T and e_θ are measured by both cameras,
-/// so no task there can be confirmed.
-fn blind_at_goal(leds_at_goal: [usize; 2]) -> Option<String> {
-    [CameraSide::Left, CameraSide::Right]
-        .into_iter()
-        .zip(leds_at_goal)
-        .find(|(_, n)| *n < 3)
-        .map(|(side, n)| {
-            format!(
-                "with the gripper at the goal the {} camera sees {n} of its LEDs: the cameras can never measure the grasp",
-                side.name()
-            )
-        })
-}
-
-/// The target's marker discs overlapping in a camera's start view: the head
-/// only turns, so the farther stays cut by the nearer and is never seen
-/// whole.
-fn markers_overlap(world: &World) -> Option<String> {
-    let (w_h_c, target) = (world.gaze.w_h_c(), &world.target);
-    [CameraSide::Left, CameraSide::Right]
-        .into_iter()
-        .find_map(|side| {
-            let cam = world.true_rig.camera(side);
-            let cam_h_w = (w_h_c * cam.c_h_cam).inverse();
-            let disc = |w_x: &nalgebra::Point3<f64>| {
-                let c = cam_h_w * w_x;
-                let uv = cam.intrinsics.project(&c)?;
-                Some((uv, cam.intrinsics.fx * vservo_model::target::MARKER_RADIUS_M / c.z))
-            };
-            let ((a, ra), (b, rb)) = (disc(&target.a)?, disc(&target.b)?);
-            let apart = (a - b).norm();
-            (apart < ra + rb).then(|| {
-                format!(
-                    "the target's markers overlap in the {} camera's view ({apart:.1} px apart, {ra:.1} and {rb:.1} px in radius): the farther is never seen whole",
-                    side.name()
-                )
-            })
-        })
-}
-
 fn both_blind(occlusions: &[Occlusion]) -> Option<(f64, Option<f64>)> {
     let full = |o: &Occlusion| o.rect_px == [0.0, 0.0, IMAGE_WIDTH as f64, IMAGE_HEIGHT as f64];
     let end = |o: &Occlusion| o.to_s.unwrap_or(f64::INFINITY);
@@ -864,9 +817,11 @@ mod tests {
                 // The flag is what the geometry says, so the sim accepts it.
                 World::new(&s, info.task_seed).unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!((info.campaign_seed, info.index), (seed, index));
-                if let Some(never) = never_stereo(&s.occlusions, info.target_hidden_at_start) {
-                    assert_eq!(info.impossible, Some(never), "{name}");
-                }
+                assert_eq!(
+                    info.impossible,
+                    never_stereo(&s.occlusions, info.target_hidden_at_start),
+                    "{name}"
+                );
                 assert_eq!(info.verge_error_rad, s.camera_error.verge_offset_rad.abs());
                 assert!(info.ab_yaw_rad.abs() <= std::f64::consts::PI, "{name}");
                 kinds.push(info.start);
@@ -991,31 +946,5 @@ mod tests {
         let mut part = full(r, 0.0, None);
         part.rect_px[2] = 200.0;
         assert_eq!(both_blind(&[full(l, 0.0, None), part]), None);
-    }
-
-    #[test]
-    fn a_goal_a_camera_cannot_see_or_markers_that_overlap_make_a_scene_impossible() {
-        let why = |seed, index| campaign_scene(seed, index).unwrap().1.impossible;
-        // Seed 1's scene 79: at the goal the LEDs face away from the left camera.
-        let w = why(1, 79);
-        assert!(
-            w.as_deref()
-                .is_some_and(|w| w.contains("the left camera sees 0 of its LEDs")),
-            "{w:?}"
-        );
-        // Seed 1's scene 0 converges.
-        assert_eq!(why(1, 0), None);
-        // table1's target, and then B straight behind A from the left camera.
-        let mut world = World::build(&Preset::Table1.scenario(), 1).unwrap();
-        assert_eq!(markers_overlap(&world), None);
-        let left = world.gaze.w_h_c() * world.true_rig.camera(CameraSide::Left).c_h_cam;
-        let a = world.target.a;
-        world.target.b = a + (a - left * nalgebra::Point3::origin()).normalize() * 0.06;
-        let w = markers_overlap(&world);
-        assert!(
-            w.as_deref()
-                .is_some_and(|w| w.contains("markers overlap in the left camera's view")),
-            "{w:?}"
-        );
     }
 }
