@@ -881,6 +881,32 @@ mod tests {
         assert!(s.true_e_t_mm.is_some());
     }
 
+    /// The gaze rule: a target seen whole only from gazes far from the
+    /// head's carries another gaze's depth error, so it confirms nothing
+    /// (its campaign scene, seed 31415's s0008, converges truly since its
+    /// gripper is identified at first sight, and no longer reaches it).
+    #[test]
+    fn a_target_seen_from_gazes_far_from_the_heads_leaves_the_measurement_null_with_why() {
+        let t0 = Instant::now();
+        let mut sup = Supervisor::new(spec(), t0).unwrap();
+        let (w_h_e, w_h_o) = scene();
+        let mut inputs = frame(1, &w_h_e, &w_h_o);
+        let mut object: ObjectObservation = inputs[3].decode().unwrap();
+        object.view_gaze_rad = Some(VIEW_GAZE_RAD + 0.05);
+        inputs[3] = incoming(TaskKeys::new("t1").object(), &object);
+        let status = inputs.iter().map(|m| sup.on(Some(m), t0)).last().unwrap();
+        let Step::Status(s) = status else {
+            panic!("{status:?}")
+        };
+        assert_eq!((s.e_t_mm, s.measured_by), (None, None));
+        assert!(
+            s.unmeasured_reason
+                .as_deref()
+                .is_some_and(|w| w.contains("0.35 rad away on average")),
+            "{s:?}"
+        );
+    }
+
     /// `spec()` with `controller`; `frames` frames of the scene, each with
     /// `lit` LEDs in the left and right images and the screw's claim.
     fn run(controller: Controller, frames: &[([bool; 6], [bool; 6], bool)]) -> Vec<Status> {

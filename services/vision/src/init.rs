@@ -139,7 +139,7 @@ pub fn initialise(
     // smudge or a nearer object, may cover the centre: a campaign scene's
     // left camera, its middle covered, saw 4 LEDs where they were found
     // and 2 once centred on them).
-    let mut identify = |gaze: Gaze, frames: &mut u32| {
+    let mut identify = |gaze: Gaze| {
         for (k, img) in source
             .capture(gaze, [false; LED_COUNT])
             .into_iter()
@@ -147,11 +147,11 @@ pub fn initialise(
         {
             dark[k].clone_from(img);
         }
-        *frames += 1;
+        frames += 1;
         let mut leds = [[None; LED_COUNT]; 2];
         for i in 0..LED_COUNT {
             let lit = source.capture(gaze, std::array::from_fn(|j| j == i));
-            *frames += 1;
+            frames += 1;
             for k in 0..2 {
                 difference(lit[k], &dark[k], &mut diff);
                 found.clear();
@@ -166,16 +166,11 @@ pub fn initialise(
         }
         leds
     };
-    let both = |leds: &[[Option<Point2<f64>>; LED_COUNT]; 2]| {
-        (0..LED_COUNT)
-            .filter(|&i| leds[0][i].is_some() && leds[1][i].is_some())
-            .count()
-    };
     let mut gaze = centred;
-    let mut leds = identify(gaze, &mut frames);
-    if both(&leds) < 3 && seen.iter().all(|&n| n >= 3) && g != centred {
-        let there = identify(g, &mut frames);
-        if both(&there) > both(&leds) {
+    let mut leds = identify(gaze);
+    if in_both(&leds) < 3 && seen.iter().all(|&n| n >= 3) && g != centred {
+        let there = identify(g);
+        if in_both(&there) > in_both(&leds) {
             (gaze, leds) = (g, there);
         }
     }
@@ -189,6 +184,13 @@ pub fn initialise(
         rms_px: fit.rms_px,
         frames,
     })
+}
+
+/// How many LEDs both images identified.
+fn in_both(leds: &[[Option<Point2<f64>>; LED_COUNT]; 2]) -> usize {
+    (0..LED_COUNT)
+        .filter(|&i| leds[0][i].is_some() && leds[1][i].is_some())
+        .count()
 }
 
 /// Pose and scale that best explain identified LEDs.
@@ -211,9 +213,7 @@ pub fn fit_pose_and_scale(
     leds: &[[Option<Point2<f64>>; LED_COUNT]; 2],
 ) -> Result<PoseFit, InitError> {
     let cams = rig.cameras();
-    let both = (0..LED_COUNT)
-        .filter(|&i| leds[0][i].is_some() && leds[1][i].is_some())
-        .count();
+    let both = in_both(leds);
     if both < 3 {
         return Err(InitError::TooFewLeds(both));
     }
