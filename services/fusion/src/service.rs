@@ -75,6 +75,17 @@ fn view_of(rig: &StereoRig, gaze: [f64; 2]) -> [CameraView; 2] {
     rig.cameras().map(|c| CameraView::new(&c, &w_h_c))
 }
 
+/// How far a pose and K1 fitted through the calibrated cameras may be off
+/// when hybrid-verge doubts their verge (δν's prior σ is 0.1 rad): a verge
+/// error moves the fitted depth, and K1 with it (campaign seed 4242's s0130:
+/// under a verge error of 0.066 rad the fit gave K1 3.08 for a true 1.49).
+/// At the configured 5 mm the first stereo frames took δν to 0.006 ± 0.0014,
+/// and the filter walked the rest of the way along the K1-δν valley so
+/// slowly that the task converged with δν 24 σ short and the grasp 0.043 rad
+/// truly off (s0155: δν 29 σ short, 0.046 rad off; 0.006 rad with these).
+const UNCORRECTED_FIT_SIGMA_M: f64 = 0.05;
+const UNCORRECTED_FIT_SIGMA_K1: f64 = 0.3;
+
 /// The first estimate: from the initialisation when it found the gripper
 /// (ᴮH_W = ᴮH_E (ᵂH_E)⁻¹), else from the kinematics through the prior.
 fn start(
@@ -104,7 +115,12 @@ fn start(
                 verge,
                 focal,
             };
-            (state, spec.filter)
+            let mut config = spec.filter;
+            if variant == Some(Variant::HybridVerge) && init.camera_correction.is_none() {
+                config.initial_sigma[0] = config.initial_sigma[0].max(UNCORRECTED_FIT_SIGMA_M);
+                config.initial_sigma[6] = config.initial_sigma[6].max(UNCORRECTED_FIT_SIGMA_K1);
+            }
+            (state, config)
         }
         None => {
             if spec.controller == Controller::Ecl {
@@ -384,6 +400,7 @@ impl Fusion {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::state::{POS, SCALE};
 
     fn spec() -> TaskSpec {
         TaskSpec {
@@ -432,5 +449,37 @@ mod tests {
         assert_eq!(camera_of(&fresh), (0.0, 0.0));
         let kept = start(&spec(), &prior, &init(1, Some([-0.04, 0.012])), &b_h_e).unwrap();
         assert_eq!(camera_of(&kept), (-0.04, 0.012));
+    }
+
+    fn sigmas(e: &Estimator) -> (f64, f64) {
+        match e {
+            Estimator::Filter(f) => {
+                let p = f.covariance();
+                (p[(POS, POS)].sqrt(), p[(SCALE, SCALE)].sqrt())
+            }
+            Estimator::Eol(_) => panic!("a filter"),
+        }
+    }
+
+    /// A fit through cameras hybrid-verge doubts is as uncertain as their
+    /// verge makes it; through corrected cameras, or for the paper's
+    /// filter, which takes the cameras as calibrated, as configured.
+    #[test]
+    fn a_start_fitted_through_uncorrected_cameras_is_held_loosely_by_hybrid_verge() {
+        let b_h_e = Isometry3::translation(0.4, 0.1, 0.3);
+        let prior = RobotModel::believed(&spec().scenario).b_h_w_prior;
+        let configured = spec().filter.initial_sigma;
+        let uncorrected = start(&spec(), &prior, &init(0, None), &b_h_e).unwrap();
+        assert_eq!(sigmas(&uncorrected), (0.05, 0.3));
+        let corrected = start(&spec(), &prior, &init(1, Some([-0.04, 0.012])), &b_h_e).unwrap();
+        let plain = TaskSpec {
+            controller: Controller::Hybrid,
+            ..spec()
+        };
+        let hybrid = start(&plain, &prior, &init(0, None), &b_h_e).unwrap();
+        for e in [corrected, hybrid] {
+            let (pos, k1) = sigmas(&e);
+            assert!((pos - configured[0]).abs() < 1e-12 && (k1 - configured[6]).abs() < 1e-12);
+        }
     }
 }
