@@ -726,6 +726,33 @@ fn a_gripper_that_enters_from_out_of_view_is_identified_by_lighting_and_the_task
 }
 
 #[test]
+fn a_start_fitted_far_too_deep_keeps_its_scale_positive_and_the_task_converges() {
+    // Seed 20261216's scene 25: under a verge error of −0.065 rad and the
+    // baseline ×1.35, the start's fit put the gripper 2.5 m away. Its first
+    // stereo update took K1 to −0.034 and the task failed on an estimate
+    // out of range; no step of the update may now take K1 to 0.
+    converged_within(
+        &campaign_scene("fitted-through-zero.json", 3043764988),
+        1.5,
+        0.03,
+    );
+}
+
+#[test]
+fn a_start_fitted_through_uncorrected_cameras_leaves_the_verge_free_to_be_found() {
+    // Seed 4242's scene 155: the start's fit, made through cameras whose
+    // verge is 0.043 rad off, held to 5 mm, pinned δν at 0.025 in the
+    // first stereo frames; the filter walked on so slowly that the task
+    // converged with δν 29 σ short, 3.77 mm and 0.046 rad truly off.
+    // Hybrid-verge now holds such a fit to 5 cm and K1 to 0.3.
+    converged_within(
+        &campaign_scene("verge-pinned-short.json", 826218471),
+        2.0,
+        0.015,
+    );
+}
+
+#[test]
 fn a_focal_correction_that_strayed_at_first_sight_is_sought_afresh_and_the_task_converges() {
     // Seed 1's scene 134: the gripper enters from out of view, and in its
     // first stereo frames δf runs to +0.065 (3.2 σ of its prior) and walks

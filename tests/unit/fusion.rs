@@ -12,7 +12,7 @@ use vservo_fusion::model::{
 use vservo_fusion::state::{DIM, FOCAL, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
     Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
-    Variant, chi_square_band,
+    Variant, chi_square_band, fitted_start,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
 use vservo_schemas::messages::{Controller, Estimate, Pose, Twist};
@@ -60,11 +60,15 @@ impl Stream {
         synthetic::initial_state(&self.world, &z).expect("the gripper is in view")
     }
 
-    /// A `variant` filter from this stream's fit, tied to it as the fusion
-    /// service ties one.
+    /// A `variant` filter from this stream's fit at the configured σs, tied
+    /// to it as the fusion service ties one.
     fn tied_filter(&mut self, variant: Variant) -> Filter {
+        self.tied_filter_with(variant, FilterConfig::default())
+    }
+
+    fn tied_filter_with(&mut self, variant: Variant, config: FilterConfig) -> Filter {
         let initial = self.initial_state();
-        let mut filter = Filter::new(variant, FilterConfig::default(), initial).unwrap();
+        let mut filter = Filter::new(variant, config, initial).unwrap();
         filter.tie_camera_at_first_stereo();
         filter
     }
@@ -884,6 +888,30 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     assert!(lowest_k1 > 1.0, "K1 fell to {lowest_k1}");
     assert!(worst_focal < 0.1, "δf reached {worst_focal}");
     assert!((x.k1 - 1.457).abs() < 0.1, "K1 {}", x.k1);
+    assert!(x.verge > 0.02 && x.verge < 0.08, "δν {}", x.verge);
+
+    // The fusion service holds such a fit loosely (`fitted_start`): the
+    // first stereo frame's step is then the whole way down the valley and
+    // further, and only the rule that no step takes K1 to 0 keeps it in
+    // range (without it the update fails in the first frames). In this
+    // wandering stream K1 stays near 0.96, the ties' valley unresolved; the
+    // task of this scene converges 0.75 mm truly off with K1 1.49.
+    let mut stream = Stream::new(&scenario, 11, 0.3);
+    let config = fitted_start(&FilterConfig::default(), Variant::HybridVerge, false);
+    let mut filter = stream.tied_filter_with(Variant::HybridVerge, config);
+    let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
+    for _ in 0..250 {
+        run(&mut filter, &mut stream, 1, true);
+        worst_focal = worst_focal.max(filter.state().focal.abs());
+        lowest_k1 = lowest_k1.min(filter.state().k1);
+    }
+    let x = filter.state();
+    eprintln!(
+        "held loosely: K1 {:.4} (lowest {lowest_k1:.4}), δν {:.4}, worst |δf| {worst_focal:.4}",
+        x.k1, x.verge
+    );
+    assert!(lowest_k1 > 0.5, "K1 fell to {lowest_k1}");
+    assert!(worst_focal < 0.1, "δf reached {worst_focal}");
     assert!(x.verge > 0.02 && x.verge < 0.08, "δν {}", x.verge);
 }
 

@@ -92,6 +92,30 @@ pub fn initial_covariance(config: &FilterConfig) -> Covariance {
     p
 }
 
+/// How far a pose and K1 fitted through the calibrated cameras may be off
+/// when hybrid-verge doubts their verge (δν's prior σ is 0.1 rad): a verge
+/// error moves the fitted depth, and K1 with it (campaign seed 4242's s0130:
+/// under a verge error of 0.066 rad the fit gave K1 3.08 for a true 1.49).
+/// At the configured 5 mm the first stereo frames took δν to 0.006 ± 0.0014,
+/// and the filter walked the rest of the way along the K1-δν valley so
+/// slowly that the task converged with δν 24 σ short and the grasp 0.043 rad
+/// truly off (s0155: δν 29 σ short, 0.046 rad off; 0.006 rad with these).
+const UNCORRECTED_FIT_SIGMA_M: f64 = 0.05;
+const UNCORRECTED_FIT_SIGMA_K1: f64 = 0.3;
+
+/// The config a filter starts with from an initialisation's fit: as
+/// configured, but for hybrid-verge from a fit through cameras it has not
+/// yet corrected (`corrected` false), whose pose and K1 it holds as loosely
+/// as their verge makes them.
+pub fn fitted_start(config: &FilterConfig, variant: Variant, corrected: bool) -> FilterConfig {
+    let mut config = *config;
+    if variant == Variant::HybridVerge && !corrected {
+        config.initial_sigma[0] = config.initial_sigma[0].max(UNCORRECTED_FIT_SIGMA_M);
+        config.initial_sigma[6] = config.initial_sigma[6].max(UNCORRECTED_FIT_SIGMA_K1);
+    }
+    config
+}
+
 /// Discrete process noise of a config over `dt` (white-noise acceleration).
 pub fn process_noise(config: &FilterConfig, dt: f64, variant: Variant) -> Covariance {
     let mut q = Covariance::zeros();
@@ -597,10 +621,12 @@ impl Filter {
 
         // Each iteration solves for every modelled state and moves only the
         // active ones: the Schmidt gain's rows are the optimal gain's. A
-        // step that raises the MAP cost δᵀP⁻¹δ + rᵀR⁻¹r is halved until it
-        // lowers it: a start fitted far off along a tie can make one
-        // linearised step leave the valley (seed 20261215's s0099: K1 from
-        // 2.9 to 0, δf to −1.5, with the images matching at the prior).
+        // step that raises the MAP cost δᵀP⁻¹δ + rᵀR⁻¹r, or takes K1 to 0
+        // or below, is halved until it lowers it inside: a start fitted far
+        // off along a tie can make one linearised step leave the valley
+        // (seed 20261215's s0099: K1 from 2.9 to 0, δf to −1.5, with the
+        // images matching at the prior; seed 20261216's s0025, fitted 2.5 m
+        // away, K1 to −0.03 in its first stereo frame).
         let prior = self.state;
         let mut x = prior;
         let mut delta = SVector::<f64, MEASURED>::zeros();
@@ -625,13 +651,15 @@ impl Filter {
                 let d = delta + step * t;
                 let s = solved_at + (solved - solved_at) * t;
                 let moved = prior.plus(&full_step(p, &d, &s, &prior_info));
-                if small {
+                // A scale through 0 mirrors the gripper: no step may reach it.
+                let inside = moved.k1 > 0.0;
+                if small && inside {
                     (delta, solved_at, x) = (d, s, moved);
                     break None;
                 }
                 let at = self.linearise(&moved, &frame, None);
                 let c = d.dot(&(prior_info * d)) + at.rr;
-                if c <= cost {
+                if c <= cost && inside {
                     (delta, solved_at, x) = (d, s, moved);
                     break Some((at, c));
                 }

@@ -13,6 +13,6 @@ pub mod state;
 pub use eol::Eol;
 pub use filter::{
     Filter, FilterConfig, FusionError, Gating, Measurements, StereoGeometry, UpdateReport, Variant,
-    chi_square_band, initial_covariance, process_noise,
+    chi_square_band, fitted_start, initial_covariance, process_noise,
 };
 pub use state::{State, Tangent};

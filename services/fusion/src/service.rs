@@ -18,7 +18,7 @@ use vservo_schemas::messages::*;
 use vservo_vision::CameraView;
 
 use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
-use crate::{Eol, Filter, Measurements, State, StereoGeometry, Variant};
+use crate::{Eol, Filter, Measurements, State, StereoGeometry, Variant, fitted_start};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Fusion;
 
@@ -75,17 +75,6 @@ fn view_of(rig: &StereoRig, gaze: [f64; 2]) -> [CameraView; 2] {
     rig.cameras().map(|c| CameraView::new(&c, &w_h_c))
 }
 
-/// How far a pose and K1 fitted through the calibrated cameras may be off
-/// when hybrid-verge doubts their verge (δν's prior σ is 0.1 rad): a verge
-/// error moves the fitted depth, and K1 with it (campaign seed 4242's s0130:
-/// under a verge error of 0.066 rad the fit gave K1 3.08 for a true 1.49).
-/// At the configured 5 mm the first stereo frames took δν to 0.006 ± 0.0014,
-/// and the filter walked the rest of the way along the K1-δν valley so
-/// slowly that the task converged with δν 24 σ short and the grasp 0.043 rad
-/// truly off (s0155: δν 29 σ short, 0.046 rad off; 0.006 rad with these).
-const UNCORRECTED_FIT_SIGMA_M: f64 = 0.05;
-const UNCORRECTED_FIT_SIGMA_K1: f64 = 0.3;
-
 /// The first estimate: from the initialisation when it found the gripper
 /// (ᴮH_W = ᴮH_E (ᵂH_E)⁻¹), else from the kinematics through the prior.
 fn start(
@@ -115,11 +104,10 @@ fn start(
                 verge,
                 focal,
             };
-            let mut config = spec.filter;
-            if variant == Some(Variant::HybridVerge) && init.camera_correction.is_none() {
-                config.initial_sigma[0] = config.initial_sigma[0].max(UNCORRECTED_FIT_SIGMA_M);
-                config.initial_sigma[6] = config.initial_sigma[6].max(UNCORRECTED_FIT_SIGMA_K1);
-            }
+            let config = match variant {
+                Some(v) => fitted_start(&spec.filter, v, init.camera_correction.is_some()),
+                None => spec.filter,
+            };
             (state, config)
         }
         None => {

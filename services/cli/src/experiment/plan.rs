@@ -538,7 +538,8 @@ pub fn campaign_scene(seed: u64, index: usize) -> Result<(Scenario, SceneInfo)> 
                     to.map_or("the end".into(), |t| format!("{t:.2} s"))
                 )
             })
-            .or_else(|| never_stereo(&scenario.occlusions, info_hidden)),
+            .or_else(|| never_stereo(&scenario.occlusions, info_hidden))
+            .or_else(|| markers_never_apart(&world)),
     };
     Ok((scenario, info))
 }
@@ -701,6 +702,66 @@ fn never_stereo(occlusions: &[Occlusion], hidden_at_start: bool) -> Option<Strin
         })
 }
 
+/// How far the markers' discs must overlap, as a share of their radii's
+/// sum, at the best gaze before the scene counts as impossible. Vision needs
+/// them apart by 3 px more than their radii; the share leaves room for gazes
+/// the grid misses (two campaign scenes at 0.93 and 0.99 saw the target).
+const MARKERS_APART_SHARE: f64 = 0.9;
+/// The gazes tried: this far in pan and tilt from looking at the target (rad).
+const GAZE_SPAN_RAD: [f64; 2] = [0.4, 0.3];
+const GAZE_STEP_RAD: f64 = 0.02;
+
+/// A camera in which one marker's disc overlaps the other's from every
+/// gaze that holds both in the image: the farther is never seen whole, so
+/// the target is never triangulated. The head turns about W's origin, so the
+/// cameras' centres move with the gaze and the overlap with them: a start
+/// view alone cannot tell (markers that overlapped by under a pixel there
+/// came apart as the head turned, in three campaign scenes that converged).
+fn markers_never_apart(world: &World) -> Option<String> {
+    use vservo_sim::Gaze;
+    use vservo_sim::target::MARKER_RADIUS_M;
+    let (a, b) = (world.target.a, world.target.b);
+    let looking = Gaze::looking_at(&nalgebra::center(&a, &b));
+    let steps = GAZE_SPAN_RAD.map(|span| (span / GAZE_STEP_RAD).round() as i32);
+    [CameraSide::Left, CameraSide::Right]
+        .into_iter()
+        .find_map(|side| {
+            let camera = world.true_rig.camera(side);
+            let intr = camera.intrinsics;
+            let disc = |w_h_c: &nalgebra::Isometry3<f64>, x: &nalgebra::Point3<f64>| {
+                let c = camera.cam_h_w(w_h_c) * x;
+                let uv = intr.project(&c)?;
+                let r = intr.fx * MARKER_RADIUS_M / c.z;
+                let inside = uv.x - r >= 0.0
+                    && uv.y - r >= 0.0
+                    && uv.x + r <= (intr.width - 1) as f64
+                    && uv.y + r <= (intr.height - 1) as f64;
+                inside.then_some((uv, r))
+            };
+            let mut best: Option<f64> = None;
+            for i in -steps[0]..=steps[0] {
+                for j in -steps[1]..=steps[1] {
+                    let w_h_c = Gaze {
+                        pan: looking.pan + i as f64 * GAZE_STEP_RAD,
+                        tilt: looking.tilt + j as f64 * GAZE_STEP_RAD,
+                    }
+                    .w_h_c();
+                    if let (Some((ua, ra)), Some((ub, rb))) = (disc(&w_h_c, &a), disc(&w_h_c, &b)) {
+                        let apart = (ua - ub).norm() / (ra + rb);
+                        best = Some(best.map_or(apart, |x: f64| x.max(apart)));
+                    }
+                }
+            }
+            best.filter(|&apart| apart < MARKERS_APART_SHARE).map(|apart| {
+                format!(
+                    "the markers' discs overlap in the {} camera from every gaze that holds both (their centres {:.0} % of their radii's sum apart at best): neither is ever seen whole and apart",
+                    side.name(),
+                    apart * 100.0
+                )
+            })
+        })
+}
+
 fn both_blind(occlusions: &[Occlusion]) -> Option<(f64, Option<f64>)> {
     let full = |o: &Occlusion| o.rect_px == [0.0, 0.0, IMAGE_WIDTH as f64, IMAGE_HEIGHT as f64];
     let end = |o: &Occlusion| o.to_s.unwrap_or(f64::INFINITY);
@@ -815,11 +876,13 @@ mod tests {
                 let name = format!("seed {seed} scene {index}");
                 s.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
                 // The flag is what the geometry says, so the sim accepts it.
-                World::new(&s, info.task_seed).unwrap_or_else(|e| panic!("{name}: {e}"));
+                let world =
+                    World::new(&s, info.task_seed).unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!((info.campaign_seed, info.index), (seed, index));
                 assert_eq!(
                     info.impossible,
-                    never_stereo(&s.occlusions, info.target_hidden_at_start),
+                    never_stereo(&s.occlusions, info.target_hidden_at_start)
+                        .or_else(|| markers_never_apart(&world)),
                     "{name}"
                 );
                 assert_eq!(info.verge_error_rad, s.camera_error.verge_offset_rad.abs());
@@ -918,6 +981,26 @@ mod tests {
         let (s, info) = campaign_scene(5, 1).unwrap();
         assert_eq!((&trials[2].scenario, trials[2].seed), (&s, info.task_seed));
         assert_eq!(trials[3].scene.as_ref(), Some(&info));
+    }
+
+    /// B straight behind A as the left camera sees A: impossible there,
+    /// whatever the gaze; the table1 target, whose markers lie across the
+    /// view, is not.
+    #[test]
+    fn markers_that_overlap_from_every_gaze_make_the_scene_impossible() {
+        use vservo_sim::Gaze;
+        let table1 = Preset::Table1.scenario();
+        let world = World::new(&table1, 1).unwrap();
+        assert_eq!(markers_never_apart(&world), None);
+
+        let a = nalgebra::Point3::from(table1.target.a_w_m);
+        let w_h_c = Gaze::looking_at(&a).w_h_c();
+        let left =
+            w_h_c * world.true_rig.camera(CameraSide::Left).c_h_cam * nalgebra::Point3::origin();
+        let mut world = world;
+        world.target.b = a + (a - left).normalize() * 0.06;
+        let why = markers_never_apart(&world).expect("impossible");
+        assert!(why.contains("left camera"), "{why}");
     }
 
     #[test]
