@@ -38,6 +38,12 @@ pub const SETTLED_FRAMES: u32 = 75;
 /// wait for the calibration to settle.
 pub const SETTLE_FRAMES: usize = 50;
 pub const SETTLE_SIGMAS: f64 = 5.0;
+/// The same over the last `SETTLE_LONG_FRAMES` (4 s): a walk that slows as
+/// it nears a wrong end stays under 5 σ in 2 s long before it settles (a
+/// service scene, a start fitted with K1 2.1 for a true 0.99: K1 still
+/// walking 0.003 a 10 frames at σ 0.003, 4.8 σ in 2 s and 12 σ in 4 s,
+/// claimed 0.059 rad truly off).
+pub const SETTLE_LONG_FRAMES: usize = 100;
 /// Prior σs a calibration correction may stray from its prior mean (0) by.
 /// δf's prior says the focal length is good to some 2 %; an estimate 3 σ
 /// out has traded depth for focal length with K1 and δν (a campaign scene:
@@ -74,7 +80,7 @@ pub struct Checks {
     focal: f64,
     focal_limit: f64,
     focal_strayed: Option<f64>,
-    /// (K1, δν, δf) of the last `SETTLE_FRAMES` + 1 estimates that have a K1.
+    /// (K1, δν, δf) of the last `SETTLE_LONG_FRAMES` + 1 estimates that have a K1.
     calibration: VecDeque<[f64; 3]>,
     /// Restarts of the filter that dropped the cameras' corrections: the
     /// ones a doubt asks for.
@@ -99,7 +105,7 @@ impl Checks {
             focal: 0.0,
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
             focal_strayed: None,
-            calibration: VecDeque::with_capacity(SETTLE_FRAMES + 2),
+            calibration: VecDeque::with_capacity(SETTLE_LONG_FRAMES + 2),
             fresh_starts: 0,
             judged_afresh: false,
         }
@@ -137,7 +143,7 @@ impl Checks {
         if let Some(k1) = e.k1 {
             let (verge, focal) = e.camera_correction();
             self.calibration.push_back([k1, verge, focal]);
-            if self.calibration.len() > SETTLE_FRAMES + 1 {
+            if self.calibration.len() > SETTLE_LONG_FRAMES + 1 {
                 self.calibration.pop_front();
             }
         }
@@ -212,13 +218,13 @@ impl Checks {
     /// hybrid, doubted and restarted every 25 frames, converged 7.4 mm
     /// truly off one frame after a restart); or which of the estimate's K1,
     /// δν and δf still moves, by more than `SETTLE_SIGMAS` of its σ in `e`
-    /// over the last `SETTLE_FRAMES`.
+    /// over the last `SETTLE_FRAMES` or `SETTLE_LONG_FRAMES`.
     pub fn calibrating(&self, e: &Estimate) -> Option<String> {
         if e.covariance.len() != DIM * DIM {
             return None;
         }
         let history = match e.k1 {
-            Some(_) => self.calibration.len().saturating_sub(1),
+            Some(_) => self.calibration.len().saturating_sub(1).min(SETTLE_FRAMES),
             None => SETTLE_FRAMES,
         };
         if self.judged_afresh && (self.nis.len() < NIS_WINDOW || history < SETTLE_FRAMES) {
@@ -227,20 +233,27 @@ impl Checks {
                 self.nis.len()
             ));
         }
-        let (first, now) = (self.calibration.front()?, self.calibration.back()?);
-        [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
+        let now = self.calibration.back()?;
+        let len = self.calibration.len();
+        [SETTLE_FRAMES, SETTLE_LONG_FRAMES]
             .into_iter()
-            .enumerate()
-            .find_map(|(k, (row, name))| {
-                let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
-                let moved = now[k] - first[k];
-                (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
-                    format!(
-                        "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s",
-                        moved.abs() / sigma,
-                        SETTLE_FRAMES as f64 * vservo_model::FRAME_DT_S
-                    )
-                })
+            .find_map(|window| {
+                let back = window.min(len - 1);
+                let first = self.calibration[len - 1 - back];
+                [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
+                    .into_iter()
+                    .enumerate()
+                    .find_map(|(k, (row, name))| {
+                        let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
+                        let moved = now[k] - first[k];
+                        (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
+                            format!(
+                                "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s",
+                                moved.abs() / sigma,
+                                back as f64 * vservo_model::FRAME_DT_S
+                            )
+                        })
+                    })
             })
     }
 
@@ -380,8 +393,11 @@ mod tests {
         // K1 walking 0.0005 a frame: 0.025 in 2 s, over 6 σ.
         let why = run(&mut c, 60, -0.0005).expect("K1 walks");
         assert!(why.contains("K1 moved -0.0250 (6."), "{why}");
-        // 0.0003 a frame is 3.8 σ: settled enough.
-        assert_eq!(run(&mut c, 60, -0.0003), None);
+        // 0.0003 a frame is 3.8 σ in 2 s, but 4 s back it walked faster.
+        let why = run(&mut c, 60, -0.0003).expect("K1 walked");
+        assert!(why.contains("in the last 4 s"), "{why}");
+        // 0.00015 a frame is 1.9 σ in 2 s and 3.8 σ in 4 s: settled enough.
+        assert_eq!(run(&mut c, 110, -0.00015), None);
         // A fresh start of the filter forgets the walk, and the claim waits
         // for the history the checks judge the new filter by.
         run(&mut c, 60, -0.0005).expect("K1 walks");
