@@ -854,6 +854,17 @@ fn a_wrong_association_is_detected_and_the_initialisation_recovers_from_it() {
     assert!(error < 0.002, "pose error {error} m after recovery");
 }
 
+/// 10 s of a wandering arm: the largest |δf| and the lowest K1 on the way.
+fn extremes_over_10_s(filter: &mut Filter, stream: &mut Stream) -> (f64, f64) {
+    let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
+    for _ in 0..250 {
+        run(filter, stream, 1, true);
+        worst_focal = worst_focal.max(filter.state().focal.abs());
+        lowest_k1 = lowest_k1.min(filter.state().k1);
+    }
+    (worst_focal, lowest_k1)
+}
+
 #[test]
 fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     // Seed 20261215's s0099 (its scenario, the synthetic LEDs): a verge error
@@ -874,12 +885,7 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     let mut filter = stream.tied_filter(Variant::HybridVerge);
     let initial = *filter.state();
     assert!(initial.k1 > 2.5, "the fit is far off: K1 {}", initial.k1);
-    let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
-    for _ in 0..250 {
-        run(&mut filter, &mut stream, 1, true);
-        worst_focal = worst_focal.max(filter.state().focal.abs());
-        lowest_k1 = lowest_k1.min(filter.state().k1);
-    }
+    let (worst_focal, lowest_k1) = extremes_over_10_s(&mut filter, &mut stream);
     let x = filter.state();
     eprintln!(
         "fitted K1 {:.3}; after 10 s: K1 {:.4} (lowest {lowest_k1:.4}), δν {:.4}, δf {:.4}, worst |δf| {worst_focal:.4}",
@@ -899,12 +905,7 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     let mut stream = Stream::new(&scenario, 11, 0.3);
     let config = fitted_start(&FilterConfig::default(), Variant::HybridVerge, false);
     let mut filter = stream.tied_filter_with(Variant::HybridVerge, config);
-    let (mut worst_focal, mut lowest_k1) = (0.0f64, f64::INFINITY);
-    for _ in 0..250 {
-        run(&mut filter, &mut stream, 1, true);
-        worst_focal = worst_focal.max(filter.state().focal.abs());
-        lowest_k1 = lowest_k1.min(filter.state().k1);
-    }
+    let (worst_focal, lowest_k1) = extremes_over_10_s(&mut filter, &mut stream);
     let x = filter.state();
     eprintln!(
         "held loosely: K1 {:.4} (lowest {lowest_k1:.4}), δν {:.4}, worst |δf| {worst_focal:.4}",
