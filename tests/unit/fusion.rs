@@ -11,8 +11,8 @@ use vservo_fusion::model::{
 };
 use vservo_fusion::state::{DIM, FOCAL, HAND_EYE_POS, SCALE, VERGE};
 use vservo_fusion::{
-    Eol, Filter, FilterConfig, FusionError, Gating, Measurements, State, StereoGeometry, Tangent,
-    Variant, chi_square_band, fitted_start,
+    Eol, Filter, FilterConfig, FusionError, Gating, Measurements, Start, State, StereoGeometry,
+    Tangent, Variant, chi_square_band, start_config,
 };
 use vservo_geometry::{Screw, from_rotation_vector};
 use vservo_schemas::messages::{Controller, Estimate, Pose, Twist};
@@ -896,14 +896,12 @@ fn a_start_fitted_far_off_along_the_ties_does_not_leave_the_valley() {
     assert!((x.k1 - 1.457).abs() < 0.1, "K1 {}", x.k1);
     assert!(x.verge > 0.02 && x.verge < 0.08, "δν {}", x.verge);
 
-    // The fusion service holds such a fit loosely (`fitted_start`): the
-    // first stereo frame's step is then the whole way down the valley and
-    // further, and only the rule that no step takes K1 to 0 keeps it in
-    // range (without it the update fails in the first frames). In this
-    // wandering stream K1 stays near 0.96, the ties' valley unresolved; the
-    // task of this scene converges 0.75 mm truly off with K1 1.49.
+    // Held loosely, as `start_config` holds a fit through uncorrected
+    // cameras, the first stereo step overshoots down the valley, and only
+    // the rule that no step takes K1 to 0 keeps the update in range.
     let mut stream = Stream::new(&scenario, 11, 0.3);
-    let config = fitted_start(&FilterConfig::default(), Variant::HybridVerge, false);
+    let start = Start::Fit { corrected: false };
+    let config = start_config(&FilterConfig::default(), Variant::HybridVerge, start);
     let mut filter = stream.tied_filter_with(Variant::HybridVerge, config);
     let (worst_focal, lowest_k1) = extremes_over_10_s(&mut filter, &mut stream);
     let x = filter.state();

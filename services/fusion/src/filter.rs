@@ -102,16 +102,36 @@ pub fn initial_covariance(config: &FilterConfig) -> Covariance {
 /// truly off (s0155: δν 29 σ short, 0.046 rad off; 0.006 rad with these).
 const UNCORRECTED_FIT_SIGMA_M: f64 = 0.05;
 const UNCORRECTED_FIT_SIGMA_K1: f64 = 0.3;
+/// The hand-eye prior is off by centimetres; so is a pose seen through it.
+const PRIOR_POSE_SIGMA: f64 = 0.05;
 
-/// The config a filter starts with from an initialisation's fit: as
-/// configured, but for hybrid-verge from a fit through cameras it has not
-/// yet corrected (`corrected` false), whose pose and K1 it holds as loosely
-/// as their verge makes them.
-pub fn fitted_start(config: &FilterConfig, variant: Variant, corrected: bool) -> FilterConfig {
+/// Where a filter's first estimate comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// The kinematics through the hand-eye prior: no initialisation found
+    /// the gripper.
+    Prior,
+    /// An initialisation's fit, through cameras the filter has corrected
+    /// (a re-initialisation that kept them) or not.
+    Fit { corrected: bool },
+}
+
+/// The config a filter starts with: as configured, but held as loosely as
+/// its start is known (position and rotation from the prior; position and
+/// K1, for hybrid-verge, from a fit through cameras it has not corrected).
+pub fn start_config(config: &FilterConfig, variant: Variant, start: Start) -> FilterConfig {
     let mut config = *config;
-    if variant == Variant::HybridVerge && !corrected {
-        config.initial_sigma[0] = config.initial_sigma[0].max(UNCORRECTED_FIT_SIGMA_M);
-        config.initial_sigma[6] = config.initial_sigma[6].max(UNCORRECTED_FIT_SIGMA_K1);
+    let s = &mut config.initial_sigma;
+    match start {
+        Start::Prior => {
+            s[0] = s[0].max(PRIOR_POSE_SIGMA);
+            s[1] = s[1].max(PRIOR_POSE_SIGMA);
+        }
+        Start::Fit { corrected: false } if variant == Variant::HybridVerge => {
+            s[0] = s[0].max(UNCORRECTED_FIT_SIGMA_M);
+            s[6] = s[6].max(UNCORRECTED_FIT_SIGMA_K1);
+        }
+        Start::Fit { .. } => {}
     }
     config
 }
@@ -621,8 +641,8 @@ impl Filter {
 
         // Each iteration solves for every modelled state and moves only the
         // active ones: the Schmidt gain's rows are the optimal gain's. A
-        // step that raises the MAP cost δᵀP⁻¹δ + rᵀR⁻¹r, or takes K1 to 0
-        // or below, is halved until it lowers it inside: a start fitted far
+        // step is halved until it lowers the MAP cost δᵀP⁻¹δ + rᵀR⁻¹r with
+        // K1 > 0 (a scale through 0 mirrors the gripper): a start fitted far
         // off along a tie can make one linearised step leave the valley
         // (seed 20261215's s0099: K1 from 2.9 to 0, δf to −1.5, with the
         // images matching at the prior; seed 20261216's s0025, fitted 2.5 m
@@ -651,17 +671,17 @@ impl Filter {
                 let d = delta + step * t;
                 let s = solved_at + (solved - solved_at) * t;
                 let moved = prior.plus(&full_step(p, &d, &s, &prior_info));
-                // A scale through 0 mirrors the gripper: no step may reach it.
-                let inside = moved.k1 > 0.0;
-                if small && inside {
-                    (delta, solved_at, x) = (d, s, moved);
-                    break None;
-                }
-                let at = self.linearise(&moved, &frame, None);
-                let c = d.dot(&(prior_info * d)) + at.rr;
-                if c <= cost && inside {
-                    (delta, solved_at, x) = (d, s, moved);
-                    break Some((at, c));
+                if moved.k1 > 0.0 {
+                    if small {
+                        (delta, solved_at, x) = (d, s, moved);
+                        break None;
+                    }
+                    let at = self.linearise(&moved, &frame, None);
+                    let c = d.dot(&(prior_info * d)) + at.rr;
+                    if c <= cost {
+                        (delta, solved_at, x) = (d, s, moved);
+                        break Some((at, c));
+                    }
                 }
                 t *= 0.5;
                 if t < 1e-3 {

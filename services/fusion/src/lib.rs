@@ -12,7 +12,7 @@ pub mod state;
 
 pub use eol::Eol;
 pub use filter::{
-    Filter, FilterConfig, FusionError, Gating, Measurements, StereoGeometry, UpdateReport, Variant,
-    chi_square_band, fitted_start, initial_covariance, process_noise,
+    Filter, FilterConfig, FusionError, Gating, Measurements, Start, StereoGeometry, UpdateReport,
+    Variant, chi_square_band, initial_covariance, process_noise, start_config,
 };
 pub use state::{State, Tangent};

@@ -18,7 +18,7 @@ use vservo_schemas::messages::*;
 use vservo_vision::CameraView;
 
 use crate::model::{Reading, hand_eye_from, pose_from_kinematics};
-use crate::{Eol, Filter, Measurements, State, StereoGeometry, Variant, fitted_start};
+use crate::{Eol, Filter, Measurements, Start, State, StereoGeometry, Variant, start_config};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Fusion;
 
@@ -104,21 +104,18 @@ fn start(
                 verge,
                 focal,
             };
-            let config = match variant {
-                Some(v) => fitted_start(&spec.filter, v, init.camera_correction.is_some()),
-                None => spec.filter,
+            let start = Start::Fit {
+                corrected: init.camera_correction.is_some(),
             };
+            let config = variant.map_or(spec.filter, |v| start_config(&spec.filter, v, start));
             (state, config)
         }
         None => {
             if spec.controller == Controller::Ecl {
                 bail!("ECL needs the gripper in view: {}", init.message);
             }
-            let mut config = spec.filter;
-            // The prior is off by centimetres; so is a pose seen through it.
-            for s in &mut config.initial_sigma[..2] {
-                *s = s.max(0.05);
-            }
+            let config =
+                variant.map_or(spec.filter, |v| start_config(&spec.filter, v, Start::Prior));
             let state = State {
                 w_h_e: pose_from_kinematics(&prior, b_h_e, reading(1.0)),
                 velocity: Default::default(),

@@ -38,11 +38,9 @@ pub const SETTLED_FRAMES: u32 = 75;
 /// wait for the calibration to settle.
 pub const SETTLE_FRAMES: usize = 50;
 pub const SETTLE_SIGMAS: f64 = 5.0;
-/// The same over the last `SETTLE_LONG_FRAMES` (4 s): a walk that slows as
-/// it nears a wrong end stays under 5 σ in 2 s long before it settles (a
-/// service scene, a start fitted with K1 2.1 for a true 0.99: K1 still
-/// walking 0.003 a 10 frames at σ 0.003, 4.8 σ in 2 s and 12 σ in 4 s,
-/// claimed 0.059 rad truly off).
+/// The same over the last `SETTLE_LONG_FRAMES` (4 s): a walk that slows
+/// near a wrong end stays under 5 σ in 2 s but not in 4 s (a service scene:
+/// K1 4.8 σ in 2 s, 12 σ in 4 s, claimed 0.059 rad truly off).
 pub const SETTLE_LONG_FRAMES: usize = 100;
 /// Prior σs a calibration correction may stray from its prior mean (0) by.
 /// δf's prior says the focal length is good to some 2 %; an estimate 3 σ

@@ -702,10 +702,10 @@ fn never_stereo(occlusions: &[Occlusion], hidden_at_start: bool) -> Option<Strin
         })
 }
 
-/// How far the markers' discs must overlap, as a share of their radii's
-/// sum, at the best gaze before the scene counts as impossible. Vision needs
-/// them apart by 3 px more than their radii; the share leaves room for gazes
-/// the grid misses (two campaign scenes at 0.93 and 0.99 saw the target).
+/// At the best gaze, the markers' centres closer than this share of their
+/// radii's sum make the scene impossible. Vision needs them 3 px further
+/// apart than touching; the share leaves room for gazes the grid misses (two
+/// campaign scenes at 0.93 and 0.99 saw the target).
 const MARKERS_APART_SHARE: f64 = 0.9;
 /// The gazes tried: this far in pan and tilt from looking at the target (rad).
 const GAZE_SPAN_RAD: [f64; 2] = [0.4, 0.3];
@@ -870,6 +870,7 @@ mod tests {
                 .push(x)
         };
         let (mut kinds, mut flags, mut hidden, mut full, mut open) = (vec![], vec![], 0, 0, 0);
+        let mut overlapping = 0;
         for seed in [1, 2] {
             for index in 0..150 {
                 let (s, info) = campaign_scene(seed, index).unwrap();
@@ -885,6 +886,7 @@ mod tests {
                         .or_else(|| markers_never_apart(&world)),
                     "{name}"
                 );
+                overlapping += usize::from(markers_never_apart(&world).is_some());
                 assert_eq!(info.verge_error_rad, s.camera_error.verge_offset_rad.abs());
                 assert!(info.ab_yaw_rad.abs() <= std::f64::consts::PI, "{name}");
                 kinds.push(info.start);
@@ -955,6 +957,14 @@ mod tests {
         assert!(
             full >= 10 && open >= 10,
             "{full} full frames, {open} without an end"
+        );
+        // Markers that never come apart are rare (5 of 1400 campaign scenes
+        // that had failed): a rule that claims more calls possible scenes
+        // impossible.
+        eprintln!("{overlapping} of 300 scenes with markers never apart");
+        assert!(
+            (1..=6).contains(&overlapping),
+            "{overlapping} of 300 scenes"
         );
     }
 
