@@ -860,19 +860,27 @@ mod tests {
         assert!(matches!(sup.on(Some(&last), t0), Step::Wait));
     }
 
-    #[test]
-    fn a_camera_that_sees_too_few_leds_leaves_the_measurement_null_with_why() {
+    /// The status of the scene's first frame, its inputs changed by `edit`.
+    fn status_of_edited_frame(edit: impl FnOnce(&mut [Incoming])) -> Status {
         let t0 = Instant::now();
         let mut sup = Supervisor::new(spec(), t0).unwrap();
         let (w_h_e, w_h_o) = scene();
         let mut inputs = frame(1, &w_h_e, &w_h_o);
-        let mut left: LedMeasurement = inputs[1].decode().unwrap();
-        left.leds[..4].fill(None);
-        inputs[1] = incoming(TaskKeys::new("t1").leds(CameraSide::Left), &left);
+        edit(&mut inputs);
         let status = inputs.iter().map(|m| sup.on(Some(m), t0)).last().unwrap();
         let Step::Status(s) = status else {
             panic!("{status:?}")
         };
+        s
+    }
+
+    #[test]
+    fn a_camera_that_sees_too_few_leds_leaves_the_measurement_null_with_why() {
+        let s = status_of_edited_frame(|inputs| {
+            let mut left: LedMeasurement = inputs[1].decode().unwrap();
+            left.leds[..4].fill(None);
+            inputs[1] = incoming(TaskKeys::new("t1").leds(CameraSide::Left), &left);
+        });
         assert_eq!((s.e_t_mm, s.measured_by), (None, None));
         assert_eq!(
             s.unmeasured_reason.as_deref(),
@@ -887,17 +895,11 @@ mod tests {
     /// gripper is identified at first sight, and no longer reaches it).
     #[test]
     fn a_target_seen_from_gazes_far_from_the_heads_leaves_the_measurement_null_with_why() {
-        let t0 = Instant::now();
-        let mut sup = Supervisor::new(spec(), t0).unwrap();
-        let (w_h_e, w_h_o) = scene();
-        let mut inputs = frame(1, &w_h_e, &w_h_o);
-        let mut object: ObjectObservation = inputs[3].decode().unwrap();
-        object.view_gaze_rad = Some(VIEW_GAZE_RAD + 0.05);
-        inputs[3] = incoming(TaskKeys::new("t1").object(), &object);
-        let status = inputs.iter().map(|m| sup.on(Some(m), t0)).last().unwrap();
-        let Step::Status(s) = status else {
-            panic!("{status:?}")
-        };
+        let s = status_of_edited_frame(|inputs| {
+            let mut object: ObjectObservation = inputs[3].decode().unwrap();
+            object.view_gaze_rad = Some(VIEW_GAZE_RAD + 0.05);
+            inputs[3] = incoming(TaskKeys::new("t1").object(), &object);
+        });
         assert_eq!((s.e_t_mm, s.measured_by), (None, None));
         assert!(
             s.unmeasured_reason
