@@ -625,6 +625,23 @@ fn honest(r: &Value) {
 }
 
 #[test]
+fn a_target_triangulated_beyond_reach_fails_early_saying_the_arm_made_no_progress() {
+    // Seed 99's scene 67: the gripper out of view, the left camera covered
+    // whole from 1.02 s, before it ever saw the gripper. Through the
+    // uncorrected cameras (verge 0.063 rad off, baseline ×1.34) the target
+    // was triangulated 1.19 m away for a true 0.55 m; the arm was servoed
+    // towards it to the edge of its reach and held there, commanded, until
+    // the 30 s time-out: a stuck task.
+    let r = campaign_scene("target-beyond-reach.json", 1202530023);
+    honest(&r);
+    assert_eq!(r["state"], "failed", "{r}");
+    let why = r["error"].as_str().unwrap();
+    assert!(why.contains("no progress"), "{r}");
+    assert!(why.contains("the left camera sees 0 LEDs"), "{r}");
+    assert!(f(&r, "sim_time_s") < 15.0, "{r}");
+}
+
+#[test]
 fn a_marker_cut_by_the_other_marker_is_no_view_and_the_task_fails_loudly() {
     // Seed 8675309's scene 134: B behind A in the right image of the first
     // view, taken for whole, turned the target 0.087 rad; the task converged

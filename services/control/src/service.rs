@@ -34,6 +34,8 @@ pub struct Control {
     clearing: Clearing,
     searching: Searching,
     dodging: Dodging,
+    /// The last frame had a target to servo to.
+    targeted: bool,
     estimate: Option<Estimate>,
     object: Option<ObjectObservation>,
     done_through: Option<u64>,
@@ -55,6 +57,7 @@ impl Control {
             clearing: Clearing::default(),
             searching: Searching::default(),
             dodging: Dodging::default(),
+            targeted: false,
             estimate: None,
             object: None,
             done_through: None,
@@ -105,7 +108,15 @@ impl Control {
         let gaze_now = obs.gaze;
         let e_h_g = &self.e_h_g;
         let timer = vservo_bus::stage::Timer::start(vservo_bus::stage::Stage::Control);
-        let (screw, head) = match (current, obs.w_h_o.and_then(|p| p.isometry())) {
+        let w_h_o = obs.w_h_o.and_then(|p| p.isometry());
+        // A target lost once found was dropped as shaded: the gripper near
+        // it rises clear again, as at the start (a campaign scene's arm
+        // waited 16 s beside the target it hid).
+        if self.targeted && w_h_o.is_none() {
+            self.clearing = Clearing::default();
+        }
+        self.targeted = w_h_o.is_some();
+        let (screw, head) = match (current, w_h_o) {
             (Some(e), Some(w_h_o)) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
                 let k1 = e.k1.unwrap_or(1.0);
@@ -315,5 +326,27 @@ mod tests {
         // Realtime, the estimate 10 frames old: a stale zero screw.
         let (_, screw) = c.on(&object(13, None)).expect("realtime goes on");
         assert!(screw.stale && screw.e_screw.v == [0.0; 3]);
+    }
+
+    #[test]
+    fn a_target_lost_once_found_lifts_the_gripper_clear_again() {
+        let mut c = Control::new(&spec(Clock::Lockstep)).unwrap();
+        let w_h_e = Isometry3::translation(0.0, 0.3, 0.6);
+        let w_h_o = Isometry3::translation(0.05, 0.3, 0.6);
+        let rising = |c: &mut Control, frame: u64, target: Option<&Isometry3<f64>>| {
+            c.on(&object(frame, target));
+            let (_, screw) = c.on(&estimate(frame, &w_h_e)).expect("completes");
+            (w_h_e.rotation * nalgebra::Vector3::from(screw.e_screw.v)).y < 0.0
+        };
+        // No target at the start: the gripper rises its clearance, then stops.
+        let frames = (0..100).filter(|&f| rising(&mut c, f, None)).count() as u64;
+        let config = crate::ControlConfig::default();
+        let clear = (config.clear_height_m / (config.clear_speed_m_s * FRAME_DT_S)).ceil() as u64;
+        assert_eq!(frames, clear);
+        // Found, then dropped: it rises its clearance again.
+        c.on(&object(100, Some(&w_h_o)));
+        c.on(&estimate(100, &w_h_e));
+        let again = (101..200).filter(|&f| rising(&mut c, f, None)).count() as u64;
+        assert_eq!(again, clear);
     }
 }

@@ -9,7 +9,7 @@ use std::collections::VecDeque;
 
 use vservo_fusion::state::{DIM, FOCAL, SCALE, VERGE};
 use vservo_fusion::{FilterConfig, chi_square_band};
-use vservo_schemas::messages::{Controller, Estimate, Gating};
+use vservo_schemas::messages::{ControlScrew, Controller, Estimate, Gating};
 
 /// Frames over which the innovations are judged.
 pub const NIS_WINDOW: usize = 25;
@@ -296,6 +296,53 @@ impl Checks {
     }
 }
 
+/// A task whose arm was commanded towards its goal for this many frames
+/// (5 s) without the controller's error shrinking by `PROGRESS_SHARE` of
+/// where it stood makes no progress. Unhindered, the controller closes 96 %
+/// of its error in that time, or 0.5 m at its speed limit. Two campaign
+/// scenes, their target triangulated twice too far through cameras that a
+/// cover took before they saw the gripper, drove the arm to the edge of its
+/// reach and held it there for 20 s until the time-out.
+pub const PROGRESS_FRAMES: usize = 125;
+pub const PROGRESS_SHARE: f64 = 0.1;
+/// Errors below this (m) are the settling's, not the progress check's.
+pub const PROGRESS_FLOOR_M: f64 = 0.01;
+
+/// The controller's error over the frames it has been commanding the arm
+/// towards its goal without a break.
+#[derive(Debug, Clone, Default)]
+pub struct Progress {
+    errors: VecDeque<f64>,
+}
+
+impl Progress {
+    /// This frame's screw; why the task makes no progress, once it has made
+    /// none for `PROGRESS_FRAMES`.
+    pub fn observe(&mut self, screw: &ControlScrew) -> Option<String> {
+        match screw.error_m {
+            Some(e) if !screw.stale && !screw.converged && e > PROGRESS_FLOOR_M => {
+                self.errors.push_back(e);
+                if self.errors.len() > PROGRESS_FRAMES {
+                    self.errors.pop_front();
+                }
+            }
+            _ => self.errors.clear(),
+        }
+        let first = *self.errors.front()?;
+        let closest = self.errors.iter().copied().fold(f64::INFINITY, f64::min);
+        (self.errors.len() == PROGRESS_FRAMES && closest > (1.0 - PROGRESS_SHARE) * first).then(
+            || {
+                format!(
+                    "the arm made no progress towards the goal: over the last {:.0} s the controller's error shrank only from {:.1} mm to {:.1} mm",
+                    PROGRESS_FRAMES as f64 * vservo_model::FRAME_DT_S,
+                    first * 1e3,
+                    closest * 1e3,
+                )
+            },
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -503,5 +550,62 @@ mod tests {
         assert!(!c.settled());
         feed(&mut c, NIS_WINDOW as u32, 24.0);
         assert!(c.settled());
+    }
+
+    fn screw(error_m: Option<f64>, stale: bool) -> ControlScrew {
+        ControlScrew {
+            frame: 0,
+            t: 0.0,
+            e_screw: Twist::default(),
+            error_m,
+            error_rad: error_m.map(|_| 0.1),
+            converged: false,
+            stale,
+        }
+    }
+
+    #[test]
+    fn an_arm_commanded_for_5_s_without_closing_a_tenth_of_its_error_makes_no_progress() {
+        let mut p = Progress::default();
+        // Closing at 1 mm a frame from 400 mm: progress.
+        for f in 0..300 {
+            assert_eq!(p.observe(&screw(Some(0.4 - 0.001 * f as f64), false)), None);
+        }
+        // Held at 100 mm: judged once a whole window has passed.
+        let mut p = Progress::default();
+        let held = (0..200)
+            .position(|_| p.observe(&screw(Some(0.1), false)).is_some())
+            .expect("no progress");
+        assert_eq!(held, PROGRESS_FRAMES - 1);
+        let why = p.observe(&screw(Some(0.1), false)).unwrap();
+        assert!(why.contains("from 100.0 mm to 100.0 mm"), "{why}");
+        // 9 % closer over the window is still none; 11 % is progress.
+        for (share, stuck) in [(0.09, true), (0.11, false)] {
+            let mut p = Progress::default();
+            let step = share / (PROGRESS_FRAMES - 1) as f64;
+            let last = (0..PROGRESS_FRAMES)
+                .map(|f| p.observe(&screw(Some(0.3 * (1.0 - step * f as f64)), false)))
+                .last()
+                .unwrap();
+            assert_eq!(last.is_some(), stuck, "{share}");
+        }
+        // A frame with no target, a stale estimate, or an error the settling
+        // judges restarts the window.
+        for gap in [
+            screw(None, false),
+            screw(Some(0.1), true),
+            screw(Some(0.005), false),
+        ] {
+            let mut p = Progress::default();
+            for f in 0..2 * PROGRESS_FRAMES {
+                let s = if f == PROGRESS_FRAMES - 10 {
+                    &gap
+                } else {
+                    &screw(Some(0.1), false)
+                };
+                let why = p.observe(s);
+                assert_eq!(why.is_some(), f >= 2 * PROGRESS_FRAMES - 10, "{f} {gap:?}");
+            }
+        }
     }
 }

@@ -93,6 +93,7 @@ pub struct Supervisor {
     unconfirmed: u32,
     /// Frames in a row without an object frame from vision.
     targetless: u32,
+    progress: Progress,
     /// The last frame whose estimate agreed with the cameras' measurement.
     agreed_frame: Option<u64>,
 }
@@ -121,6 +122,7 @@ impl Supervisor {
             doubted: 0,
             unconfirmed: 0,
             targetless: 0,
+            progress: Progress::default(),
             agreed_frame: None,
         })
     }
@@ -431,6 +433,7 @@ impl Supervisor {
             .converged
             .then(|| self.checks.calibrating(estimate))
             .flatten();
+        let stalled = self.progress.observe(screw);
         let (state, error) = if screw.converged
             && checked.is_none()
             && unconfirmed.is_none()
@@ -448,6 +451,11 @@ impl Supervisor {
             (TaskState::Failed, Some(why))
         } else if let Some(missing) = self.targetless(p) {
             (TaskState::Failed, Some(missing))
+        } else if let Some(why) = stalled {
+            (
+                TaskState::Failed,
+                Some(held(why, truth, now.as_ref().err(), None)),
+            )
         } else if truth.t >= self.spec.scenario.max_time_s {
             (
                 TaskState::TimedOut,
@@ -644,6 +652,17 @@ fn timed_out(
         _ if screw.stale => format!("timed out after {t:.2} s with no estimate to servo on"),
         _ => format!("timed out after {t:.2} s without a target to servo to"),
     };
+    held(why, truth, unmeasured, calibrating)
+}
+
+/// `why`, with what the cameras could not measure, what of the calibration
+/// still moved and what held the arm back.
+fn held(
+    why: String,
+    truth: &GroundTruth,
+    unmeasured: Option<&String>,
+    calibrating: Option<&String>,
+) -> String {
     let why = match unmeasured {
         Some(blind) => format!("{why}; the cameras could not measure it: {blind}"),
         None => why,

@@ -211,7 +211,7 @@ impl Sim {
 
 /// What held the arm back over a frame, in words; None when nothing did.
 fn held_back(report: &vservo_sim::MotionReport) -> Option<String> {
-    if !report.saturated() {
+    if !report.saturated() && report.max_damping == 0.0 {
         return None;
     }
     let joints: Vec<String> = (1..=6)
@@ -226,6 +226,14 @@ fn held_back(report: &vservo_sim::MotionReport) -> Option<String> {
         what.push(format!(
             "joint rates scaled by {:.2} to the speed limits",
             report.speed_scale
+        ));
+    }
+    // Near a singularity the damped rates barely move the arm: at the edge
+    // of its reach, its elbow straight, or with its wrist lined up.
+    if report.max_damping > 0.0 {
+        what.push(format!(
+            "rates damped near a singularity (manipulability {:.1e})",
+            report.min_manipulability
         ));
     }
     Some(what.join(", "))
