@@ -297,14 +297,22 @@ impl Checks {
 }
 
 /// A task whose arm was commanded towards its goal for this many frames
-/// (5 s) without the controller's error shrinking by `PROGRESS_SHARE` of
-/// where it stood makes no progress. Unhindered, the controller closes 96 %
-/// of its error in that time, or 0.5 m at its speed limit. Two campaign
-/// scenes, their target triangulated twice too far through cameras that a
-/// cover took before they saw the gripper, drove the arm to the edge of its
-/// reach and held it there for 20 s until the time-out.
-pub const PROGRESS_FRAMES: usize = 125;
-pub const PROGRESS_SHARE: f64 = 0.1;
+/// (10 s) without the controller's error shrinking by `PROGRESS_SHARE` of
+/// where it stood makes no progress. Unhindered, the controller closes all
+/// but 0.03 % of its error in that time, or 1 m at its speed limit. Two
+/// campaign scenes, their target triangulated twice too far through cameras
+/// that a cover took before they saw the gripper, drove the arm to the edge
+/// of its reach and held it there for 20 s until the time-out. Over 5 s and
+/// a tenth, an arm sliding along a joint limit was judged stuck that went
+/// on to converge (seed 20261215's s0118, 91 to 82 mm in 5 s, the estimate
+/// on one camera and the uncalibrated hand-eye prior until a re-initialisation
+/// found the gripper in the other camera 10 s later).
+pub const PROGRESS_FRAMES: usize = 250;
+/// After this many frames (5 s) without progress, the status doubts the
+/// estimate, and vision re-initialises from where the arm is: that found
+/// s0118's gripper.
+pub const PROGRESS_DOUBT_FRAMES: usize = 125;
+pub const PROGRESS_SHARE: f64 = 0.05;
 /// Errors below this (m) are the settling's, not the progress check's.
 pub const PROGRESS_FLOOR_M: f64 = 0.01;
 
@@ -315,10 +323,23 @@ pub struct Progress {
     errors: VecDeque<f64>,
 }
 
+/// A task making no progress: for `PROGRESS_DOUBT_FRAMES`, a doubt of the
+/// estimate; for `PROGRESS_FRAMES`, the end of the task.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Stall {
+    Doubt(String),
+    Failed(String),
+}
+
 impl Progress {
+    /// An initialisation that found the gripper restarted the estimate.
+    pub fn restart(&mut self) {
+        self.errors.clear();
+    }
+
     /// This frame's screw; why the task makes no progress, once it has made
-    /// none for `PROGRESS_FRAMES`.
-    pub fn observe(&mut self, screw: &ControlScrew) -> Option<String> {
+    /// none for `PROGRESS_DOUBT_FRAMES`.
+    pub fn observe(&mut self, screw: &ControlScrew) -> Option<Stall> {
         match screw.error_m {
             Some(e) if !screw.stale && !screw.converged && e > PROGRESS_FLOOR_M => {
                 self.errors.push_back(e);
@@ -328,18 +349,26 @@ impl Progress {
             }
             _ => self.errors.clear(),
         }
-        let first = *self.errors.front()?;
-        let closest = self.errors.iter().copied().fold(f64::INFINITY, f64::min);
-        (self.errors.len() == PROGRESS_FRAMES && closest > (1.0 - PROGRESS_SHARE) * first).then(
-            || {
-                format!(
-                    "the arm made no progress towards the goal: over the last {:.0} s the controller's error shrank only from {:.1} mm to {:.1} mm",
-                    PROGRESS_FRAMES as f64 * vservo_model::FRAME_DT_S,
-                    first * 1e3,
-                    closest * 1e3,
-                )
-            },
-        )
+        // The whole window for the end, its last part for a doubt.
+        [(PROGRESS_FRAMES, true), (PROGRESS_DOUBT_FRAMES, false)]
+            .into_iter()
+            .find_map(|(n, end)| {
+                let last = self.errors.range(self.errors.len().checked_sub(n)?..);
+                let first = *last.clone().next()?;
+                let closest = last.copied().fold(f64::INFINITY, f64::min);
+                (closest > (1.0 - PROGRESS_SHARE) * first).then(|| {
+                    let why = format!(
+                        "the arm made no progress towards the goal: over the last {:.0} s the controller's error shrank only from {:.1} mm to {:.1} mm",
+                        n as f64 * vservo_model::FRAME_DT_S,
+                        first * 1e3,
+                        closest * 1e3,
+                    );
+                    match end {
+                        true => Stall::Failed(why),
+                        false => Stall::Doubt(why),
+                    }
+                })
+            })
     }
 }
 
@@ -565,29 +594,53 @@ mod tests {
     }
 
     #[test]
-    fn an_arm_commanded_for_5_s_without_closing_a_tenth_of_its_error_makes_no_progress() {
+    fn an_arm_commanded_for_5_s_without_progress_doubts_and_for_10_s_fails() {
+        let failed = |s: Option<Stall>| matches!(s, Some(Stall::Failed(_)));
         let mut p = Progress::default();
         // Closing at 1 mm a frame from 400 mm: progress.
-        for f in 0..300 {
+        for f in 0..380 {
             assert_eq!(p.observe(&screw(Some(0.4 - 0.001 * f as f64), false)), None);
         }
-        // Held at 100 mm: judged once a whole window has passed.
+        // Held at 100 mm: a doubt after 5 s, the end after 10 s.
         let mut p = Progress::default();
-        let held = (0..200)
-            .position(|_| p.observe(&screw(Some(0.1), false)).is_some())
-            .expect("no progress");
-        assert_eq!(held, PROGRESS_FRAMES - 1);
-        let why = p.observe(&screw(Some(0.1), false)).unwrap();
-        assert!(why.contains("from 100.0 mm to 100.0 mm"), "{why}");
-        // 9 % closer over the window is still none; 11 % is progress.
-        for (share, stuck) in [(0.09, true), (0.11, false)] {
+        let stalls: Vec<_> = (0..PROGRESS_FRAMES)
+            .map(|_| p.observe(&screw(Some(0.1), false)))
+            .collect();
+        assert!(
+            stalls[..PROGRESS_DOUBT_FRAMES - 1]
+                .iter()
+                .all(Option::is_none)
+        );
+        assert!(
+            stalls[PROGRESS_DOUBT_FRAMES - 1..PROGRESS_FRAMES - 1]
+                .iter()
+                .all(|s| matches!(s, Some(Stall::Doubt(_))))
+        );
+        let Some(Stall::Failed(why)) = &stalls[PROGRESS_FRAMES - 1] else {
+            panic!("{:?}", stalls[PROGRESS_FRAMES - 1]);
+        };
+        assert!(
+            why.contains("10 s") && why.contains("from 100.0 mm to 100.0 mm"),
+            "{why}"
+        );
+        // A re-initialisation that found the gripper starts the window again.
+        p.restart();
+        assert_eq!(p.observe(&screw(Some(0.1), false)), None);
+        // A step closer, then none: the doubt judges the last 5 s alone.
+        let mut p = Progress::default();
+        let doubted = (0..PROGRESS_FRAMES)
+            .map(|f| p.observe(&screw(Some(if f < 100 { 0.3 } else { 0.1 }), false)))
+            .position(|s| s.is_some());
+        assert_eq!(doubted, Some(100 + PROGRESS_DOUBT_FRAMES - 1));
+        // 4 % closer over the window is still none; 6 % is progress.
+        for (share, stuck) in [(0.04, true), (0.06, false)] {
             let mut p = Progress::default();
             let step = share / (PROGRESS_FRAMES - 1) as f64;
             let last = (0..PROGRESS_FRAMES)
                 .map(|f| p.observe(&screw(Some(0.3 * (1.0 - step * f as f64)), false)))
                 .last()
                 .unwrap();
-            assert_eq!(last.is_some(), stuck, "{share}");
+            assert_eq!(failed(last), stuck, "{share}");
         }
         // A frame with no target, a stale estimate, or an error the settling
         // judges restarts the window.
@@ -603,8 +656,8 @@ mod tests {
                 } else {
                     &screw(Some(0.1), false)
                 };
-                let why = p.observe(s);
-                assert_eq!(why.is_some(), f >= 2 * PROGRESS_FRAMES - 10, "{f} {gap:?}");
+                let end = failed(p.observe(s));
+                assert_eq!(end, f >= 2 * PROGRESS_FRAMES - 10, "{f} {gap:?}");
             }
         }
     }

@@ -17,7 +17,7 @@ use vservo_schemas::messages::*;
 
 pub mod checks;
 mod task;
-pub use checks::{Checks, Progress};
+pub use checks::{Checks, Progress, Stall};
 pub use task::{Step, Supervisor, statuses_of};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Supervisor;

@@ -181,6 +181,9 @@ impl Supervisor {
                         if init.found && init.epoch > 0 && init.camera_correction.is_none() {
                             self.agreed_frame = None;
                         }
+                        if init.found && init.epoch > 0 {
+                            self.progress.restart();
+                        }
                     }
                     Err(e) => dropped(&msg.key, &e),
                 }
@@ -451,10 +454,10 @@ impl Supervisor {
             (TaskState::Failed, Some(why))
         } else if let Some(missing) = self.targetless(p) {
             (TaskState::Failed, Some(missing))
-        } else if let Some(why) = stalled {
+        } else if let Some(Stall::Failed(why)) = &stalled {
             (
                 TaskState::Failed,
-                Some(held(why, truth, now.as_ref().err(), None)),
+                Some(held(why.clone(), truth, now.as_ref().err(), None)),
             )
         } else if truth.t >= self.spec.scenario.max_time_s {
             (
@@ -488,7 +491,11 @@ impl Supervisor {
             doubt: screw
                 .converged
                 .then(|| self.checks.inconsistency())
-                .flatten(),
+                .flatten()
+                .or(match stalled {
+                    Some(Stall::Doubt(why)) => Some(why),
+                    _ => None,
+                }),
         }
     }
 

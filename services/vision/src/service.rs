@@ -203,6 +203,12 @@ struct Recovery {
     /// No attempt before this frame; the wait doubles after each failure.
     next_frame: u64,
     wait: u64,
+    /// A doubt waits `RETRY_FRAMES` after the last attempt, not the doubled
+    /// wait: the checks see what a camera's view does not (a task stalled on
+    /// one camera's view of the gripper whose other camera saw its LEDs but
+    /// matched none to the uncalibrated prediction, seed 20261215's s0118,
+    /// waited 8 s for the next attempt).
+    last_attempt: Option<u64>,
     found_once: bool,
 }
 
@@ -244,12 +250,20 @@ impl Recovery {
     /// Whether to re-initialise at `frame`, and why. EOL keeps the
     /// hand-eye transform of its first successful initialisation.
     fn due(&self, frame: u64, controller: Controller) -> Option<Cause> {
-        if frame < self.next_frame || (controller == Controller::Eol && self.found_once) {
+        if controller == Controller::Eol && self.found_once {
             return None;
         }
-        if self.doubted >= DOUBTED_FRAMES {
-            Some(Cause::Doubted)
-        } else if !self.found_once && self.in_view {
+        let retried = self
+            .last_attempt
+            .is_none_or(|f| frame >= f.saturating_add(RETRY_FRAMES));
+        if self.doubted >= DOUBTED_FRAMES && retried {
+            return Some(Cause::Doubted);
+        }
+        // Every wait is RETRY_FRAMES at least, so a doubt was judged above.
+        if frame < self.next_frame {
+            return None;
+        }
+        if !self.found_once && self.in_view {
             Some(Cause::FirstSight)
         } else {
             (self.unseen >= UNSEEN_FRAMES).then_some(Cause::Lost)
@@ -262,6 +276,7 @@ impl Recovery {
             false => (self.wait * 2).clamp(RETRY_FRAMES, MAX_RETRY_FRAMES),
         };
         self.next_frame = frame.saturating_add(self.wait);
+        self.last_attempt = Some(frame);
         self.found_once |= found;
         self.unseen = 0;
         self.doubted = 0;
@@ -871,6 +886,30 @@ mod tests {
             camera_correction: None,
         };
         Vision::new(&spec(), &model, ObjectTracker::for_leds(model.e_g), &init)
+    }
+
+    #[test]
+    fn a_doubt_retries_25_frames_after_the_last_attempt_however_long_the_wait_has_grown() {
+        let mut r = Recovery::default();
+        // Four attempts that found nothing: the wait has doubled to 200 frames.
+        for frame in [0, 25, 75, 175] {
+            r.attempted(frame, false);
+        }
+        assert_eq!(r.next_frame, 375);
+        r.unseen = UNSEEN_FRAMES;
+        assert_eq!(
+            r.due(374, Controller::HybridVerge),
+            None,
+            "a lost gripper waits"
+        );
+        assert_eq!(r.due(375, Controller::HybridVerge), Some(Cause::Lost));
+        r.doubted = DOUBTED_FRAMES;
+        assert_eq!(r.due(199, Controller::HybridVerge), None);
+        assert_eq!(r.due(200, Controller::HybridVerge), Some(Cause::Doubted));
+        // EOL keeps the hand-eye transform it found.
+        r.attempted(200, true);
+        r.doubted = DOUBTED_FRAMES;
+        assert_eq!(r.due(400, Controller::Eol), None);
     }
 
     #[test]

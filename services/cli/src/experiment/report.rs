@@ -715,6 +715,9 @@ pub struct CampaignRow {
     pub by_goal: Vec<Group>,
     /// By whether the gripper hides a target marker at t = 0.
     pub by_target: Vec<Group>,
+    /// By whether the scene is physically possible: every trial's end,
+    /// converged or not, on the scenes some controller could finish.
+    pub by_possible: Vec<Group>,
 }
 
 /// Scenes one controller ended well on (converged, not a silent failure)
@@ -811,6 +814,12 @@ pub fn campaign_summary(outcomes: &[Outcome]) -> CampaignSummary {
                     &["in view".into(), "hidden by the gripper".into()],
                     target_group,
                 ),
+                by_possible: groups(&of, &["possible".into(), "impossible".into()], |s| match s
+                    .impossible
+                {
+                    None => "possible".into(),
+                    Some(_) => "impossible".into(),
+                }),
             }
         })
         .collect();
@@ -1045,6 +1054,12 @@ fn campaign_markdown(
         "By the target at t = 0",
         "target markers at t = 0",
         &|r| &r.by_target,
+    );
+    by(
+        &mut md,
+        "By whether the scene is possible (every trial's end, converged or not)",
+        "scene",
+        &|r| &r.by_possible,
     );
     let _ = writeln!(md, "\n## Why trials failed or timed out\n");
     if summary.controllers.iter().all(|r| r.reasons.is_empty()) {
@@ -1351,7 +1366,7 @@ mod tests {
     #[test]
     fn the_summary_counts_outcomes_silent_failures_stuck_trials_and_pairs() {
         let (v, h) = (Controller::HybridVerge, Controller::Hybrid);
-        let s: Vec<_> = (0..5)
+        let mut s: Vec<_> = (0..5)
             .map(|k| {
                 scene(
                     k,
@@ -1361,6 +1376,7 @@ mod tests {
                 )
             })
             .collect();
+        s[2].1.impossible = Some("both cameras fully occluded from 0.10 s to the end".into());
         let outcomes = [
             outcome(&s[0], v, TaskState::Converged, Some((1.0, 0.002)), None),
             outcome(&s[0], h, TaskState::Converged, Some((7.0, 0.002)), None),
@@ -1485,6 +1501,12 @@ mod tests {
                 ("hidden by the gripper".into(), 1, 0)
             ]
         );
+        // Scene 2 impossible: hybrid-verge's trial there has no truth.
+        assert_eq!(
+            groups(&rv.by_possible),
+            [("possible".into(), 4, 1), ("impossible".into(), 1, 0)]
+        );
+        assert_eq!(rv.by_possible[0].subset.true_e_t_mm.median, Some(1.5));
         // Ended well (converged within the thresholds) for one, not the other.
         let pair = |a, b| {
             sum.pairs
