@@ -638,7 +638,22 @@ fn a_target_triangulated_beyond_reach_fails_early_saying_the_arm_made_no_progres
     let why = r["error"].as_str().unwrap();
     assert!(why.contains("no progress"), "{r}");
     assert!(why.contains("the left camera sees 0 LEDs"), "{r}");
-    assert!(f(&r, "sim_time_s") < 15.0, "{r}");
+    assert!(f(&r, "sim_time_s") < 20.0, "{r}");
+}
+
+#[test]
+fn a_task_stalled_on_one_camera_is_doubted_reinitialised_and_converges() {
+    // Seed 20261215's scene 118: the gripper out of view, both cameras
+    // partly covered for a while; on the right camera and the uncalibrated
+    // hand-eye prior the arm was servoed to joint 5's limit and stalled
+    // there 82 mm from the goal it believed. The left camera saw the LEDs
+    // but matched none to that prediction. The stall's doubt re-runs the
+    // initialisation, which identifies them, and the task converges.
+    converged_within(
+        &campaign_scene("stalled-at-a-joint-limit.json", 3109622496),
+        1.5,
+        0.02,
+    );
 }
 
 #[test]

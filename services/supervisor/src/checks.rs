@@ -310,7 +310,10 @@ impl Checks {
 pub const PROGRESS_FRAMES: usize = 250;
 /// After this many frames (5 s) without progress, the status doubts the
 /// estimate, and vision re-initialises from where the arm is: that found
-/// s0118's gripper.
+/// s0118's gripper. The window goes on through the re-run, so a stall it
+/// does not end still ends the task (a window restarted by each re-run's
+/// find let seed 20261216's s0070 stall, re-run and stall again to the
+/// time-out).
 pub const PROGRESS_DOUBT_FRAMES: usize = 125;
 pub const PROGRESS_SHARE: f64 = 0.05;
 /// Errors below this (m) are the settling's, not the progress check's.
@@ -321,6 +324,10 @@ pub const PROGRESS_FLOOR_M: f64 = 0.01;
 #[derive(Debug, Clone, Default)]
 pub struct Progress {
     errors: VecDeque<f64>,
+    /// An initialisation found the gripper since the stall began: its doubt
+    /// has been answered (a doubt on until the error came down re-ran it
+    /// every 25 frames, each time dropping what the filter had learnt).
+    rerun: bool,
 }
 
 /// A task making no progress: for `PROGRESS_DOUBT_FRAMES`, a doubt of the
@@ -332,9 +339,10 @@ pub enum Stall {
 }
 
 impl Progress {
-    /// An initialisation that found the gripper restarted the estimate.
-    pub fn restart(&mut self) {
-        self.errors.clear();
+    /// An initialisation found the gripper: a stall it answered doubts no
+    /// more, and one it did not end ends the task.
+    pub fn reinitialised(&mut self) {
+        self.rerun = true;
     }
 
     /// This frame's screw; why the task makes no progress, once it has made
@@ -349,26 +357,30 @@ impl Progress {
             }
             _ => self.errors.clear(),
         }
-        // The whole window for the end, its last part for a doubt.
-        [(PROGRESS_FRAMES, true), (PROGRESS_DOUBT_FRAMES, false)]
-            .into_iter()
-            .find_map(|(n, end)| {
-                let last = self.errors.range(self.errors.len().checked_sub(n)?..);
-                let first = *last.clone().next()?;
-                let closest = last.copied().fold(f64::INFINITY, f64::min);
-                (closest > (1.0 - PROGRESS_SHARE) * first).then(|| {
-                    let why = format!(
-                        "the arm made no progress towards the goal: over the last {:.0} s the controller's error shrank only from {:.1} mm to {:.1} mm",
-                        n as f64 * vservo_model::FRAME_DT_S,
-                        first * 1e3,
-                        closest * 1e3,
-                    );
-                    match end {
-                        true => Stall::Failed(why),
-                        false => Stall::Doubt(why),
-                    }
-                })
+        let stalled = |n: usize| {
+            let last = self.errors.range(self.errors.len().checked_sub(n)?..);
+            let first = *last.clone().next()?;
+            let closest = last.copied().fold(f64::INFINITY, f64::min);
+            (closest > (1.0 - PROGRESS_SHARE) * first).then(|| {
+                format!(
+                    "the arm made no progress towards the goal: over the last {:.0} s the controller's error shrank only from {:.1} mm to {:.1} mm",
+                    n as f64 * vservo_model::FRAME_DT_S,
+                    first * 1e3,
+                    closest * 1e3,
+                )
             })
+        };
+        if let Some(why) = stalled(PROGRESS_FRAMES) {
+            return Some(Stall::Failed(why));
+        }
+        match stalled(PROGRESS_DOUBT_FRAMES) {
+            Some(why) if !self.rerun => Some(Stall::Doubt(why)),
+            Some(_) => None,
+            None => {
+                self.rerun = false;
+                None
+            }
+        }
     }
 }
 
@@ -623,9 +635,29 @@ mod tests {
             why.contains("10 s") && why.contains("from 100.0 mm to 100.0 mm"),
             "{why}"
         );
-        // A re-initialisation that found the gripper starts the window again.
-        p.restart();
-        assert_eq!(p.observe(&screw(Some(0.1), false)), None);
+        // A re-run that found the gripper answers the doubt, but a stall it
+        // does not end still ends the task; once the arm moves on, a new
+        // stall doubts again.
+        let mut p = Progress::default();
+        for _ in 0..PROGRESS_DOUBT_FRAMES {
+            p.observe(&screw(Some(0.1), false));
+        }
+        p.reinitialised();
+        let quiet = (PROGRESS_DOUBT_FRAMES..PROGRESS_FRAMES - 1)
+            .all(|_| p.observe(&screw(Some(0.1), false)).is_none());
+        assert!(quiet);
+        assert!(matches!(
+            p.observe(&screw(Some(0.1), false)),
+            Some(Stall::Failed(_))
+        ));
+        let mut p = Progress::default();
+        for _ in 0..PROGRESS_DOUBT_FRAMES {
+            p.observe(&screw(Some(0.1), false));
+        }
+        p.reinitialised();
+        let again = (0..PROGRESS_FRAMES)
+            .position(|_| matches!(p.observe(&screw(Some(0.05), false)), Some(Stall::Doubt(_))));
+        assert_eq!(again, Some(PROGRESS_DOUBT_FRAMES - 1));
         // A step closer, then none: the doubt judges the last 5 s alone.
         let mut p = Progress::default();
         let doubted = (0..PROGRESS_FRAMES)

@@ -182,7 +182,7 @@ impl Supervisor {
                             self.agreed_frame = None;
                         }
                         if init.found && init.epoch > 0 {
-                            self.progress.restart();
+                            self.progress.reinitialised();
                         }
                     }
                     Err(e) => dropped(&msg.key, &e),
