@@ -632,13 +632,20 @@ fn a_target_triangulated_beyond_reach_fails_early_saying_the_arm_made_no_progres
     // was triangulated 1.19 m away for a true 0.55 m; the arm was servoed
     // towards it to the edge of its reach and held there, commanded, until
     // the 30 s time-out: a stuck task.
-    let r = campaign_scene("target-beyond-reach.json", 1202530023);
-    honest(&r);
+    failed_saying(
+        &campaign_scene("target-beyond-reach.json", 1202530023),
+        &["no progress", "the left camera sees 0 LEDs"],
+        20.0,
+    );
+}
+
+/// Failed before `before_s` of sim time, its error saying each of `says`.
+fn failed_saying(r: &Value, says: &[&str], before_s: f64) {
+    honest(r);
     assert_eq!(r["state"], "failed", "{r}");
-    let why = r["error"].as_str().unwrap();
-    assert!(why.contains("no progress"), "{r}");
-    assert!(why.contains("the left camera sees 0 LEDs"), "{r}");
-    assert!(f(&r, "sim_time_s") < 20.0, "{r}");
+    let error = r["error"].as_str().unwrap();
+    assert!(says.iter().all(|s| error.contains(s)), "{r}");
+    assert!(f(r, "sim_time_s") < before_s, "{r}");
 }
 
 #[test]
@@ -849,12 +856,11 @@ fn a_camera_covered_to_the_end_fails_naming_it_without_waiting_out_the_clock() {
     // Seed 1's scene 64: the right camera covered whole from 3.1 s on. No
     // turn of the head helps; after one round of them the task fails,
     // before its 30 s, saying which camera cannot confirm the grasp.
-    let r = campaign_scene("camera-covered-to-the-end.json", 2693611737);
-    honest(&r);
-    assert_eq!(r["state"], "failed", "{r}");
-    let error = r["error"].as_str().unwrap();
-    assert!(error.contains("the right camera sees 0 LEDs"), "{r}");
-    assert!(f(&r, "sim_time_s") < 25.0, "{r}");
+    failed_saying(
+        &campaign_scene("camera-covered-to-the-end.json", 2693611737),
+        &["the right camera sees 0 LEDs"],
+        25.0,
+    );
 }
 
 #[test]
