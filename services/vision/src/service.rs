@@ -200,15 +200,10 @@ struct Recovery {
     in_view: bool,
     /// Statuses in a row that carried a doubt.
     doubted: u32,
-    /// No attempt before this frame; the wait doubles after each failure.
+    /// No attempt before this frame; the wait doubles after each failure
+    /// (0 before the first attempt).
     next_frame: u64,
     wait: u64,
-    /// A doubt waits `RETRY_FRAMES` after the last attempt, not the doubled
-    /// wait: the checks see what a camera's view does not (a task stalled on
-    /// one camera's view of the gripper whose other camera saw its LEDs but
-    /// matched none to the uncalibrated prediction, seed 20261215's s0118,
-    /// waited 8 s for the next attempt).
-    last_attempt: Option<u64>,
     found_once: bool,
 }
 
@@ -253,9 +248,13 @@ impl Recovery {
         if controller == Controller::Eol && self.found_once {
             return None;
         }
-        let retried = self
-            .last_attempt
-            .is_none_or(|f| frame >= f.saturating_add(RETRY_FRAMES));
+        // A doubt waits `RETRY_FRAMES` after the last attempt, not the
+        // doubled wait: the checks see what a camera's view does not (a task
+        // stalled on one camera's view of the gripper whose other camera saw
+        // its LEDs but matched none to the uncalibrated prediction, seed
+        // 20261215's s0118, waited 8 s for the next attempt).
+        let last_attempt = self.next_frame - self.wait;
+        let retried = self.wait == 0 || frame >= last_attempt.saturating_add(RETRY_FRAMES);
         if self.doubted >= DOUBTED_FRAMES && retried {
             return Some(Cause::Doubted);
         }
@@ -276,7 +275,6 @@ impl Recovery {
             false => (self.wait * 2).clamp(RETRY_FRAMES, MAX_RETRY_FRAMES),
         };
         self.next_frame = frame.saturating_add(self.wait);
-        self.last_attempt = Some(frame);
         self.found_once |= found;
         self.unseen = 0;
         self.doubted = 0;
