@@ -111,7 +111,7 @@ async fn connected(session: &Session, within: Duration) -> bool {
 
 #[test]
 fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm() {
-    // Alone: under load, its TLS links dropped in five tries of five.
+    // Alone: two stacks and four sessions of its own, on a timed lockstep.
     let _alone = crate::common::exclusive();
     let dir = std::env::temp_dir().join(format!("vservo-pki-{}", std::process::id()));
     let pki = Pki::new(&dir, "vservo");
@@ -189,24 +189,9 @@ fn over_mutual_tls_only_certified_peers_connect_and_only_control_drives_the_arm(
     });
 
     drop((rogue_s, bare));
-    // zenoh-link-tls 1.10.2 drops a TLS link now and then ("TX task failed:
-    // handshake not complete"), failing the task loudly, the more often the
-    // faster a lockstep task runs (one try in three, alone); such a task is
-    // run again, at most seven times. A drop before the task starts leaves
-    // the far side's services unready (a CI run: "services not ready within
-    // 20s: sim, vision"). One that ends is judged whole.
-    let mut split = serde_json::Value::Null;
-    for attempt in 0..8 {
-        split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
-        let why = split["error"].as_str().unwrap_or("");
-        if !(why.contains("link to it went down")
-            || why.starts_with("stalled")
-            || why.starts_with("services not ready"))
-        {
-            break;
-        }
-        eprintln!("attempt {attempt}: the TLS link dropped: {why}");
-    }
+    // Once: before vendor/zenoh-link-tls, a race in the TLS link dropped
+    // it in one task of three, and in every one of eight in a loaded CI run.
+    let mut split = forged_task(&rt, &rest, [&eyes_s, &stranger_s]);
     let embedded = run_embedded(&["--controller", "hybrid", "--seed", "3"]);
     assert_eq!(split["state"], "converged", "{split}");
     split["recording"] = serde_json::Value::Null;

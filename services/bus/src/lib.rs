@@ -175,18 +175,15 @@ impl ZenohArgs {
                 );
             }
             // Only the links asked for: no listener by default (Zenoh's is
-            // plain TCP on every interface), and no gossip: a second link
-            // between two processes dropped their TLS link, and liveliness
-            // tokens with it, in a third of the fault test's tasks. With more
-            // than two processes, use a router.
+            // plain TCP on every interface), and no gossip, which opens
+            // links nobody configured. With more than two processes, use a
+            // router.
             if self.zenoh_config.is_none() {
                 set(&mut config, "listen/endpoints", self.listen.clone().into())?;
                 set(&mut config, "scouting/gossip/enabled", false.into())?;
             }
             // Shared memory would carry the images beside the authenticated,
-            // encrypted link, readable by whoever may open the segment; and
-            // with it on, the TLS link dropped in every try of the fault
-            // test's task (five of five), against one in three without.
+            // encrypted link, readable by whoever may open the segment.
             set(&mut config, "transport/shared_memory/enabled", false.into())?;
             for (path, what) in [(ca, "--tls-ca"), (cert, "--tls-cert"), (key, "--tls-key")] {
                 if !path.is_file() {
