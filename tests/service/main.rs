@@ -664,6 +664,19 @@ fn a_task_stalled_on_one_camera_is_doubted_reinitialised_and_converges() {
 }
 
 #[test]
+fn an_led_the_frame_cuts_is_not_measured_and_the_task_converges_true() {
+    // Seed 314's scene 0: LED 1 a pixel below the top of the left image for
+    // 5 s, its centre pulled inwards; δf walked from -0.007 to +0.045 to
+    // explain it, and the task converged 4.26 mm truly off while the
+    // cameras measured 0.15 mm.
+    converged_within(
+        &campaign_scene("led-cut-by-the-frame.json", 2702765970),
+        1.0,
+        0.02,
+    );
+}
+
+#[test]
 fn a_marker_cut_by_the_other_marker_is_no_view_and_the_task_fails_loudly() {
     // Seed 8675309's scene 134: B behind A in the right image of the first
     // view, taken for whole, turned the target 0.087 rad; the task converged

@@ -302,6 +302,7 @@ fn blob(x: f64, y: f64, area_px: u32, size_px: [u32; 2]) -> Candidate {
         y,
         area_px,
         size_px,
+        at_edge: false,
     }
 }
 

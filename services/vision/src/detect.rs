@@ -13,6 +13,9 @@ pub struct Candidate {
     pub area_px: u32,
     /// Width and height of their bounding box (px).
     pub size_px: [u32; 2],
+    /// The box touches the image's border: the frame may cut the blob,
+    /// whose centre then lies inwards of the light's.
+    pub at_edge: bool,
 }
 
 /// A region of interest [x0, x1) x [y0, y1) in pixels.
@@ -239,6 +242,7 @@ impl Detector {
                         y: sy as f64 / sw as f64,
                         area_px: area,
                         size_px: [bx1 - bx0 + 1, by1 - by0 + 1],
+                        at_edge: bx0 == 0 || by0 == 0 || bx1 + 1 >= w || by1 + 1 >= h,
                     });
                 }
             }
@@ -330,5 +334,34 @@ mod tests {
         let mut again = Vec::new();
         d.detect(&img, None, &mut again);
         assert_eq!(out, again);
+    }
+
+    #[test]
+    fn a_blob_the_frame_cuts_is_at_the_edge_and_one_a_pixel_inside_is_not() {
+        let mut img = RgbImage::from_pixel(64, 48, image::Rgb([60, 62, 66]));
+        // 3x3 blobs: cut by the top, the left and the right-hand edge
+        // (their boxes reach row 0, column 0, column 63), and whole a pixel
+        // in from the bottom and the top.
+        let corners = [(30u32, 0u32), (0, 20), (61, 30), (20, 44), (45, 1)];
+        for &(x, y) in &corners {
+            for dx in 0..3 {
+                for dy in 0..3 {
+                    img.put_pixel(x + dx, y + dy, image::Rgb([200, 40, 40]));
+                }
+            }
+        }
+        let mut out = Vec::new();
+        Detector::default().detect(&img, None, &mut out);
+        let edge = |x: u32, y: u32| {
+            let c = out
+                .iter()
+                .find(|c| {
+                    (c.x - (x as f64 + 1.5)).abs() < 1.0 && (c.y - (y as f64 + 1.5)).abs() < 1.0
+                })
+                .expect("found");
+            c.at_edge
+        };
+        assert!(edge(30, 0) && edge(0, 20) && edge(61, 30), "{out:?}");
+        assert!(!edge(20, 44) && !edge(45, 1), "{out:?}");
     }
 }

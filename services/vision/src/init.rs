@@ -160,7 +160,7 @@ pub fn initialise(
                 leds[k][i] = found
                     .iter()
                     .max_by_key(|c| c.area_px)
-                    .filter(|c: &&Candidate| c.area_px >= 3)
+                    .filter(|c: &&Candidate| c.area_px >= 3 && !c.at_edge)
                     .map(|c| Point2::new(c.x, c.y));
             }
         }

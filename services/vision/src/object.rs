@@ -482,6 +482,7 @@ mod tests {
             y,
             area_px: d * d * 3 / 4,
             size_px: [d, d],
+            at_edge: false,
         };
         // The campaign scene's right image: B 7.3 px from A, both 9 px wide.
         assert!(overlap(&blob(191.6, 143.5, 9), &blob(188.1, 137.1, 9)));

@@ -350,9 +350,13 @@ impl Detection {
         if let Some(roi) = Roi::around(predicted.iter().flatten().copied(), ROI_MARGIN_PX, w, h) {
             self.detector
                 .detect(&self.frames[k].image, Some(roi), &mut self.found);
+            // An LED cut by the frame's edge is associated, so nothing else
+            // takes its place, but not measured: its centre is pulled inwards
+            // (seed 314's s0000: LED 1 a pixel from the top of the left
+            // image for 5 s, and δf walked 0.05 to explain it, 10 σ).
             for a in self.matcher.associate(predicted, &self.found) {
                 let c = self.found[a.candidate];
-                leds[a.led] = Some([c.x, c.y]);
+                leds[a.led] = (!c.at_edge).then_some([c.x, c.y]);
             }
         }
         leds
