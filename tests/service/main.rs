@@ -868,10 +868,14 @@ fn a_gripper_lost_under_an_occluder_is_found_again_through_the_cameras_learnt() 
 fn a_camera_covered_to_the_end_fails_naming_it_without_waiting_out_the_clock() {
     // Seed 1's scene 64: the right camera covered whole from 3.1 s on. No
     // turn of the head helps; after one round of them the task fails,
-    // before its 30 s, saying which camera cannot confirm the grasp.
+    // before its 30 s, saying which camera cannot confirm the grasp, and
+    // why the other could not carry it alone.
     failed_saying(
         &campaign_scene("camera-covered-to-the-end.json", 2693611737),
-        &["the right camera sees 0 LEDs"],
+        &[
+            "the right camera sees 0 LEDs",
+            "one camera carries an estimate on only after 3.0 s of consistent stereo",
+        ],
         25.0,
     );
 }

@@ -137,6 +137,12 @@ impl Checks {
         self.consistent_stereo_frames >= SETTLED_FRAMES
     }
 
+    /// Stereo frames since the innovations were last out of band, or the
+    /// filter last restarted.
+    pub fn consistent_stereo_frames(&self) -> u32 {
+        self.consistent_stereo_frames
+    }
+
     pub fn observe(&mut self, e: &Estimate) {
         if let Some(k1) = e.k1 {
             let (verge, focal) = e.camera_correction();

@@ -15,6 +15,7 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 use vservo_vision::triangulate;
 
+use crate::checks::SETTLED_FRAMES;
 use crate::*;
 
 /// One frame's inputs.
@@ -409,9 +410,10 @@ impl Supervisor {
             .then(|| self.checks.doubt(truth.frame, measured))
             .flatten();
         let unconfirmed = match &now {
-            Err(why) if screw.converged && checked.is_none() && !self.vouched(estimate) => {
-                Some(format!("the cameras cannot confirm it: {why}"))
-            }
+            Err(why) if screw.converged && checked.is_none() => self
+                .vouched(estimate)
+                .err()
+                .map(|not| format!("the cameras cannot confirm it: {why}; {not}")),
             _ => None,
         };
         self.doubted = if checked.is_some() {
@@ -513,22 +515,48 @@ impl Supervisor {
     }
 
     /// Whether an estimate the cameras cannot measure now may still be
-    /// trusted: it settled in stereo, agreed with a stereo measurement in
-    /// the last `AGREED_FRAMES`, and now one camera's LEDs back it, or both
-    /// cameras' LEDs that lie nearly on a line back a hybrid estimate, which
-    /// the kinematics carry. ECL has nothing else: its estimate is that fit.
-    fn vouched(&self, estimate: &Estimate) -> bool {
+    /// trusted, or why not: it settled in stereo, agreed with a stereo
+    /// measurement in the last `AGREED_FRAMES`, and now one camera's LEDs
+    /// back it, or both cameras' LEDs that lie nearly on a line back a
+    /// hybrid estimate, which the kinematics carry. ECL has nothing else:
+    /// its estimate is that fit.
+    fn vouched(&self, estimate: &Estimate) -> Result<(), String> {
         let carried = estimate.gating == Gating::Monocular
             || (self.thin
                 && matches!(
                     self.spec.controller,
                     Controller::Hybrid | Controller::HybridVerge
                 ));
-        carried
-            && self.checks.settled()
-            && self
-                .agreed_frame
-                .is_some_and(|f| f.saturating_add(AGREED_FRAMES) >= estimate.frame)
+        match estimate.gating {
+            _ if carried => {}
+            Gating::Stereo => {
+                return Err(
+                    "both cameras see the gripper, and only their measurement confirms a stereo estimate"
+                        .into(),
+                );
+            }
+            _ => return Err("no camera sees the 3 LEDs that would carry the estimate on".into()),
+        }
+        let frames = self.checks.consistent_stereo_frames();
+        if frames < SETTLED_FRAMES {
+            return Err(format!(
+                "one camera carries an estimate on only after {:.1} s of consistent stereo, and the filter had {:.2} s",
+                f64::from(SETTLED_FRAMES) * FRAME_DT_S,
+                f64::from(frames) * FRAME_DT_S
+            ));
+        }
+        match self.agreed_frame {
+            Some(f) if f.saturating_add(AGREED_FRAMES) >= estimate.frame => Ok(()),
+            Some(f) => Err(format!(
+                "the estimate last agreed with a stereo measurement {:.1} s ago, more than the {:.0} s one camera carries it",
+                estimate.frame.saturating_sub(f) as f64 * FRAME_DT_S,
+                AGREED_FRAMES as f64 * FRAME_DT_S
+            )),
+            None => Err(
+                "the estimate never agreed with a stereo measurement since the filter last started"
+                    .into(),
+            ),
+        }
     }
 
     /// Why the task gives up on finding its target, once it has been
@@ -962,6 +990,7 @@ mod tests {
             e.controller = controller;
             e.gating = match (left.contains(&true), right.contains(&true)) {
                 (true, true) => Gating::Stereo,
+                (false, false) => Gating::Kinematic,
                 _ => Gating::Monocular,
             };
             inputs[4] = incoming(keys.estimate(), &e);
@@ -1008,6 +1037,42 @@ mod tests {
         // The hybrid's kinematics carry it through such frames.
         let hybrid = run(Controller::Hybrid, &frames);
         assert_eq!(hybrid.last().unwrap().state, TaskState::Converged);
+    }
+
+    #[test]
+    fn an_unconfirmed_claim_fails_saying_why_one_camera_could_not_carry_it() {
+        let (all, none) = ([true; 6], [false; 6]);
+        let unconfirmed = UNCONFIRMED_FRAMES as usize;
+        let error = |frames: &[([bool; 6], [bool; 6], bool)]| {
+            let last = run(Controller::HybridVerge, frames).pop().unwrap();
+            assert_eq!(last.state, TaskState::Failed, "{last:?}");
+            last.error.unwrap()
+        };
+        // A second of stereo, then the right camera blind under the claim.
+        let mut frames = vec![(all, all, false); 25];
+        frames.extend(vec![(all, none, true); unconfirmed]);
+        let e = error(&frames);
+        assert!(
+            e.ends_with("the cameras cannot confirm it: the right camera sees 0 LEDs; one camera carries an estimate on only after 3.0 s of consistent stereo, and the filter had 1.00 s"),
+            "{e}"
+        );
+        // Settled and agreed, then blind longer than the agreement lasts.
+        let mut frames = vec![(all, all, false); SETTLED_FRAMES as usize];
+        frames.extend(vec![(all, none, false); AGREED_FRAMES as usize]);
+        frames.extend(vec![(all, none, true); unconfirmed]);
+        let e = error(&frames);
+        assert!(
+            e.contains("the estimate last agreed with a stereo measurement 15.0 s ago, more than the 10 s one camera carries it"),
+            "{e}"
+        );
+        // Neither camera sees 3 LEDs: nothing carries the estimate.
+        let mut frames = vec![(all, all, false); SETTLED_FRAMES as usize];
+        frames.extend(vec![(none, none, true); unconfirmed]);
+        let e = error(&frames);
+        assert!(
+            e.ends_with("no camera sees the 3 LEDs that would carry the estimate on"),
+            "{e}"
+        );
     }
 
     #[test]
