@@ -3,9 +3,9 @@
 
 pub mod service;
 
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use vservo_geometry::{Screw, angle_axis};
-use vservo_model::FRAME_DT_S;
+use vservo_model::{FRAME_DT_S, Gaze, Gripper, LED_COUNT, StereoRig};
 
 pub use vservo_schemas::config::ControlConfig;
 
@@ -103,6 +103,111 @@ impl Clearing {
         }
         self.risen_m += config.clear_speed_m_s * FRAME_DT_S;
         -Vector3::y() * config.clear_speed_m_s
+    }
+}
+
+/// How many of the LED model's LEDs each camera of `rig` would see with the
+/// head at `gaze` and E at `w_h_e` (the model scaled by `k1`): inside the
+/// image, facing the camera and clear of the gripper's body.
+pub fn leds_in_view(
+    rig: &StereoRig,
+    e_g: &[Point3<f64>; LED_COUNT],
+    gaze: &Gaze,
+    w_h_e: &Isometry3<f64>,
+    k1: f64,
+) -> [usize; 2] {
+    let w_h_c = gaze.w_h_c();
+    rig.cameras().map(|cam| {
+        let w_cam = w_h_c * cam.c_h_cam * Point3::origin();
+        // The model at K1 times its size: the camera at 1/K1 of its place.
+        let shown =
+            Gripper::default().visible_from(&Point3::from((w_h_e.inverse() * w_cam).coords / k1));
+        (0..LED_COUNT)
+            .filter(|&i| {
+                shown[i]
+                    && cam
+                        .project_w(&w_h_c, &(w_h_e * Point3::from(e_g[i].coords * k1)))
+                        .is_some_and(|uv| cam.intrinsics.contains(&uv))
+            })
+            .count()
+    })
+}
+
+/// Stereo frames (4 s) that settle the filter's scale, cameras and hand-eye
+/// transform before a goal where one camera would not see the LEDs: there
+/// only the other carries the estimate, and only one that settled in stereo
+/// (the supervisor's rule). Seed 4242's s0153: its gripper started out of
+/// view and was servoed on the uncalibrated prior to a goal whose LEDs face
+/// away from the left camera; never seen in stereo, it failed 168 mm off,
+/// where calibrated first it reaches the goal (and fails 1.3 mm off: the
+/// LEDs' loss at the goal restarts the filter, which then cannot vouch).
+pub const PRESENT_STEREO_FRAMES: u32 = 100;
+/// The fewest LEDs a camera must see at a pose for it to count as seen.
+pub const PRESENT_LEDS: usize = 4;
+/// The longest the grasp waits at its calibration pose (10 s).
+pub const PRESENT_MAX_FRAMES: u32 = 250;
+/// Turns of the goal about W's vertical through the object, nearest first,
+/// tried for a pose both cameras see (rad).
+const PRESENT_TURNS_RAD: [f64; 8] = [0.2, -0.2, 0.4, -0.4, 0.6, -0.6, 0.8, -0.8];
+
+/// Calibration before a goal the cameras could not confirm: where at the
+/// goal a camera would see fewer than `PRESENT_LEDS` LEDs and the filter has
+/// had fewer than `PRESENT_STEREO_FRAMES` stereo frames, the grasp goes
+/// first to the goal turned about the vertical by the nearest of
+/// `PRESENT_TURNS_RAD` that both cameras see, and waits there for them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Presenting {
+    stereo: u32,
+    frames: u32,
+    /// The turn chosen: kept, so the waypoint does not hop between turns.
+    turn: Option<f64>,
+}
+
+impl Presenting {
+    /// This frame's object to servo to instead of `w_h_o`, if any.
+    #[allow(clippy::too_many_arguments)]
+    pub fn waypoint(
+        &mut self,
+        rig: &StereoRig,
+        e_g: &[Point3<f64>; LED_COUNT],
+        e_h_g: &Isometry3<f64>,
+        k1: f64,
+        w_h_o: &Isometry3<f64>,
+        stereo: bool,
+    ) -> Option<Isometry3<f64>> {
+        self.stereo += u32::from(stereo);
+        if self.stereo >= PRESENT_STEREO_FRAMES || self.frames >= PRESENT_MAX_FRAMES {
+            return None;
+        }
+        let g_h_e = scaled_grasp(e_h_g, k1).inverse();
+        let o = w_h_o * Point3::origin();
+        let gaze = Gaze::looking_at(&o);
+        let seen = |w_h_g: &Isometry3<f64>| {
+            let [l, r] = leds_in_view(rig, e_g, &gaze, &(w_h_g * g_h_e), k1);
+            l.min(r)
+        };
+        let turned = |turn: f64| {
+            let r = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), turn);
+            Isometry3::from_parts(Translation3::from(o.coords), r)
+                * Isometry3::from_parts(Translation3::from(-o.coords), UnitQuaternion::identity())
+                * w_h_o
+        };
+        if self.turn.is_none() {
+            if seen(w_h_o) >= PRESENT_LEDS {
+                return None;
+            }
+            // The most LEDs in the camera that sees fewer, nearest first:
+            // a pose seen at the edge of the LEDs' cone may not be.
+            self.turn = PRESENT_TURNS_RAD
+                .into_iter()
+                .map(|turn| (seen(&turned(turn)), turn))
+                .filter(|&(n, _)| n >= PRESENT_LEDS)
+                .reduce(|best, next| if next.0 > best.0 { next } else { best })
+                .map(|(_, turn)| turn);
+        }
+        let turn = self.turn?;
+        self.frames += 1;
+        Some(turned(turn))
     }
 }
 
@@ -248,6 +353,54 @@ mod tests {
             start.error_m > 0.09 && end.error_m < 1e-4 && end.error_rad < 1e-3,
             "{start:?} -> {end:?}"
         );
+    }
+
+    #[test]
+    fn a_goal_one_camera_sees_too_few_leds_at_waits_turned_where_both_see_them_until_stereo_settles()
+     {
+        use vservo_schemas::scenario::HeadSetup;
+        let rig = StereoRig::from_setup(&HeadSetup::default());
+        let gripper = Gripper::default();
+        let (e_g, e_h_g) = (gripper.e_g(), gripper.e_h_g());
+        let o = Point3::new(0.05, 0.30, 0.60);
+        let gaze = Gaze::looking_at(&o);
+        let at = |yaw: f64| Isometry3::new(o.coords, Vector3::y() * yaw);
+        let seen = |w_h_o: &Isometry3<f64>| {
+            leds_in_view(&rig, &e_g, &gaze, &(w_h_o * e_h_g.inverse()), 1.0)
+        };
+        let yaws = (0..72).map(|k| f64::from(k) * 5f64.to_radians());
+        let hidden = yaws
+            .clone()
+            .find(|&yaw| {
+                let [l, r] = seen(&at(yaw));
+                l.min(r) < PRESENT_LEDS && l.max(r) >= PRESENT_LEDS
+            })
+            .expect("a goal whose LEDs one camera does not see");
+        let mut p = Presenting::default();
+        let wait = |p: &mut Presenting, w_h_o: &Isometry3<f64>, stereo: bool| {
+            p.waypoint(&rig, &e_g, &e_h_g, 1.0, w_h_o, stereo)
+        };
+        let w_h_p = wait(&mut p, &at(hidden), false).expect("a calibration pose");
+        assert!(
+            seen(&w_h_p).iter().all(|&n| n >= PRESENT_LEDS),
+            "{:?}",
+            seen(&w_h_p)
+        );
+        // Turned about the vertical through the object: the grasp point stays.
+        assert!((w_h_p.translation.vector - o.coords).norm() < 1e-12);
+        let up = w_h_p.rotation * Vector3::y();
+        assert!((up - Vector3::y()).norm() < 1e-12, "{up}");
+        // Held, the same pose, until the filter has had its stereo frames.
+        for _ in 1..PRESENT_STEREO_FRAMES {
+            assert_eq!(wait(&mut p, &at(hidden), true), Some(w_h_p));
+        }
+        assert_eq!(wait(&mut p, &at(hidden), true), None);
+        // A goal both cameras see needs no such pose.
+        let shown = yaws
+            .into_iter()
+            .find(|&yaw| seen(&at(yaw)).iter().all(|&n| n >= PRESENT_LEDS))
+            .expect("a goal both cameras see");
+        assert_eq!(wait(&mut Presenting::default(), &at(shown), false), None);
     }
 
     #[test]

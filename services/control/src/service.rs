@@ -10,7 +10,9 @@ use vservo_model::{FRAME_DT_S, Gaze, RobotModel};
 use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 
-use crate::{Clearing, Dodging, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo};
+use crate::{
+    Clearing, Dodging, Presenting, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo,
+};
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Control;
 /// An estimate this many frames behind the images, or this many frames
@@ -28,12 +30,16 @@ pub struct Control {
     config: vservo_schemas::config::ControlConfig,
     clock: Clock,
     e_h_g: nalgebra::Isometry3<f64>,
+    /// The cameras and LED model as believed, which say where the gripper
+    /// can be seen.
+    model: RobotModel,
     /// EOL never looks for the gripper.
     sees_gripper: bool,
     settling: Settling,
     clearing: Clearing,
     searching: Searching,
     dodging: Dodging,
+    presenting: Presenting,
     /// The last frame had a target to servo to.
     targeted: bool,
     estimate: Option<Estimate>,
@@ -45,18 +51,19 @@ pub struct Control {
 impl Control {
     /// Fails only on a calibration that is not a robot's.
     pub fn new(spec: &TaskSpec) -> Result<Control> {
+        let model = RobotModel::of_task(spec).context("the task's calibration")?;
         Ok(Control {
             keys: TaskKeys::new(&spec.id),
             config: spec.control,
             clock: spec.clock,
-            e_h_g: RobotModel::of_task(spec)
-                .context("the task's calibration")?
-                .e_h_g,
+            e_h_g: model.e_h_g,
+            model,
             sees_gripper: spec.controller != Controller::Eol,
             settling: Settling::default(),
             clearing: Clearing::default(),
             searching: Searching::default(),
             dodging: Dodging::default(),
+            presenting: Presenting::default(),
             targeted: false,
             estimate: None,
             object: None,
@@ -120,8 +127,27 @@ impl Control {
             (Some(e), Some(w_h_o)) => {
                 let w_h_e = e.w_h_e.isometry().expect("checked");
                 let k1 = e.k1.unwrap_or(1.0);
-                let c = servo(config, &w_h_e, e_h_g, k1, &w_h_o);
-                let converged = self.settling.update(config, &c);
+                // EOL, blind to the gripper, has nothing to calibrate.
+                let waypoint = self.sees_gripper.then(|| {
+                    let stereo = e.gating == Gating::Stereo;
+                    let (rig, e_g) = (&self.model.rig, &self.model.e_g);
+                    self.presenting
+                        .waypoint(rig, e_g, e_h_g, k1, &w_h_o, stereo)
+                });
+                let c = servo(
+                    config,
+                    &w_h_e,
+                    e_h_g,
+                    k1,
+                    &waypoint.flatten().unwrap_or(w_h_o),
+                );
+                let converged = match waypoint.flatten() {
+                    Some(_) => {
+                        self.settling = Settling::default();
+                        false
+                    }
+                    None => self.settling.update(config, &c),
+                };
                 let grasp = w_h_e * scaled_grasp(e_h_g, k1) * Point3::origin();
                 let look = gaze_point(config, &(w_h_o * Point3::origin()), Some(&grasp), c.error_m);
                 let blind = self.sees_gripper
