@@ -233,9 +233,13 @@ fn bench_loop_prints_one_json_document_with_the_bare_zenoh_figures() {
         );
         assert!(median > 0.0 && p99 >= median);
         let bare = &d["bare_zenoh"];
+        // Timings only: which is faster depends on the machine's load (a
+        // loaded CI run had the bare TCP ping-pong's median over the loop's),
+        // so the benchmark, not this test, compares them.
         let bare_median = bare["median_us"].as_f64().unwrap();
-        // The loop carries the same images and does real work on them.
-        assert!(bare_median > 0.0 && median > bare_median, "{doc}");
+        assert!(bare_median > 0.0, "{doc}");
+        let overhead = d["overhead_median_us"].as_f64().unwrap();
+        assert!((overhead - (median - bare_median)).abs() < 1e-6, "{doc}");
         // Images cross in shared memory when it is on, and only then.
         let images = bare["images"].as_u64().unwrap();
         let in_shm = bare["images_in_shared_memory"].as_u64().unwrap();

@@ -1048,31 +1048,36 @@ mod tests {
             assert_eq!(last.state, TaskState::Failed, "{last:?}");
             last.error.unwrap()
         };
-        // A second of stereo, then the right camera blind under the claim.
-        let mut frames = vec![(all, all, false); 25];
-        frames.extend(vec![(all, none, true); unconfirmed]);
-        let e = error(&frames);
-        assert!(
-            e.ends_with("the cameras cannot confirm it: the right camera sees 0 LEDs; one camera carries an estimate on only after 3.0 s of consistent stereo, and the filter had 1.00 s"),
-            "{e}"
-        );
-        // Settled and agreed, then blind longer than the agreement lasts.
-        let mut frames = vec![(all, all, false); SETTLED_FRAMES as usize];
-        frames.extend(vec![(all, none, false); AGREED_FRAMES as usize]);
-        frames.extend(vec![(all, none, true); unconfirmed]);
-        let e = error(&frames);
-        assert!(
-            e.contains("the estimate last agreed with a stereo measurement 15.0 s ago, more than the 10 s one camera carries it"),
-            "{e}"
-        );
-        // Neither camera sees 3 LEDs: nothing carries the estimate.
-        let mut frames = vec![(all, all, false); SETTLED_FRAMES as usize];
-        frames.extend(vec![(none, none, true); unconfirmed]);
-        let e = error(&frames);
-        assert!(
-            e.ends_with("no camera sees the 3 LEDs that would carry the estimate on"),
-            "{e}"
-        );
+        let settled = SETTLED_FRAMES as usize;
+        let cases = [
+            // A second of stereo, then the right camera blind under the claim.
+            (
+                vec![(all, all, false, 25), (all, none, true, unconfirmed)],
+                "the cameras cannot confirm it: the right camera sees 0 LEDs; one camera carries an estimate on only after 3.0 s of consistent stereo, and the filter had 1.00 s",
+            ),
+            // Settled and agreed, then blind longer than the agreement lasts.
+            (
+                vec![
+                    (all, all, false, settled),
+                    (all, none, false, AGREED_FRAMES as usize),
+                    (all, none, true, unconfirmed),
+                ],
+                "the estimate last agreed with a stereo measurement 15.0 s ago, more than the 10 s one camera carries it",
+            ),
+            // Neither camera sees 3 LEDs: nothing carries the estimate.
+            (
+                vec![(all, all, false, settled), (none, none, true, unconfirmed)],
+                "no camera sees the 3 LEDs that would carry the estimate on",
+            ),
+        ];
+        for (spans, says) in cases {
+            let frames: Vec<_> = spans
+                .iter()
+                .flat_map(|&(l, r, claim, n)| std::iter::repeat_n((l, r, claim), n))
+                .collect();
+            let e = error(&frames);
+            assert!(e.ends_with(says), "{e}");
+        }
     }
 
     #[test]
