@@ -144,7 +144,8 @@ pub fn leds_in_view(
 pub const PRESENT_STEREO_FRAMES: u32 = 100;
 /// The fewest LEDs a camera must see at a pose for it to count as seen.
 pub const PRESENT_LEDS: usize = 4;
-/// The longest the grasp waits at its calibration pose (10 s).
+/// The longest the grasp is servoed to its calibration pose, on the way
+/// there and waiting (10 s).
 pub const PRESENT_MAX_FRAMES: u32 = 250;
 /// Turns of the goal about W's vertical through the object, nearest first,
 /// tried for a pose both cameras see (rad).
@@ -153,8 +154,9 @@ const PRESENT_TURNS_RAD: [f64; 8] = [0.2, -0.2, 0.4, -0.4, 0.6, -0.6, 0.8, -0.8]
 /// Calibration before a goal the cameras could not confirm: where at the
 /// goal a camera would see fewer than `PRESENT_LEDS` LEDs and the filter has
 /// had fewer than `PRESENT_STEREO_FRAMES` stereo frames, the grasp goes
-/// first to the goal turned about the vertical by the nearest of
-/// `PRESENT_TURNS_RAD` that both cameras see, and waits there for them.
+/// first to the goal turned about the vertical by the one of
+/// `PRESENT_TURNS_RAD` that shows the camera seeing fewer the most LEDs (at
+/// least `PRESENT_LEDS`; the nearer of equals), and waits there for them.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Presenting {
     stereo: u32,
@@ -188,9 +190,7 @@ impl Presenting {
         };
         let turned = |turn: f64| {
             let r = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), turn);
-            Isometry3::from_parts(Translation3::from(o.coords), r)
-                * Isometry3::from_parts(Translation3::from(-o.coords), UnitQuaternion::identity())
-                * w_h_o
+            Isometry3::rotation_wrt_point(r, o) * w_h_o
         };
         if self.turn.is_none() {
             if seen(w_h_o) >= PRESENT_LEDS {

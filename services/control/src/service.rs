@@ -134,14 +134,9 @@ impl Control {
                     self.presenting
                         .waypoint(rig, e_g, e_h_g, k1, &w_h_o, stereo)
                 });
-                let c = servo(
-                    config,
-                    &w_h_e,
-                    e_h_g,
-                    k1,
-                    &waypoint.flatten().unwrap_or(w_h_o),
-                );
-                let converged = match waypoint.flatten() {
+                let waypoint = waypoint.flatten();
+                let c = servo(config, &w_h_e, e_h_g, k1, &waypoint.unwrap_or(w_h_o));
+                let converged = match waypoint {
                     Some(_) => {
                         self.settling = Settling::default();
                         false

@@ -527,22 +527,20 @@ impl Supervisor {
                     self.spec.controller,
                     Controller::Hybrid | Controller::HybridVerge
                 ));
-        match estimate.gating {
-            _ if carried => {}
-            Gating::Stereo => {
-                return Err(
+        if !carried {
+            return Err(match estimate.gating {
+                Gating::Stereo => {
                     "both cameras see the gripper, and only their measurement confirms a stereo estimate"
-                        .into(),
-                );
+                }
+                _ => "no camera sees the 3 LEDs that would carry the estimate on",
             }
-            _ => return Err("no camera sees the 3 LEDs that would carry the estimate on".into()),
+            .into());
         }
-        let frames = self.checks.consistent_stereo_frames();
-        if frames < SETTLED_FRAMES {
+        if !self.checks.settled() {
             return Err(format!(
                 "one camera carries an estimate on only after {:.1} s of consistent stereo, and the filter had {:.2} s",
                 f64::from(SETTLED_FRAMES) * FRAME_DT_S,
-                f64::from(frames) * FRAME_DT_S
+                f64::from(self.checks.consistent_stereo_frames()) * FRAME_DT_S
             ));
         }
         match self.agreed_frame {
