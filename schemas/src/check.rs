@@ -453,6 +453,16 @@ impl Check for InitResult {
             within("camera_correction[0]", verge, -0.5, 0.5, false)?;
             within("camera_correction[1]", focal, -0.9, 0.9, true)?;
         }
+        if !matches!(self.fit_covariance.len(), 0 | 49) {
+            return fail(
+                "fit_covariance",
+                format!(
+                    "has {} entries, a 7x7 matrix has 49",
+                    self.fit_covariance.len()
+                ),
+            );
+        }
+        values("fit_covariance", &self.fit_covariance)?;
         text("message", &self.message)
     }
 }

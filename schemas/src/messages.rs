@@ -429,6 +429,17 @@ pub struct InitResult {
     /// calibrated cameras, and the estimator learns them afresh.
     #[serde(default)]
     pub camera_correction: Option<[f64; 2]>,
+    /// The fit's covariance, 7x7 row-major: ᵂp_E (m), the rotation error
+    /// as a rotation vector on the left (rad), K1; from its image
+    /// residuals. Empty when the gripper was not found.
+    #[serde(default)]
+    pub fit_covariance: Vec<f64>,
+    /// A re-initialisation for a gripper lost that found it where the
+    /// estimate had it, within both their covariances: the estimator
+    /// carries on and the epoch stays (the cameras only lost sight of LEDs,
+    /// e.g. turned away from one).
+    #[serde(default)]
+    pub carried_on: bool,
 }
 
 /// `vservo/<task>/fault`: a service could not go on with the task.
@@ -517,8 +528,8 @@ pub struct Estimate {
     #[serde(default)]
     pub focal_correction: Option<f64>,
     /// The 21x21 error-state covariance, row-major, in the order of
-    /// `vservo_fusion::state` (position, rotation, hand-eye position and
-    /// rotation, K1, δν, δf, velocity, angular velocity); empty for EOL.
+    /// [`covariance`] (position, rotation, hand-eye position and rotation,
+    /// K1, δν, δf, velocity, angular velocity); empty for EOL.
     pub covariance: Vec<f64>,
     /// `kinematic` for EOL.
     pub gating: Gating,
@@ -528,7 +539,36 @@ pub struct Estimate {
     pub dof: usize,
 }
 
+/// Where each block of `Estimate::covariance` starts (its rows and
+/// columns): the filter's error state. Rotation errors are rotation vectors
+/// on the left, R = exp(δθ) R̂.
+pub mod covariance {
+    pub const DIM: usize = 21;
+    pub const POS: usize = 0;
+    pub const ROT: usize = 3;
+    pub const HAND_EYE_POS: usize = 6;
+    pub const HAND_EYE_ROT: usize = 9;
+    pub const SCALE: usize = 12;
+    pub const VERGE: usize = 13;
+    pub const FOCAL: usize = 14;
+    pub const VEL: usize = 15;
+    pub const OMEGA: usize = 18;
+}
+
 impl Estimate {
+    /// The covariance of (ᵂp_E, ᵂθ_E, K1), in the order of
+    /// `InitResult::fit_covariance`; None without a full covariance or K1.
+    pub fn pose_scale_covariance(&self) -> Option<nalgebra::SMatrix<f64, 7, 7>> {
+        use covariance::{DIM, POS, SCALE};
+        if self.covariance.len() != DIM * DIM || self.k1.is_none() {
+            return None;
+        }
+        let index = |i: usize| if i < 6 { POS + i } else { SCALE };
+        Some(nalgebra::SMatrix::from_fn(|r, c| {
+            self.covariance[index(r) * DIM + index(c)]
+        }))
+    }
+
     /// The camera calibration's correction this estimate believes, (δν,
     /// δf); zero where the controller estimates none.
     pub fn camera_correction(&self) -> (f64, f64) {
@@ -601,6 +641,12 @@ pub struct Status {
     /// stray correction); vision re-initialises on 10 in a row.
     #[serde(default)]
     pub doubt: Option<String>,
+    /// The filter has had the consistent stereo frames (3 s) after which
+    /// one camera may carry it on, and its calibration had settled at the
+    /// last of them; vision then keeps it through a re-initialisation that
+    /// finds the gripper where it has it.
+    #[serde(default)]
+    pub steady: bool,
 }
 
 /// A task's result (contract, "Task result"); `vservo/<task>/result`.

@@ -865,27 +865,23 @@ fn a_gripper_lost_under_an_occluder_is_found_again_through_the_cameras_learnt() 
 }
 
 #[test]
-fn a_goal_whose_leds_face_away_from_a_camera_is_calibrated_for_where_both_see_them() {
+fn a_goal_whose_leds_face_away_from_a_camera_is_reached_on_the_other_calibrated_first() {
     // Seed 4242's scene 153: the gripper starts out of view, and at the
     // goal its LEDs face away from the left camera. Servoed straight there
     // on the uncalibrated hand-eye prior, it was never seen in stereo, and
     // the task failed 168 mm truly off (the target triangulated through a
-    // baseline 0.73 times the believed). Now the grasp first waits, turned
+    // baseline 0.73 times the believed). The grasp first waits, turned
     // about the vertical, where both cameras see it, until the filter has
     // settled (K1 to the baseline's 0.735), then goes on to the goal. There
-    // the left camera loses the LEDs, vision looks for them again and the
-    // restarted filter cannot vouch on one camera: a loud failure still,
-    // but at the goal.
+    // the left camera loses the LEDs, and vision's search finds them where
+    // the settled estimate has them: the filter carries on (restarted, it
+    // could not vouch on one camera, and the task failed 1.26 mm off), and
+    // the right camera carries the grasp to the goal, unmeasured.
     let r = campaign_scene("leds-turned-from-a-camera.json", 3944659167);
-    failed_saying(
-        &r,
-        &[
-            "the left camera sees 0 LEDs",
-            "one camera carries an estimate on only after 3.0 s of consistent stereo",
-        ],
-        30.0,
-    );
-    assert!(f(&r, "true_e_t_mm") < 3.0, "{r}");
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert_eq!(r["unmeasured_reason"], "the left camera sees 0 LEDs", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.02, "{r}");
     assert!((f(&r, "k1") - 0.735).abs() < 0.01, "{r}");
 }

@@ -139,8 +139,8 @@ pub fn leds_in_view(
 /// (the supervisor's rule). Seed 4242's s0153: its gripper started out of
 /// view and was servoed on the uncalibrated prior to a goal whose LEDs face
 /// away from the left camera; never seen in stereo, it failed 168 mm off,
-/// where calibrated first it reaches the goal (and fails 1.3 mm off: the
-/// LEDs' loss at the goal restarts the filter, which then cannot vouch).
+/// where calibrated first it reaches the goal on the right camera, 0.4 mm
+/// off.
 pub const PRESENT_STEREO_FRAMES: u32 = 100;
 /// The fewest LEDs a camera must see at a pose for it to count as seen.
 pub const PRESENT_LEDS: usize = 4;

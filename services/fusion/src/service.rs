@@ -309,6 +309,8 @@ impl Fusion {
         ];
         if msg.key == keys.init() {
             match msg.decode::<InitResult>() {
+                // The gripper found where the estimate had it: nothing to restart.
+                Ok(i) if i.carried_on => {}
                 // A re-initialisation only counts when it found the gripper.
                 Ok(i)
                     if self
@@ -416,6 +418,8 @@ mod tests {
             message: "gripper found again".into(),
             epoch,
             camera_correction,
+            fit_covariance: Vec::new(),
+            carried_on: false,
         }
     }
 

@@ -5,22 +5,14 @@
 use nalgebra::{Isometry3, Point3, SMatrix, SVector, Translation3, Vector3};
 use vservo_geometry::{Screw, so3};
 
-/// Dimension of the error state.
-pub const DIM: usize = 21;
-/// Where each block starts in the error state. The states the measurements
-/// touch come first (pose, hand-eye, K1, verge and focal corrections); the velocity,
-/// which no measurement sees directly, last.
-pub const POS: usize = 0;
-pub const ROT: usize = 3;
-pub const HAND_EYE_POS: usize = 6;
-pub const HAND_EYE_ROT: usize = 9;
-pub const SCALE: usize = 12;
-pub const VERGE: usize = 13;
-pub const FOCAL: usize = 14;
+/// The error state's blocks, where the estimate's covariance says: the
+/// states the measurements touch first (pose, hand-eye, K1, verge and focal
+/// corrections); the velocity, which no measurement sees directly, last.
+pub use vservo_schemas::messages::covariance::{
+    DIM, FOCAL, HAND_EYE_POS, HAND_EYE_ROT, OMEGA, POS, ROT, SCALE, VEL, VERGE,
+};
 /// The number of measured states.
 pub const MEASURED: usize = 15;
-pub const VEL: usize = 15;
-pub const OMEGA: usize = 18;
 
 pub type Tangent = SVector<f64, DIM>;
 pub type Covariance = SMatrix<f64, DIM, DIM>;

@@ -72,6 +72,9 @@ pub struct Checks {
     stereo_frames: u32,
     /// Stereo frames since the innovations were last out of band.
     consistent_stereo_frames: u32,
+    /// Why the calibration had not settled at the last stereo frame (one
+    /// camera cannot move K1, δν or δf, so their settling is judged there).
+    stereo_unsettled: Option<String>,
     init_found: bool,
     /// The last estimate's focal-length correction δf, and the farthest it
     /// has strayed beyond `focal_limit` since the filter last started.
@@ -80,6 +83,8 @@ pub struct Checks {
     focal_strayed: Option<f64>,
     /// (K1, δν, δf) of the last `SETTLE_LONG_FRAMES` + 1 estimates that have a K1.
     calibration: VecDeque<[f64; 3]>,
+    /// The same of stereo estimates alone.
+    stereo_calibration: VecDeque<[f64; 3]>,
     /// Restarts of the filter that dropped the cameras' corrections: the
     /// ones a doubt asks for.
     fresh_starts: u32,
@@ -99,11 +104,13 @@ impl Checks {
             vision_frame: None,
             stereo_frames: 0,
             consistent_stereo_frames: 0,
+            stereo_unsettled: None,
             init_found: false,
             focal: 0.0,
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
             focal_strayed: None,
             calibration: VecDeque::with_capacity(SETTLE_LONG_FRAMES + 2),
+            stereo_calibration: VecDeque::with_capacity(SETTLE_LONG_FRAMES + 2),
             fresh_starts: 0,
             judged_afresh: false,
         }
@@ -126,8 +133,10 @@ impl Checks {
             self.judged_afresh = !kept_cameras;
             self.nis.clear();
             self.calibration.clear();
+            self.stereo_calibration.clear();
             self.stereo_frames = 0;
             self.consistent_stereo_frames = 0;
+            self.stereo_unsettled = None;
         }
     }
 
@@ -135,6 +144,19 @@ impl Checks {
     /// K1 and the hand-eye transform, so that one camera may carry it on.
     pub fn settled(&self) -> bool {
         self.consistent_stereo_frames >= SETTLED_FRAMES
+    }
+
+    /// Settled, and its calibration had settled at the last stereo frame
+    /// too: a gripper re-found where this filter has it need not restart
+    /// it. A calibration still walking where stereo ended stays where one
+    /// camera leaves it: 8675309's s0122, K1 0.70 to 0.76 in its last 3 s
+    /// of stereo on 3 or 4 LEDs of the left camera, carried on at its
+    /// goal, was carried by the right camera to a claim 8.1 mm and 0.082
+    /// rad truly off (restarted there, it fails loudly 1.1 mm off). Not a
+    /// rule for one camera's claims: K1 walks under many that are right
+    /// (seed 20261215's s0134, 38.7 σ in its last 4 s of stereo, 0.04 mm).
+    pub fn steady(&self) -> bool {
+        self.settled() && self.stereo_unsettled.is_none()
     }
 
     /// Stereo frames since the innovations were last out of band, or the
@@ -146,9 +168,17 @@ impl Checks {
     pub fn observe(&mut self, e: &Estimate) {
         if let Some(k1) = e.k1 {
             let (verge, focal) = e.camera_correction();
-            self.calibration.push_back([k1, verge, focal]);
-            if self.calibration.len() > SETTLE_LONG_FRAMES + 1 {
-                self.calibration.pop_front();
+            let stereo = e.gating == Gating::Stereo;
+            for (history, keep) in [
+                (&mut self.calibration, true),
+                (&mut self.stereo_calibration, stereo),
+            ] {
+                if keep {
+                    history.push_back([k1, verge, focal]);
+                    if history.len() > SETTLE_LONG_FRAMES + 1 {
+                        history.pop_front();
+                    }
+                }
             }
         }
         self.focal = e.focal_correction.filter(|f| f.is_finite()).unwrap_or(0.0);
@@ -177,6 +207,11 @@ impl Checks {
         }
         if self.inconsistency().is_some() {
             self.consistent_stereo_frames = 0;
+        }
+        // Judged on stereo frames alone: one camera holding K1 still
+        // settles nothing.
+        if e.gating == Gating::Stereo {
+            self.stereo_unsettled = unsettled(&self.stereo_calibration, e, " of stereo");
         }
     }
 
@@ -237,28 +272,7 @@ impl Checks {
                 self.nis.len()
             ));
         }
-        let now = self.calibration.back()?;
-        let len = self.calibration.len();
-        [SETTLE_FRAMES, SETTLE_LONG_FRAMES]
-            .into_iter()
-            .find_map(|window| {
-                let back = window.min(len - 1);
-                let first = self.calibration[len - 1 - back];
-                [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
-                    .into_iter()
-                    .enumerate()
-                    .find_map(|(k, (row, name))| {
-                        let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
-                        let moved = now[k] - first[k];
-                        (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
-                            format!(
-                                "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s",
-                                moved.abs() / sigma,
-                                back as f64 * vservo_model::FRAME_DT_S
-                            )
-                        })
-                    })
-            })
+        unsettled(&self.calibration, e, "")
     }
 
     /// Why a converged claim at `frame` cannot be trusted, if it cannot;
@@ -390,6 +404,37 @@ impl Progress {
     }
 }
 
+/// Which of K1, δν and δf moved by more than `SETTLE_SIGMAS` of its σ in
+/// `e` over the last `SETTLE_FRAMES` or `SETTLE_LONG_FRAMES` of `history`
+/// (frames `of` what).
+fn unsettled(history: &VecDeque<[f64; 3]>, e: &Estimate, of: &str) -> Option<String> {
+    if e.covariance.len() != DIM * DIM {
+        return None;
+    }
+    let now = history.back()?;
+    let len = history.len();
+    [SETTLE_FRAMES, SETTLE_LONG_FRAMES]
+        .into_iter()
+        .find_map(|window| {
+            let back = window.min(len - 1);
+            let first = history[len - 1 - back];
+            [(SCALE, "K1"), (VERGE, "δν"), (FOCAL, "δf")]
+                .into_iter()
+                .enumerate()
+                .find_map(|(k, (row, name))| {
+                    let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
+                    let moved = now[k] - first[k];
+                    (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
+                        format!(
+                            "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s{of}",
+                            moved.abs() / sigma,
+                            back as f64 * vservo_model::FRAME_DT_S
+                        )
+                    })
+                })
+        })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,6 +458,15 @@ mod tests {
             nis,
             dof,
         }
+    }
+
+    /// `e` with a covariance: σ(K1) 0.004, σ(δν) 0.0004, σ(δf) 0.003.
+    fn calibrated(mut e: Estimate) -> Estimate {
+        e.covariance = vec![0.0; DIM * DIM];
+        for (row, sigma) in [(SCALE, 0.004), (VERGE, 0.0004), (FOCAL, 0.003)] {
+            e.covariance[row * DIM + row] = sigma * sigma;
+        }
+        e
     }
 
     #[test]
@@ -463,12 +517,7 @@ mod tests {
     fn a_calibration_still_walking_beyond_its_sigma_holds_the_claim() {
         let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
         c.initialised(true, 0, false);
-        let mut e = estimate(0, Gating::Stereo, 24.0, 24);
-        // σ(K1) 0.004, σ(δν) 0.0004, σ(δf) 0.003.
-        e.covariance = vec![0.0; DIM * DIM];
-        for (row, sigma) in [(SCALE, 0.004), (VERGE, 0.0004), (FOCAL, 0.003)] {
-            e.covariance[row * DIM + row] = sigma * sigma;
-        }
+        let mut e = calibrated(estimate(0, Gating::Stereo, 24.0, 24));
         e.verge_correction_rad = Some(0.05);
         e.focal_correction = Some(-0.01);
         let mut run = |c: &mut Checks, frames: u64, k1_step: f64| {
@@ -597,6 +646,36 @@ mod tests {
         assert!(!c.settled());
         feed(&mut c, NIS_WINDOW as u32, 24.0);
         assert!(c.settled());
+    }
+
+    /// One camera cannot move K1, so its settling is judged where stereo
+    /// ended: 3 s of consistent stereo with K1 still walking at the end
+    /// (8675309's s0122) are settled but not steady.
+    #[test]
+    fn a_filter_is_steady_only_on_a_calibration_that_settled_in_stereo() {
+        let mut c = Checks::new(Controller::HybridVerge, &FilterConfig::default());
+        c.initialised(true, 0, false);
+        let mut e = calibrated(estimate(0, Gating::Stereo, 24.0, 24));
+        let mut run = |c: &mut Checks, frames: u32, gating: Gating, k1_step: f64| {
+            for _ in 0..frames {
+                e.frame += 1;
+                e.gating = gating;
+                e.k1 = Some(e.k1.unwrap() + k1_step);
+                c.observe(&e);
+            }
+        };
+        // K1 walks 0.02 a second, 10 σ in 2 s, through all of stereo.
+        run(&mut c, SETTLED_FRAMES + 25, Gating::Stereo, 0.0008);
+        assert!(c.settled() && !c.steady());
+        // One camera holds K1 still: that does not settle it.
+        run(&mut c, 150, Gating::Monocular, 0.0);
+        assert!(c.settled() && !c.steady());
+        // A stereo frame after that is judged with the stereo before it.
+        run(&mut c, 1, Gating::Stereo, 0.0);
+        assert!(!c.steady());
+        // Stereo with K1 still for 4 s: now it is steady.
+        run(&mut c, SETTLE_LONG_FRAMES as u32, Gating::Stereo, 0.0);
+        assert!(c.steady());
     }
 
     fn screw(error_m: Option<f64>, stale: bool) -> ControlScrew {

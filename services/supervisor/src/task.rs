@@ -171,6 +171,8 @@ impl Supervisor {
             }
             if msg.key == self.keys.init() {
                 match msg.decode::<InitResult>() {
+                    // The filter carries on: its history is still its own.
+                    Ok(init) if init.carried_on => {}
                     Ok(init) => {
                         self.checks.initialised(
                             init.found,
@@ -498,6 +500,7 @@ impl Supervisor {
                     Some(Stall::Doubt(why)) => Some(why),
                     _ => None,
                 }),
+            steady: self.checks.steady(),
         }
     }
 
@@ -600,6 +603,7 @@ impl Supervisor {
             measured_by: None,
             unmeasured_reason: Some("no frame was measured".into()),
             doubt: None,
+            steady: false,
         });
         s.state = state;
         s.error = reason;
@@ -722,6 +726,7 @@ pub fn statuses_of(
     for msg in messages {
         if msg.key == sup.keys.init()
             && let Ok(init) = msg.decode::<InitResult>()
+            && !init.carried_on
         {
             inits.push(init);
         }

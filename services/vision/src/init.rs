@@ -6,8 +6,10 @@
 use image::RgbImage;
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;
-use nalgebra::{Dyn, Isometry3, Matrix3, OMatrix, OVector, Point2, Point3, U7, Vector3};
-use vservo_geometry::from_rotation_vector;
+use nalgebra::{
+    Dyn, Isometry3, Matrix3, OMatrix, OVector, Point2, Point3, SMatrix, Translation3, U7, Vector3,
+};
+use vservo_geometry::{from_rotation_vector, so3};
 use vservo_model::{Gaze, LED_COUNT, StereoRig};
 
 use crate::detect::{Candidate, Detector};
@@ -39,9 +41,19 @@ pub struct Initialisation {
     pub k1: f64,
     /// RMS image residual of the fit (px).
     pub rms_px: f64,
+    /// The covariance of (ᵂp_E, ᵂθ_E on the left, K1); see [`PoseFit`].
+    pub covariance: Option<FitCovariance>,
     /// Frames the procedure took.
     pub frames: u32,
 }
+
+/// A fit's covariance over (ᵂp_E, ᵂθ_E, K1), as the estimate's.
+pub type FitCovariance = SMatrix<f64, 7, 7>;
+
+/// The least image error an LED centre is credited with (px): the
+/// detector's centroid of an LED without pixel noise is not exact, and a
+/// fit through 3 LEDs may fit them better than they are.
+const CENTRE_FLOOR_PX: f64 = 0.1;
 
 impl Initialisation {
     /// ᴮH_W = ᴮH_E · (ᵂH_E)⁻¹, with ᴮH_E the kinematic pose at the same instant.
@@ -182,6 +194,7 @@ pub fn initialise(
         w_h_e: fit.w_h_e,
         k1: fit.k1,
         rms_px: fit.rms_px,
+        covariance: fit.covariance,
         frames,
     })
 }
@@ -200,6 +213,9 @@ pub struct PoseFit {
     pub k1: f64,
     /// RMS image residual of the fit (px).
     pub rms_px: f64,
+    /// σ² (JᵀJ)⁻¹ at the optimum, σ from the residuals (at least
+    /// `CENTRE_FLOOR_PX`); None where the LEDs do not fix the fit.
+    pub covariance: Option<FitCovariance>,
 }
 
 /// Minimises eq. 5 over pose and scale with Levenberg-Marquardt, from the
@@ -260,10 +276,13 @@ pub fn fit_pose_and_scale(
         .expect("two starts");
     let n_res = fit.residuals().map(|r| r.len()).unwrap_or(1).max(1);
     let (w_h_e, k1) = pose_of(&fit.x);
+    // `cost` is the residuals' sum of squares: σ² per image coordinate.
+    let sigma2 = (cost / n_res.saturating_sub(7).max(1) as f64).max(CENTRE_FLOOR_PX.powi(2));
     Ok(PoseFit {
         w_h_e,
         k1,
         rms_px: (cost / n_res as f64 * 2.0).sqrt(),
+        covariance: fit.covariance(sigma2),
     })
 }
 
@@ -335,6 +354,38 @@ impl Eq5 {
         }
         Some(OVector::<f64, Dyn>::from_vec(r))
     }
+
+    /// Central differences of the residuals at a step `d` of the parameters,
+    /// `at(d)`: the initialisation runs once, off the hot path.
+    fn jacobian_of(
+        &self,
+        at: impl Fn(&OVector<f64, U7>) -> Option<OVector<f64, Dyn>>,
+    ) -> Option<OMatrix<f64, Dyn, U7>> {
+        let m = self.residuals()?.len();
+        let mut j = OMatrix::<f64, Dyn, U7>::zeros(m);
+        for c in 0..7 {
+            let h = if c < 3 { 1e-6 } else { 1e-7 };
+            let mut d = OVector::<f64, U7>::zeros();
+            d[c] = h;
+            let column = (at(&d)? - at(&-d)?) / (2.0 * h);
+            j.set_column(c, &column);
+        }
+        Some(j)
+    }
+
+    /// σ² (JᵀJ)⁻¹, J the residuals' Jacobian in the estimate's error
+    /// state: the translation, a rotation vector on the left, K1.
+    fn covariance(&self, sigma2: f64) -> Option<FitCovariance> {
+        let (w_h_e, k1) = pose_of(&self.x);
+        let j = self.jacobian_of(|d| {
+            let moved = Isometry3::from_parts(
+                Translation3::from(w_h_e.translation.vector + d.fixed_rows::<3>(0)),
+                so3::exp(&d.fixed_rows::<3>(3).into_owned()) * w_h_e.rotation,
+            );
+            self.residuals_at(&params_of(&moved, k1 + d[6]))
+        })?;
+        (j.transpose() * j).try_inverse().map(|inv| inv * sigma2)
+    }
 }
 
 impl LeastSquaresProblem<f64, Dyn, U7> for Eq5 {
@@ -354,18 +405,83 @@ impl LeastSquaresProblem<f64, Dyn, U7> for Eq5 {
         self.residuals_at(&self.x)
     }
 
-    /// Central differences: the initialisation runs once, off the hot path.
     fn jacobian(&self) -> Option<OMatrix<f64, Dyn, U7>> {
-        let m = self.residuals()?.len();
-        let mut j = OMatrix::<f64, Dyn, U7>::zeros(m);
-        for c in 0..7 {
-            let h = if c < 3 { 1e-6 } else { 1e-7 };
-            let (mut xp, mut xm) = (self.x, self.x);
-            xp[c] += h;
-            xm[c] -= h;
-            let d = (self.residuals_at(&xp)? - self.residuals_at(&xm)?) / (2.0 * h);
-            j.set_column(c, &d);
+        self.jacobian_of(|d| self.residuals_at(&(self.x + d)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vservo_model::Gripper;
+
+    /// Standard normal deviates from a fixed stream (Box-Muller on an LCG).
+    struct Normals(u64);
+
+    impl Normals {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
         }
-        Some(j)
+
+        fn next(&mut self) -> f64 {
+            let (u, v) = (self.uniform(), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        }
+    }
+
+    /// The covariance a fit reports is the spread of its fits: over fresh
+    /// pixel noise, the fits' errors from the truth have Mahalanobis
+    /// distances under it that average χ²(7)'s mean, 7. A covariance too
+    /// small (vision would restart filters that are right) or too large
+    /// (it would carry on ones that are wrong) shifts that mean.
+    #[test]
+    fn a_fits_covariance_is_the_spread_of_its_fits() {
+        let head = vservo_schemas::Preset::Table1.scenario().head;
+        let rig = StereoRig::from_setup(&head);
+        let e_g = Gripper::default().e_g();
+        let truth =
+            from_rotation_vector(Vector3::new(0.03, 0.25, 0.6), Vector3::new(0.3, -0.4, 0.1));
+        let k1 = 0.93;
+        let gaze = Gaze::looking_at(&Point3::from(truth.translation.vector));
+        let c_h_w = gaze.w_h_c().inverse();
+        let mut normals = Normals(7);
+        for (sigma_px, leds_seen) in [(0.5, LED_COUNT), (2.0, 4)] {
+            let trials = 300;
+            let mut mean_d2 = 0.0;
+            for _ in 0..trials {
+                let leds = rig.cameras().map(|cam| {
+                    std::array::from_fn(|i| {
+                        let p = project_led(&cam, &c_h_w, &truth, k1, &e_g[i]).unwrap();
+                        (i < leds_seen).then(|| {
+                            Point2::new(
+                                p.x + sigma_px * normals.next(),
+                                p.y + sigma_px * normals.next(),
+                            )
+                        })
+                    })
+                });
+                let fit = fit_pose_and_scale(&rig, gaze, &e_g, &leds).unwrap();
+                let dp = fit.w_h_e.translation.vector - truth.translation.vector;
+                let dtheta = so3::log(&(fit.w_h_e.rotation * truth.rotation.inverse()));
+                let d = OVector::<f64, U7>::from_iterator(
+                    dp.iter().chain(dtheta.iter()).copied().chain([fit.k1 - k1]),
+                );
+                let inv = fit.covariance.unwrap().try_inverse().unwrap();
+                mean_d2 += (d.transpose() * inv * d)[0] / trials as f64;
+            }
+            // σ comes from the residuals' ν degrees of freedom, so d² is
+            // 7 F(7, ν), of mean 7ν / (ν − 2); its mean over 300 fits has
+            // σ 0.32 (ν 17) and 0.46 (ν 9).
+            let nu = (4 * leds_seen - 7) as f64;
+            let expected = 7.0 * nu / (nu - 2.0);
+            assert!(
+                (mean_d2 - expected).abs() < 1.5,
+                "σ {sigma_px} px, {leds_seen} LEDs: mean d² {mean_d2:.2}, 7 F(7, {nu}) has {expected:.2}"
+            );
+        }
     }
 }

@@ -16,6 +16,9 @@ use vservo_schemas::codec::{decode_image, decode_pair};
 use vservo_schemas::keys::{Capture, TaskKeys, Topic};
 use vservo_schemas::messages::*;
 
+use statrs::distribution::{ChiSquared, ContinuousCDF};
+
+use crate::init::FitCovariance;
 use crate::{
     Candidate, Detector, GripperBelief, Initialisation, Matcher, ObjectTracker, Roi, StereoSource,
     initialise, project_led,
@@ -120,6 +123,8 @@ fn initialisation(
             message: e.to_string(),
             epoch: 0,
             camera_correction: None,
+            fit_covariance: Vec::new(),
+            carried_on: false,
         },
     })
 }
@@ -185,6 +190,11 @@ fn found(
         message: format!("{what}; eq. 5 fit {:.3} px RMS", init.rms_px),
         epoch,
         camera_correction: correction.map(|(v, f)| [v, f]),
+        fit_covariance: init
+            .covariance
+            .map(|c| c.transpose().as_slice().to_vec())
+            .unwrap_or_default(),
+        carried_on: false,
     }
 }
 
@@ -200,6 +210,8 @@ struct Recovery {
     in_view: bool,
     /// Statuses in a row that carried a doubt.
     doubted: u32,
+    /// The last status found the filter steady in stereo.
+    steady: bool,
     /// No attempt before this frame; the wait doubles after each failure
     /// (0 before the first attempt).
     next_frame: u64,
@@ -290,7 +302,14 @@ struct Prediction {
     w_h_e: Isometry3<f64>,
     velocity: Twist,
     k1: f64,
+    /// The estimate's covariance of (ᵂp_E, ᵂθ_E, K1); none for an
+    /// initialisation's.
+    covariance: Option<FitCovariance>,
 }
+
+/// The share of re-initialisations of a gripper where the estimate has it
+/// that are taken for one: the χ² quantile its distance is held to.
+const AGREEMENT_COVERAGE: f64 = 0.99;
 
 impl Prediction {
     /// Where an initialisation found the gripper, held still.
@@ -303,7 +322,41 @@ impl Prediction {
                 w_h_e,
                 velocity: Twist::default(),
                 k1: init.k1.unwrap_or(1.0),
+                covariance: None,
             })
+    }
+
+    /// Whether a re-initialisation found the gripper where this prediction
+    /// has it: their difference in (ᵂp_E, ᵂθ_E, K1) inside the χ² quantile
+    /// of `AGREEMENT_COVERAGE` under both covariances. The pose held still
+    /// through the re-initialisation, at the time of its frame.
+    fn agrees_with(&self, init: &InitResult) -> bool {
+        let (Some(p), Some(fit), Some(k1)) = (
+            self.covariance,
+            (init.fit_covariance.len() == 49)
+                .then(|| FitCovariance::from_row_slice(&init.fit_covariance)),
+            init.k1,
+        ) else {
+            return false;
+        };
+        let Some(w_h_e) = init.w_h_e.and_then(|p| p.isometry()) else {
+            return false;
+        };
+        let here = self.at(init.t);
+        let dp = w_h_e.translation.vector - here.translation.vector;
+        let dtheta = so3::log(&(w_h_e.rotation * here.rotation.inverse()));
+        let d = nalgebra::SVector::<f64, 7>::from_iterator(
+            dp.iter()
+                .chain(dtheta.iter())
+                .copied()
+                .chain([k1 - self.k1]),
+        );
+        let bound = ChiSquared::new(7.0)
+            .expect("7 degrees of freedom")
+            .inverse_cdf(AGREEMENT_COVERAGE);
+        (p + fit)
+            .try_inverse()
+            .is_some_and(|s| (d.transpose() * s * d)[0] <= bound)
     }
 
     fn at(&self, t: f64) -> Isometry3<f64> {
@@ -574,6 +627,7 @@ impl Vision {
                             w_h_e,
                             velocity: e.velocity,
                             k1: e.k1.unwrap_or(1.0),
+                            covariance: e.pose_scale_covariance(),
                         })
                     }
                     None => dropped(&msg.key, &"an estimate with a degenerate pose"),
@@ -588,6 +642,7 @@ impl Vision {
             match msg.decode::<Status>() {
                 Ok(st) if self.judged_through.is_none_or(|f| st.frame > f) => {
                     self.judged_through = Some(st.frame);
+                    self.recovery.steady = st.steady;
                     self.recovery.doubted = match st.doubt {
                         Some(_) => self.recovery.doubted + 1,
                         None => 0,
@@ -641,8 +696,37 @@ impl Vision {
         seek: Seek,
         outcome: Result<InitResult, String>,
     ) -> (Option<InitResult>, Step) {
-        self.recovery.attempted(seek.frame, outcome.is_ok());
+        // A gripper lost and found where a steady estimate had it: the
+        // cameras only lost sight of its LEDs (turned from one at a goal,
+        // seed 4242's s0153), and a restart would throw away the stereo
+        // history that lets the other camera carry the estimate on. It is
+        // no news, so the wait for the next attempt doubles. A young
+        // filter's covariance agrees with anything, and its restart costs
+        // little (20261215's s0162: K1 2.19 from a 1.5 px fit, restarted at
+        // 1.48 a second in, converges 3.5 mm off; carried on, 6.4 mm).
+        let carried_on = match &outcome {
+            Ok(init) => {
+                seek.kept.is_some()
+                    && self.recovery.found_once
+                    && self.recovery.steady
+                    && self.prediction.is_some_and(|p| p.agrees_with(init))
+            }
+            Err(_) => false,
+        };
+        self.recovery
+            .attempted(seek.frame, outcome.is_ok() && !carried_on);
         match outcome {
+            Ok(init) if carried_on => {
+                self.detection.last = [[None; LED_COUNT]; 2];
+                let leds = [0, 1].map(|k| self.detection.leds(k, self.prediction.as_ref()));
+                let init = InitResult {
+                    epoch: self.detection.epoch,
+                    carried_on: true,
+                    message: format!("{}, where the estimate had it: it carries on", init.message),
+                    ..init
+                };
+                (Some(init), self.publish(leds))
+            }
             Ok(init) => {
                 self.detection.epoch = seek.epoch;
                 self.correction = seek.kept.unwrap_or_default();
@@ -850,6 +934,11 @@ mod tests {
 
     /// The supervisor's judgement of `frame`, doubting it or not.
     fn status(frame: u64, doubt: Option<&str>) -> Incoming {
+        judged(frame, doubt, false)
+    }
+
+    /// A judgement that may find the filter steady in stereo.
+    fn judged(frame: u64, doubt: Option<&str>, steady: bool) -> Incoming {
         let st = Status {
             frame,
             t: frame as f64 * vservo_model::FRAME_DT_S,
@@ -865,6 +954,7 @@ mod tests {
             measured_by: None,
             unmeasured_reason: None,
             doubt: doubt.map(String::from),
+            steady,
         };
         Incoming {
             key: TaskKeys::new("t1").status().into(),
@@ -886,6 +976,8 @@ mod tests {
             message: "gripper found".into(),
             epoch: 0,
             camera_correction: None,
+            fit_covariance: Vec::new(),
+            carried_on: false,
         };
         Vision::new(&spec(), &model, ObjectTracker::for_leds(model.e_g), &init)
     }
@@ -1114,6 +1206,8 @@ mod tests {
             message: "no gripper LEDs were found".into(),
             epoch: 0,
             camera_correction: None,
+            fit_covariance: Vec::new(),
+            carried_on: false,
         };
         let mut v = Vision::new(
             &spec(),
@@ -1164,6 +1258,84 @@ mod tests {
         ));
     }
 
+    /// An estimate of `w_h_e` with a diagonal covariance, `sigma` the σ of
+    /// position (m), rotation (rad) and K1.
+    fn estimate_within(frame: u64, w_h_e: &Isometry3<f64>, sigma: [f64; 3]) -> Incoming {
+        use vservo_schemas::messages::covariance::{DIM, POS, ROT, SCALE};
+        let mut e: Estimate = estimate(frame, w_h_e).decode().unwrap();
+        e.covariance = vec![0.0; DIM * DIM];
+        for i in 0..DIM {
+            let s = match i {
+                _ if (POS..POS + 3).contains(&i) => sigma[0],
+                _ if (ROT..ROT + 3).contains(&i) => sigma[1],
+                SCALE => sigma[2],
+                _ => 1e-3,
+            };
+            e.covariance[i * DIM + i] = s * s;
+        }
+        Incoming {
+            key: TaskKeys::new("t1").estimate().into(),
+            payload: encode(&e).into(),
+        }
+    }
+
+    /// A gripper the right camera loses, found again by lighting at `found`
+    /// (σ 0.3 mm, 3 mrad, 0.002 on K1): the filter carries on when it is
+    /// steady and the find agrees with it, else it restarts from the find.
+    #[test]
+    fn a_lost_gripper_found_where_a_steady_estimate_has_it_carries_the_filter_on() {
+        let model = RobotModel::of_task(&spec()).unwrap();
+        let (w_h_e, gaze) = scene(&model);
+        let sought = |found: Isometry3<f64>, steady: bool| {
+            let mut v = vision(&w_h_e);
+            let mut frame = 1;
+            let seek = loop {
+                v.on(&estimate_within(frame - 1, &w_h_e, [1e-3, 0.01, 0.005]));
+                v.on(&judged(frame - 1, None, steady));
+                v.on(&image(frame, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]).0);
+                match v.on(&image(frame, CameraSide::Right, &w_h_e, gaze, [false; LED_COUNT]).0) {
+                    Step::Seek(seek) => break seek,
+                    _ => frame += 1,
+                }
+            };
+            assert_eq!((seek.frame, seek.epoch), (UNSEEN_FRAMES as u64, 1));
+            let fit =
+                FitCovariance::from_diagonal(&nalgebra::SVector::<f64, 7>::from_column_slice(&[
+                    9e-8, 9e-8, 9e-8, 9e-6, 9e-6, 9e-6, 4e-6,
+                ]));
+            let init = InitResult {
+                frame: seek.frame,
+                t: seek.t,
+                gaze: seek.gaze,
+                found: true,
+                w_h_e: Some(Pose::from(&found)),
+                k1: Some(1.0),
+                rms_px: Some(0.2),
+                frames: 7,
+                message: "gripper found again".into(),
+                epoch: seek.epoch,
+                camera_correction: seek.kept.map(|(v, f)| [v, f]),
+                fit_covariance: fit.transpose().as_slice().to_vec(),
+                carried_on: false,
+            };
+            let (published, step) = v.sought(seek, Ok(init));
+            let Step::Frame(leds, _) = step else {
+                panic!("the frame is published")
+            };
+            let published = published.expect("a find is published");
+            assert_eq!(leds[0].epoch, published.epoch);
+            (published.carried_on, published.epoch)
+        };
+        let near = Isometry3::translation(0.0015, 0.0, 0.0) * w_h_e;
+        let far = Isometry3::translation(0.006, 0.0, 0.0) * w_h_e;
+        // 1.5 mm, inside σ 1 mm and 0.3 mm: the same filter, the same epoch.
+        assert_eq!(sought(near, true), (true, 0));
+        // 6 mm is not where the estimate has it: a restart from the find.
+        assert_eq!(sought(far, true), (false, 1));
+        // A filter not steady may agree with anything: restarted.
+        assert_eq!(sought(near, false), (false, 1));
+    }
+
     #[test]
     fn a_lost_gripper_is_sought_keeping_the_cameras_and_a_doubt_without() {
         let mut lost = Recovery::default();
@@ -1196,6 +1368,7 @@ mod tests {
                 v: [0.1, 0.0, 0.0],
             },
             k1: 1.0,
+            covariance: None,
         };
         let at = p.at(1.04);
         assert!((at.translation.vector.x - 0.004).abs() < 1e-12);
