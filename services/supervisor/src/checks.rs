@@ -72,9 +72,9 @@ pub struct Checks {
     stereo_frames: u32,
     /// Stereo frames since the innovations were last out of band.
     consistent_stereo_frames: u32,
-    /// Why the calibration had not settled at the last stereo frame (one
+    /// The calibration had not settled at the last stereo frame (one
     /// camera cannot move K1, δν or δf, so their settling is judged there).
-    stereo_unsettled: Option<String>,
+    stereo_unsettled: bool,
     init_found: bool,
     /// The last estimate's focal-length correction δf, and the farthest it
     /// has strayed beyond `focal_limit` since the filter last started.
@@ -104,7 +104,7 @@ impl Checks {
             vision_frame: None,
             stereo_frames: 0,
             consistent_stereo_frames: 0,
-            stereo_unsettled: None,
+            stereo_unsettled: false,
             init_found: false,
             focal: 0.0,
             focal_limit: PLAUSIBLE_SIGMAS * filter.focal_sigma,
@@ -136,7 +136,7 @@ impl Checks {
             self.stereo_calibration.clear();
             self.stereo_frames = 0;
             self.consistent_stereo_frames = 0;
-            self.stereo_unsettled = None;
+            self.stereo_unsettled = false;
         }
     }
 
@@ -156,7 +156,7 @@ impl Checks {
     /// rule for one camera's claims: K1 walks under many that are right
     /// (seed 20261215's s0134, 38.7 σ in its last 4 s of stereo, 0.04 mm).
     pub fn steady(&self) -> bool {
-        self.settled() && self.stereo_unsettled.is_none()
+        self.settled() && !self.stereo_unsettled
     }
 
     /// Stereo frames since the innovations were last out of band, or the
@@ -211,7 +211,7 @@ impl Checks {
         // Judged on stereo frames alone: one camera holding K1 still
         // settles nothing.
         if e.gating == Gating::Stereo {
-            self.stereo_unsettled = unsettled(&self.stereo_calibration, e, " of stereo");
+            self.stereo_unsettled = walk(&self.stereo_calibration, e).is_some();
         }
     }
 
@@ -272,7 +272,7 @@ impl Checks {
                 self.nis.len()
             ));
         }
-        unsettled(&self.calibration, e, "")
+        walk(&self.calibration, e).map(|w| w.to_string())
     }
 
     /// Why a converged claim at `frame` cannot be trusted, if it cannot;
@@ -404,10 +404,27 @@ impl Progress {
     }
 }
 
+/// A calibration state that moved by more than `SETTLE_SIGMAS` of its σ.
+struct Walk {
+    name: &'static str,
+    moved: f64,
+    sigmas: f64,
+    seconds: f64,
+}
+
+impl std::fmt::Display for Walk {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the filter's calibration has not settled: {} moved {:+.4} ({:.1} σ) in the last {:.0} s",
+            self.name, self.moved, self.sigmas, self.seconds
+        )
+    }
+}
+
 /// Which of K1, δν and δf moved by more than `SETTLE_SIGMAS` of its σ in
-/// `e` over the last `SETTLE_FRAMES` or `SETTLE_LONG_FRAMES` of `history`
-/// (frames `of` what).
-fn unsettled(history: &VecDeque<[f64; 3]>, e: &Estimate, of: &str) -> Option<String> {
+/// `e` over the last `SETTLE_FRAMES` or `SETTLE_LONG_FRAMES` of `history`.
+fn walk(history: &VecDeque<[f64; 3]>, e: &Estimate) -> Option<Walk> {
     if e.covariance.len() != DIM * DIM {
         return None;
     }
@@ -424,12 +441,11 @@ fn unsettled(history: &VecDeque<[f64; 3]>, e: &Estimate, of: &str) -> Option<Str
                 .find_map(|(k, (row, name))| {
                     let sigma = e.covariance[row * DIM + row].max(0.0).sqrt();
                     let moved = now[k] - first[k];
-                    (moved.abs() > SETTLE_SIGMAS * sigma).then(|| {
-                        format!(
-                            "the filter's calibration has not settled: {name} moved {moved:+.4} ({:.1} σ) in the last {:.0} s{of}",
-                            moved.abs() / sigma,
-                            back as f64 * vservo_model::FRAME_DT_S
-                        )
+                    (moved.abs() > SETTLE_SIGMAS * sigma).then(|| Walk {
+                        name,
+                        moved,
+                        sigmas: moved.abs() / sigma,
+                        seconds: back as f64 * vservo_model::FRAME_DT_S,
                     })
                 })
         })
