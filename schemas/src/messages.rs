@@ -442,6 +442,22 @@ pub struct InitResult {
     pub carried_on: bool,
 }
 
+/// The covariance of (ᵂp_E, ᵂθ_E, K1) a fit and an estimate are compared in.
+pub type PoseScaleCovariance = nalgebra::SMatrix<f64, 7, 7>;
+
+impl InitResult {
+    /// `fit_covariance` row-major, as the message carries it.
+    pub fn fit_covariance_of(c: &PoseScaleCovariance) -> Vec<f64> {
+        c.transpose().as_slice().to_vec()
+    }
+
+    /// The fit's covariance; None when the message carries none.
+    pub fn fit_covariance(&self) -> Option<PoseScaleCovariance> {
+        (self.fit_covariance.len() == 49)
+            .then(|| PoseScaleCovariance::from_row_slice(&self.fit_covariance))
+    }
+}
+
 /// `vservo/<task>/fault`: a service could not go on with the task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -558,13 +574,13 @@ pub mod covariance {
 impl Estimate {
     /// The covariance of (ᵂp_E, ᵂθ_E, K1), in the order of
     /// `InitResult::fit_covariance`; None without a full covariance or K1.
-    pub fn pose_scale_covariance(&self) -> Option<nalgebra::SMatrix<f64, 7, 7>> {
+    pub fn pose_scale_covariance(&self) -> Option<PoseScaleCovariance> {
         use covariance::{DIM, POS, SCALE};
         if self.covariance.len() != DIM * DIM || self.k1.is_none() {
             return None;
         }
         let index = |i: usize| if i < 6 { POS + i } else { SCALE };
-        Some(nalgebra::SMatrix::from_fn(|r, c| {
+        Some(PoseScaleCovariance::from_fn(|r, c| {
             self.covariance[index(r) * DIM + index(c)]
         }))
     }

@@ -154,7 +154,8 @@ impl Checks {
     /// goal, was carried by the right camera to a claim 8.1 mm and 0.082
     /// rad truly off (restarted there, it fails loudly 1.1 mm off). Not a
     /// rule for one camera's claims: K1 walks under many that are right
-    /// (seed 20261215's s0134, 38.7 σ in its last 4 s of stereo, 0.04 mm).
+    /// (seed 20261215's s0134, 38.7 σ in its last 4 s of stereo, converges
+    /// 0.76 mm off).
     pub fn steady(&self) -> bool {
         self.settled() && !self.stereo_unsettled
     }

@@ -7,10 +7,11 @@ use image::RgbImage;
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;
 use nalgebra::{
-    Dyn, Isometry3, Matrix3, OMatrix, OVector, Point2, Point3, SMatrix, Translation3, U7, Vector3,
+    Dyn, Isometry3, Matrix3, OMatrix, OVector, Point2, Point3, Translation3, U7, Vector3,
 };
 use vservo_geometry::{from_rotation_vector, so3};
 use vservo_model::{Gaze, LED_COUNT, StereoRig};
+use vservo_schemas::messages::PoseScaleCovariance;
 
 use crate::detect::{Candidate, Detector};
 use crate::model::{project_led, triangulate};
@@ -42,13 +43,10 @@ pub struct Initialisation {
     /// RMS image residual of the fit (px).
     pub rms_px: f64,
     /// The covariance of (ᵂp_E, ᵂθ_E on the left, K1); see [`PoseFit`].
-    pub covariance: Option<FitCovariance>,
+    pub covariance: Option<PoseScaleCovariance>,
     /// Frames the procedure took.
     pub frames: u32,
 }
-
-/// A fit's covariance over (ᵂp_E, ᵂθ_E, K1), as the estimate's.
-pub type FitCovariance = SMatrix<f64, 7, 7>;
 
 /// The least image error an LED centre is credited with (px): the
 /// detector's centroid of an LED without pixel noise is not exact, and a
@@ -215,7 +213,7 @@ pub struct PoseFit {
     pub rms_px: f64,
     /// σ² (JᵀJ)⁻¹ at the optimum, σ from the residuals (at least
     /// `CENTRE_FLOOR_PX`); None where the LEDs do not fix the fit.
-    pub covariance: Option<FitCovariance>,
+    pub covariance: Option<PoseScaleCovariance>,
 }
 
 /// Minimises eq. 5 over pose and scale with Levenberg-Marquardt, from the
@@ -375,7 +373,7 @@ impl Eq5 {
 
     /// σ² (JᵀJ)⁻¹, J the residuals' Jacobian in the estimate's error
     /// state: the translation, a rotation vector on the left, K1.
-    fn covariance(&self, sigma2: f64) -> Option<FitCovariance> {
+    fn covariance(&self, sigma2: f64) -> Option<PoseScaleCovariance> {
         let (w_h_e, k1) = pose_of(&self.x);
         let j = self.jacobian_of(|d| {
             let moved = Isometry3::from_parts(

@@ -11,8 +11,6 @@ pub mod service;
 
 pub use associate::{Association, Matcher};
 pub use detect::{Candidate, ColourFilter, Detector, Roi};
-pub use init::{
-    FitCovariance, InitError, Initialisation, PoseFit, StereoSource, fit_pose_and_scale, initialise,
-};
+pub use init::{InitError, Initialisation, PoseFit, StereoSource, fit_pose_and_scale, initialise};
 pub use model::{CameraView, project_led, project_led_jacobian, triangulate};
 pub use object::{GripperBelief, ObjectTracker, ObjectView};

@@ -18,7 +18,6 @@ use vservo_schemas::messages::*;
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use crate::init::FitCovariance;
 use crate::{
     Candidate, Detector, GripperBelief, Initialisation, Matcher, ObjectTracker, Roi, StereoSource,
     initialise, project_led,
@@ -192,7 +191,7 @@ fn found(
         camera_correction: correction.map(|(v, f)| [v, f]),
         fit_covariance: init
             .covariance
-            .map(|c| c.transpose().as_slice().to_vec())
+            .map(|c| InitResult::fit_covariance_of(&c))
             .unwrap_or_default(),
         carried_on: false,
     }
@@ -304,7 +303,7 @@ struct Prediction {
     k1: f64,
     /// The estimate's covariance of (ᵂp_E, ᵂθ_E, K1); none for an
     /// initialisation's.
-    covariance: Option<FitCovariance>,
+    covariance: Option<PoseScaleCovariance>,
 }
 
 /// The share of re-initialisations of a gripper where the estimate has it
@@ -331,12 +330,8 @@ impl Prediction {
     /// of `AGREEMENT_COVERAGE` under both covariances. The pose held still
     /// through the re-initialisation, at the time of its frame.
     fn agrees_with(&self, init: &InitResult) -> bool {
-        let (Some(p), Some(fit), Some(k1)) = (
-            self.covariance,
-            (init.fit_covariance.len() == 49)
-                .then(|| FitCovariance::from_row_slice(&init.fit_covariance)),
-            init.k1,
-        ) else {
+        let (Some(p), Some(fit), Some(k1)) = (self.covariance, init.fit_covariance(), init.k1)
+        else {
             return false;
         };
         let Some(w_h_e) = init.w_h_e.and_then(|p| p.isometry()) else {
@@ -700,7 +695,8 @@ impl Vision {
         // cameras only lost sight of its LEDs (turned from one at a goal,
         // seed 4242's s0153), and a restart would throw away the stereo
         // history that lets the other camera carry the estimate on. It is
-        // no news, so the wait for the next attempt doubles. A young
+        // no news: the next attempt waits as after a search that found
+        // nothing (the wait doubles, 25 to 200 frames). A young
         // filter's covariance agrees with anything, and its restart costs
         // little (20261215's s0162: K1 2.19 from a 1.5 px fit, restarted at
         // 1.48 a second in, converges 3.5 mm off; carried on, 6.4 mm).
@@ -1299,10 +1295,11 @@ mod tests {
                 }
             };
             assert_eq!((seek.frame, seek.epoch), (UNSEEN_FRAMES as u64, 1));
-            let fit =
-                FitCovariance::from_diagonal(&nalgebra::SVector::<f64, 7>::from_column_slice(&[
+            let fit = PoseScaleCovariance::from_diagonal(
+                &nalgebra::SVector::<f64, 7>::from_column_slice(&[
                     9e-8, 9e-8, 9e-8, 9e-6, 9e-6, 9e-6, 4e-6,
-                ]));
+                ]),
+            );
             let init = InitResult {
                 frame: seek.frame,
                 t: seek.t,
@@ -1315,7 +1312,7 @@ mod tests {
                 message: "gripper found again".into(),
                 epoch: seek.epoch,
                 camera_correction: seek.kept.map(|(v, f)| [v, f]),
-                fit_covariance: fit.transpose().as_slice().to_vec(),
+                fit_covariance: InitResult::fit_covariance_of(&fit),
                 carried_on: false,
             };
             let (published, step) = v.sought(seek, Ok(init));
