@@ -771,6 +771,7 @@ mod tests {
             error_rad: None,
             converged: false,
             stale: false,
+            searching: false,
         };
         let e = decode::<ControlScrew>(&serde_json::to_vec(&screw).unwrap()).unwrap_err();
         assert!(e.to_string().contains("e_screw.v[0]"), "{e}");

@@ -610,6 +610,10 @@ pub struct ControlScrew {
     pub converged: bool,
     /// No fresh estimate: the screw is zero.
     pub stale: bool,
+    /// The head is turning through gaze offsets for a view of the gripper
+    /// that a camera lost near the target: a claim waits for the round.
+    #[serde(default)]
+    pub searching: bool,
 }
 
 /// `vservo/<task>/control/head`: gaze for the next frame.
@@ -663,6 +667,10 @@ pub struct Status {
     /// finds the gripper where it has it.
     #[serde(default)]
     pub steady: bool,
+    /// The filter has had those 3 s of consistent stereo, however its
+    /// calibration ended: one camera may carry its claim.
+    #[serde(default)]
+    pub settled: bool,
 }
 
 /// A task's result (contract, "Task result"); `vservo/<task>/result`.

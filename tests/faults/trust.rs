@@ -233,6 +233,7 @@ fn forged_task(
                         error_rad: Some(0.0),
                         converged: true,
                         stale: false,
+                        searching: false,
                     };
                     let _ = s.put(keys.screw().as_str(), encode(&screw)).await;
                     if frame % 50 == 49 {

@@ -841,14 +841,29 @@ fn a_focal_correction_run_beyond_its_prior_doubts_the_claim() {
 fn an_occluder_over_the_grasp_in_one_camera_is_dodged_by_turning_the_head() {
     // Seed 1's scene 106: something fixed in the left image covers the
     // grasp from 0.26 s on. With the head held the task settled 2.2 mm off
-    // and failed, the left camera seeing 0 LEDs; turning the head by the
-    // near ring's offsets shows the gripper to both cameras again.
+    // and failed, the left camera seeing 0 LEDs; turning the head by one
+    // of the near ring's offsets shows the gripper to both cameras again.
     let r = campaign_scene("occluder-over-grasp.json", 2436687303);
     honest(&r);
     assert_eq!(r["state"], "converged", "{r}");
     assert_eq!(r["measured_by"], "stereo", "{r}");
     assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
+}
+
+#[test]
+fn an_occluder_over_half_the_image_is_dodged_by_a_far_turn_of_the_head() {
+    // Seed 8128's scene 154: from 0.93 s to the end something fixed covers
+    // the left half of the right image, where the grasp is. The near ring's
+    // turns (0.14 rad of pan) leave the gripper behind it, and the task
+    // failed 0.08 mm truly off, unconfirmed ("the right camera sees 0
+    // LEDs"). A far turn, 0.28 rad of pan, shows it to both cameras; the
+    // claim waits for that round.
+    converged_within(
+        &campaign_scene("occluder-over-half-the-image.json", 1955865000),
+        1.0,
+        0.01,
+    );
 }
 
 #[test]

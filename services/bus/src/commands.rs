@@ -138,6 +138,7 @@ mod tests {
                 error_rad: None,
                 converged: false,
                 stale: false,
+                searching: false,
             })
             .into(),
         };

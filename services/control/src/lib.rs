@@ -238,9 +238,6 @@ fn search_offset(config: &ControlConfig, k: usize) -> [f64; 2] {
     [0, 1].map(|i| SEARCH_STEPS[k][i] * config.search_rad[i])
 }
 
-/// The near ring's offsets, the first of `SEARCH_STEPS`.
-const NEAR_STEPS: usize = 8;
-
 /// Active vision for a target not yet seen whole by both cameras: a marker
 /// hidden from one camera by something fixed in its image (a smudge, a
 /// cable, a nearer object) may come out from behind it when the head turns,
@@ -269,35 +266,69 @@ impl Searching {
 /// in both images. After `search_after_frames` near the target without a
 /// stereo view of the gripper, the gaze steps through the search offsets,
 /// `search_dwell_frames` each, and holds the one where both cameras see it.
-/// Only the near ring: the target was seen from the gaze before, and its
-/// depth error turns with the head, so a far turn would cost the grasp
-/// what it gained in view. After one round it looks where it would again:
-/// a camera covered whole is not dodged, and the task should not wander
-/// while it waits.
+/// The near ring first; the far ring only for a filter not yet settled in
+/// stereo, whose grasp one camera cannot carry (the supervisor's rule,
+/// `Status.settled`), and a far offset found is held until the filter is
+/// steady (`Status.steady`: its calibration settled too; let go at merely
+/// settled, seed 20261215's s0110 looked back with K1 still walking and one
+/// camera carried a claim 4.4 mm and 0.040 rad truly off). It clears an obstacle over half the image (campaign
+/// scenes draw up to 60 %), which the near one cannot, but turned that far
+/// the head moves a one-camera estimate by millimetres (seed 99's s0174,
+/// settled and carried on the left camera, chased it 13 s and timed out,
+/// where without the far ring it converges 0.9 mm off), and a target
+/// not seen again from there carries its depth error turned, which the
+/// supervisor's gaze rule refuses. After one round it looks where it would
+/// again: a camera covered whole is not dodged, and the task should not
+/// wander while it waits. A claim the cameras cannot confirm waits for the
+/// round (`ControlScrew.searching`): the view it looks for would confirm it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Dodging {
     blind: u32,
-    /// The offset held: 0 for none, else 1 + its index in `SEARCH_STEPS`,
-    /// one of the first `NEAR_STEPS`.
+    /// The offset held: 0 for none, else 1 + its index in `SEARCH_STEPS`.
     held: usize,
+    /// How many of `SEARCH_STEPS` the round takes.
+    steps: usize,
 }
+
+/// The near ring's offsets, the first of `SEARCH_STEPS`.
+const NEAR_STEPS: usize = 8;
 
 impl Dodging {
     /// This frame's gaze offset (pan, tilt; rad). `blind`: the gripper is
-    /// near the target and not seen by both cameras this frame.
-    pub fn step(&mut self, config: &ControlConfig, blind: bool) -> [f64; 2] {
+    /// near the target and not seen by both cameras this frame; `far`: the
+    /// far ring too; `hold_far`: a far offset found stays held.
+    pub fn step(
+        &mut self,
+        config: &ControlConfig,
+        blind: bool,
+        far: bool,
+        hold_far: bool,
+    ) -> [f64; 2] {
         self.blind = if blind { self.blind + 1 } else { 0 };
+        self.steps = if far { SEARCH_STEPS.len() } else { NEAR_STEPS };
+        // A far turn was for the cameras to calibrate; that done, it ends.
+        if self.held > NEAR_STEPS && !hold_far {
+            self.held = 0;
+        }
         let dwell = config.search_dwell_frames.max(1);
         if let Some(since) = self.blind.checked_sub(config.search_after_frames)
             && since % dwell == 0
         {
-            let round = since / dwell >= NEAR_STEPS as u32;
-            self.held = if round { 0 } else { self.held % NEAR_STEPS + 1 };
+            let round = since / dwell >= self.steps as u32;
+            self.held = if round { 0 } else { self.held % self.steps + 1 };
         }
         match self.held.checked_sub(1) {
             Some(k) => search_offset(config, k),
             None => [0.0; 2],
         }
+    }
+
+    /// Whether a round of offsets is under way.
+    pub fn searching(&self, config: &ControlConfig) -> bool {
+        let dwell = config.search_dwell_frames.max(1);
+        self.blind
+            .checked_sub(config.search_after_frames)
+            .is_some_and(|since| since / dwell < self.steps as u32)
     }
 }
 
@@ -430,31 +461,49 @@ mod tests {
         let config = ControlConfig::default();
         let mut dodge = Dodging::default();
         for _ in 0..config.search_after_frames - 1 {
-            assert_eq!(dodge.step(&config, true), [0.0, 0.0]);
+            assert_eq!(dodge.step(&config, true, false, false), [0.0, 0.0]);
         }
         // Blind long enough: the first offset, then the next after a dwell.
-        let first = dodge.step(&config, true);
+        let first = dodge.step(&config, true, false, false);
         assert_ne!(first, [0.0, 0.0]);
         for _ in 1..config.search_dwell_frames {
-            assert_eq!(dodge.step(&config, true), first);
+            assert_eq!(dodge.step(&config, true, false, false), first);
         }
-        let second = dodge.step(&config, true);
+        let second = dodge.step(&config, true, false, false);
         assert_ne!(second, first);
         // Both cameras see it: the offset holds, however long.
         for _ in 0..10 * config.search_dwell_frames {
-            assert_eq!(dodge.step(&config, false), second);
+            assert_eq!(dodge.step(&config, false, false, false), second);
         }
         // A short loss does not move the head; a long one moves on.
         for _ in 0..config.search_after_frames - 1 {
-            assert_eq!(dodge.step(&config, true), second);
+            assert_eq!(dodge.step(&config, true, false, false), second);
         }
-        let third = dodge.step(&config, true);
+        let third = dodge.step(&config, true, false, false);
         assert!(third != second && third != first, "{third:?}");
-        // Blind for a whole round: back to no offset, and it stays there.
-        for _ in 0..(NEAR_STEPS as u32 + 3) * config.search_dwell_frames {
-            dodge.step(&config, true);
-        }
-        assert_eq!(dodge.step(&config, true), [0.0, 0.0]);
+        assert!(dodge.searching(&config));
+        // Blind for a whole round: back to no offset, it stays there, and
+        // the round is over; the near ring's offsets only.
+        let ring = |dodge: &mut Dodging, far: bool, frames: usize| {
+            (0..frames)
+                .map(|_| dodge.step(&config, true, far, far))
+                .fold(0.0f64, |m, o| m.max(o[0].abs()))
+        };
+        let dwell = config.search_dwell_frames as usize;
+        let widest = ring(&mut dodge, false, NEAR_STEPS * dwell);
+        assert!(widest < 1.5 * config.search_rad[0], "{widest}");
+        assert_eq!(dodge.step(&config, true, false, false), [0.0, 0.0]);
+        assert!(!dodge.searching(&config));
+        assert_eq!(ring(&mut dodge, false, 3 * dwell), 0.0);
+        // Far: a round of both rings, turns twice the near one's.
+        let mut dodge = Dodging::default();
+        let start = config.search_after_frames as usize - 1;
+        assert_eq!(ring(&mut dodge, true, start), 0.0);
+        let widest = ring(&mut dodge, true, SEARCH_STEPS.len() * dwell);
+        assert!(widest > 1.5 * config.search_rad[0], "{widest}");
+        assert!(dodge.searching(&config));
+        assert_eq!(dodge.step(&config, true, true, true), [0.0, 0.0]);
+        assert!(!dodge.searching(&config));
     }
 
     #[test]

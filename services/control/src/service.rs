@@ -23,6 +23,16 @@ pub async fn serve(session: Session, placement: vservo_bus::Placement) -> Result
     vservo_bus::serve(session, NAME, placement, run_task).await
 }
 
+/// What the task's checks found of a frame's filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Judged {
+    frame: u64,
+    /// One camera may carry its claim (`Status.settled`).
+    settled: bool,
+    /// And its calibration had settled (`Status.steady`).
+    steady: bool,
+}
+
 /// The control service's logic for one task, fed by the bus: each frame's
 /// estimate and object in, that frame's head command and screw out.
 pub struct Control {
@@ -44,6 +54,9 @@ pub struct Control {
     targeted: bool,
     estimate: Option<Estimate>,
     object: Option<ObjectObservation>,
+    /// The newest frame the task's checks have judged (its status).
+    judged: Option<Judged>,
+    first_frame: Option<u64>,
     done_through: Option<u64>,
     unmeasured: u64,
 }
@@ -67,6 +80,8 @@ impl Control {
             targeted: false,
             estimate: None,
             object: None,
+            judged: None,
+            first_frame: None,
             done_through: None,
             unmeasured: 0,
         })
@@ -88,12 +103,35 @@ impl Control {
                 Ok(o) => self.object = Some(o),
                 Err(e) => dropped(&msg.key, &e),
             }
+        } else if msg.key == self.keys.status() {
+            match msg.decode::<Status>() {
+                Ok(st) if self.judged.is_none_or(|j| st.frame > j.frame) => {
+                    self.judged = Some(Judged {
+                        frame: st.frame,
+                        settled: st.settled,
+                        steady: st.steady,
+                    });
+                }
+                Ok(_) => {}
+                Err(e) => dropped(&msg.key, &e),
+            }
         }
         let obs = self.object.as_ref()?;
         let frame = obs.frame;
         if self.done_through.is_some_and(|d| d >= frame) {
             return None;
         }
+        // Lockstep: the frame before's judgement first, as vision waits for it.
+        let first = *self.first_frame.get_or_insert(frame);
+        if self.clock == Clock::Lockstep
+            && frame > first
+            && self.judged.is_none_or(|j| j.frame + 1 < frame)
+        {
+            return None;
+        }
+        let judged = self.judged;
+        let settled = judged.is_some_and(|j| j.settled);
+        let steady = judged.is_some_and(|j| j.steady);
         let current = self.estimate.as_ref().filter(|e| e.frame == frame);
         let stale = self
             .estimate
@@ -148,7 +186,9 @@ impl Control {
                 let blind = self.sees_gripper
                     && c.error_m < config.gaze_switch_m
                     && e.gating != Gating::Stereo;
-                let offset = self.dodging.step(config, blind);
+                // One camera may carry a settled filter's grasp: the far
+                // turns would only shake its estimate while it does.
+                let offset = self.dodging.step(config, blind, !settled, !steady);
                 let target = Gaze::looking_at(&look);
                 let target = [target.pan + offset[0], target.tilt + offset[1]];
                 let s = c.e_screw;
@@ -164,6 +204,7 @@ impl Control {
                         error_rad: Some(c.error_rad),
                         converged,
                         stale: false,
+                        searching: self.dodging.searching(config),
                     },
                     gaze_step(config, gaze_now, target, FRAME_DT_S),
                 )
@@ -187,6 +228,7 @@ impl Control {
                         error_rad: None,
                         converged: false,
                         stale: false,
+                        searching: false,
                     },
                     {
                         let home = Gaze::looking_at(&Point3::from(config.home_w_m));
@@ -205,6 +247,7 @@ impl Control {
                     error_rad: None,
                     converged: false,
                     stale: true,
+                    searching: false,
                 },
                 gaze_now,
             ),
@@ -230,7 +273,11 @@ async fn run_task(session: Session, spec: TaskSpec) -> Result<()> {
         ],
     )
     .await?;
-    while let Some(msg) = inbox.next_of_task(&keys).await {
+    // Statuses too: the lockstep waits for each frame's judgement.
+    while let Some(msg) = inbox.recv().await {
+        if msg.ends_task(&keys) {
+            break;
+        }
         if let Some((head, screw)) = control.on(&msg) {
             put(&session, &keys.head(), &head).await?;
             put(&session, &keys.screw(), &screw).await?;
@@ -301,6 +348,60 @@ mod tests {
         }
     }
 
+    /// The supervisor's judgement of `frame`.
+    fn judged(frame: u64, settled: bool) -> Incoming {
+        let st = Status {
+            frame,
+            t: frame as f64 * FRAME_DT_S,
+            state: TaskState::Running,
+            e_t_mm: None,
+            e_theta_rad: None,
+            true_e_t_mm: None,
+            true_e_theta_rad: None,
+            k1: Some(1.0),
+            visible: [6, 6],
+            gating: Gating::Stereo,
+            error: None,
+            measured_by: None,
+            unmeasured_reason: None,
+            doubt: None,
+            steady: settled,
+            settled,
+        };
+        Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: encode(&st).into(),
+        }
+    }
+
+    #[test]
+    fn lockstep_waits_for_the_frame_befores_judgement() {
+        let mut c = Control::new(&spec(Clock::Lockstep)).unwrap();
+        let w_h_e = Isometry3::translation(0.0, 0.3, 0.6);
+        c.on(&object(4, None));
+        assert!(c.on(&estimate(4, &w_h_e)).is_some(), "the first frame goes");
+        c.on(&object(5, None));
+        assert!(
+            c.on(&estimate(5, &w_h_e)).is_none(),
+            "frame 4 not judged yet"
+        );
+        // An old judgement, or garbage, does not release it.
+        assert!(c.on(&judged(3, true)).is_none());
+        let garbage = Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: b"[]".to_vec().into(),
+        };
+        assert!(c.on(&garbage).is_none());
+        let (head, screw) = c.on(&judged(4, true)).expect("frame 5 completes");
+        assert_eq!((head.frame, screw.frame), (5, 5));
+        // Realtime goes on without it.
+        let mut c = Control::new(&spec(Clock::Realtime)).unwrap();
+        c.on(&object(4, None));
+        c.on(&estimate(4, &w_h_e));
+        c.on(&object(5, None));
+        assert!(c.on(&estimate(5, &w_h_e)).is_some());
+    }
+
     #[test]
     fn a_frame_completes_with_its_estimate_and_object_and_screws_towards_the_target() {
         let mut c = Control::new(&spec(Clock::Lockstep)).unwrap();
@@ -355,6 +456,7 @@ mod tests {
         let w_h_e = Isometry3::translation(0.0, 0.3, 0.6);
         let w_h_o = Isometry3::translation(0.05, 0.3, 0.6);
         let rising = |c: &mut Control, frame: u64, target: Option<&Isometry3<f64>>| {
+            c.on(&judged(frame.saturating_sub(1), false));
             c.on(&object(frame, target));
             let (_, screw) = c.on(&estimate(frame, &w_h_e)).expect("completes");
             (w_h_e.rotation * nalgebra::Vector3::from(screw.e_screw.v)).y < 0.0
@@ -365,6 +467,7 @@ mod tests {
         let clear = (config.clear_height_m / (config.clear_speed_m_s * FRAME_DT_S)).ceil() as u64;
         assert_eq!(frames, clear);
         // Found, then dropped: it rises its clearance again.
+        c.on(&judged(99, false));
         c.on(&object(100, Some(&w_h_o)));
         c.on(&estimate(100, &w_h_e));
         let again = (101..200).filter(|&f| rising(&mut c, f, None)).count() as u64;

@@ -307,6 +307,7 @@ mod tests {
             error_rad: None,
             converged: false,
             stale: false,
+            searching: false,
         });
         // A recording may hold its task twice: one URDF all the same.
         layout.write("vservo/t-1/task", &task_spec("t-1")).unwrap();
@@ -353,6 +354,7 @@ mod tests {
                 error_rad: None,
                 converged: false,
                 stale: false,
+                searching: false,
             })
         };
         layout.write("vservo/a/task", &task_spec("a")).unwrap();

@@ -704,6 +704,7 @@ mod tests {
             error_rad: error_m.map(|_| 0.1),
             converged: false,
             stale,
+            searching: false,
         }
     }
 

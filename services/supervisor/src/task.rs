@@ -423,10 +423,12 @@ impl Supervisor {
         } else {
             0
         };
+        // While the head looks for the view that would confirm a claim,
+        // the claim waits for it.
         self.unconfirmed = match (&now, &unconfirmed) {
             (Ok(_), _) => 0,
-            (Err(_), Some(_)) => self.unconfirmed + 1,
-            (Err(_), None) => self.unconfirmed,
+            (Err(_), Some(_)) if !screw.searching => self.unconfirmed + 1,
+            (Err(_), _) => self.unconfirmed,
         };
         let failed = match (&checked, &unconfirmed) {
             (Some(doubt), _) if self.doubted >= DOUBT_FRAMES => Some((doubt, self.doubted)),
@@ -501,6 +503,7 @@ impl Supervisor {
                     _ => None,
                 }),
             steady: self.checks.steady(),
+            settled: self.checks.settled(),
         }
     }
 
@@ -604,6 +607,7 @@ impl Supervisor {
             unmeasured_reason: Some("no frame was measured".into()),
             doubt: None,
             steady: false,
+            settled: false,
         });
         s.state = state;
         s.error = reason;
@@ -854,6 +858,7 @@ mod tests {
             error_rad: Some(0.0),
             converged: false,
             stale: false,
+            searching: false,
         };
         vec![
             incoming(keys.truth(), &truth),
@@ -969,6 +974,15 @@ mod tests {
     /// `spec()` with `controller`; `frames` frames of the scene, each with
     /// `lit` LEDs in the left and right images and the screw's claim.
     fn run(controller: Controller, frames: &[([bool; 6], [bool; 6], bool)]) -> Vec<Status> {
+        let frames: Vec<_> = frames.iter().map(|&(l, r, c)| (l, r, c, false)).collect();
+        run_searching(controller, &frames)
+    }
+
+    /// As [`run`], with whether the controller is searching for a view.
+    fn run_searching(
+        controller: Controller,
+        frames: &[([bool; 6], [bool; 6], bool, bool)],
+    ) -> Vec<Status> {
         let t0 = Instant::now();
         let spec = TaskSpec {
             controller,
@@ -978,7 +992,7 @@ mod tests {
         let (w_h_e, w_h_o) = scene();
         let keys = TaskKeys::new("t1");
         let mut statuses = Vec::new();
-        for (n, (left, right, converged)) in frames.iter().enumerate() {
+        for (n, (left, right, converged, searching)) in frames.iter().enumerate() {
             let mut inputs = frame(n as u64 + 1, &w_h_e, &w_h_o);
             for (k, lit) in [(1, left), (2, right)] {
                 let mut m: LedMeasurement = inputs[k].decode().unwrap();
@@ -999,6 +1013,7 @@ mod tests {
             inputs[4] = incoming(keys.estimate(), &e);
             let mut screw: ControlScrew = inputs[5].decode().unwrap();
             screw.converged = *converged;
+            screw.searching = *searching;
             inputs[5] = incoming(keys.screw(), &screw);
             for msg in &inputs {
                 match sup.on(Some(msg), t0) {
@@ -1081,6 +1096,33 @@ mod tests {
             let e = error(&frames);
             assert!(e.ends_with(says), "{e}");
         }
+    }
+
+    #[test]
+    fn an_unconfirmed_claim_waits_while_the_head_searches_for_a_view() {
+        let (all, none) = ([true; 6], [false; 6]);
+        let unconfirmed = UNCONFIRMED_FRAMES as usize;
+        let span = |l, r, claim, searching, n| std::iter::repeat_n((l, r, claim, searching), n);
+        // A second of stereo, then the right camera blind under the claim
+        // through three times the frames a claim has, searching; then the
+        // round over, the claim has its frames to be confirmed, no more.
+        let last = |after: usize| {
+            let frames: Vec<_> = span(all, all, false, false, 25)
+                .chain(span(all, none, true, true, 3 * unconfirmed))
+                .chain(span(all, none, true, false, after))
+                .collect();
+            run_searching(Controller::HybridVerge, &frames)
+                .pop()
+                .unwrap()
+        };
+        for after in [0, unconfirmed - 1] {
+            let s = last(after);
+            assert_eq!(s.state, TaskState::Running, "{after}: {s:?}");
+        }
+        let s = last(unconfirmed);
+        assert_eq!(s.state, TaskState::Failed, "{s:?}");
+        let error = s.error.as_deref().unwrap();
+        assert!(error.contains("the cameras cannot confirm it"), "{error}");
     }
 
     #[test]

@@ -951,6 +951,7 @@ mod tests {
             unmeasured_reason: None,
             doubt: doubt.map(String::from),
             steady,
+            settled: steady,
         };
         Incoming {
             key: TaskKeys::new("t1").status().into(),
