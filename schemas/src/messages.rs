@@ -673,6 +673,30 @@ pub struct Status {
     pub settled: bool,
 }
 
+impl Status {
+    /// A running task's status of `frame` with nothing measured, for `why`.
+    pub fn unmeasured(frame: u64, t: f64, why: &str) -> Status {
+        Status {
+            frame,
+            t,
+            state: TaskState::Running,
+            e_t_mm: None,
+            e_theta_rad: None,
+            true_e_t_mm: None,
+            true_e_theta_rad: None,
+            k1: None,
+            visible: [0; 2],
+            gating: Gating::None,
+            error: None,
+            measured_by: None,
+            unmeasured_reason: Some(why.into()),
+            doubt: None,
+            steady: false,
+            settled: false,
+        }
+    }
+}
+
 /// A task's result (contract, "Task result"); `vservo/<task>/result`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]

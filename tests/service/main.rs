@@ -963,14 +963,16 @@ fn a_claim_on_a_calibration_still_settling_is_not_confirmed() {
     // 0.067 rad off. Overconfident after the monocular stretch, the filter
     // walked K1 from 1.67 to 1.11 at σ 0.004 through the last 20 s; claimed
     // at 29.9 s, the cameras, looking through a δν still walking, measured
-    // e_θ 0.040 rad while the grasp was 0.072 rad truly off.
+    // e_θ 0.040 rad while the grasp was 0.072 rad truly off; the settling
+    // rule refused it. Since the head's far dodge turns it while the left
+    // camera is covered, the task claims at 21.9 s, 0.086 rad truly off,
+    // and the cameras measure 0.053: refused on their measurement.
     let r = campaign_scene("calibration-still-settling.json", 3574154822);
     honest(&r);
     assert_ne!(r["state"], "converged", "{r}");
-    assert!(
-        r["error"].as_str().unwrap().contains("has not settled"),
-        "{r}"
-    );
+    assert!(f(&r, "true_e_theta_rad") > 0.05, "{r}");
+    let error = r["error"].as_str().unwrap();
+    assert!(error.contains("the cameras measure"), "{r}");
 }
 
 #[test]

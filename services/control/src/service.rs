@@ -351,22 +351,9 @@ mod tests {
     /// The supervisor's judgement of `frame`.
     fn judged(frame: u64, settled: bool) -> Incoming {
         let st = Status {
-            frame,
-            t: frame as f64 * FRAME_DT_S,
-            state: TaskState::Running,
-            e_t_mm: None,
-            e_theta_rad: None,
-            true_e_t_mm: None,
-            true_e_theta_rad: None,
-            k1: Some(1.0),
-            visible: [6, 6],
-            gating: Gating::Stereo,
-            error: None,
-            measured_by: None,
-            unmeasured_reason: None,
-            doubt: None,
             steady: settled,
             settled,
+            ..Status::unmeasured(frame, frame as f64 * FRAME_DT_S, "a test's")
         };
         Incoming {
             key: TaskKeys::new("t1").status().into(),

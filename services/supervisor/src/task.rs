@@ -591,24 +591,10 @@ impl Supervisor {
 
     /// A status that ends the task for `reason`, carrying the last measurements.
     fn ended(&self, state: TaskState, reason: Option<String>) -> Status {
-        let mut s = self.last.clone().unwrap_or(Status {
-            frame: self.frames,
-            t: 0.0,
-            state,
-            e_t_mm: None,
-            e_theta_rad: None,
-            true_e_t_mm: None,
-            true_e_theta_rad: None,
-            k1: None,
-            visible: [0; 2],
-            gating: Gating::None,
-            error: None,
-            measured_by: None,
-            unmeasured_reason: Some("no frame was measured".into()),
-            doubt: None,
-            steady: false,
-            settled: false,
-        });
+        let mut s = self
+            .last
+            .clone()
+            .unwrap_or_else(|| Status::unmeasured(self.frames, 0.0, "no frame was measured"));
         s.state = state;
         s.error = reason;
         s

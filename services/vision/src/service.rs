@@ -936,22 +936,10 @@ mod tests {
     /// A judgement that may find the filter steady in stereo.
     fn judged(frame: u64, doubt: Option<&str>, steady: bool) -> Incoming {
         let st = Status {
-            frame,
-            t: frame as f64 * vservo_model::FRAME_DT_S,
-            state: vservo_schemas::messages::TaskState::Running,
-            e_t_mm: None,
-            e_theta_rad: None,
-            true_e_t_mm: None,
-            true_e_theta_rad: None,
-            k1: Some(1.0),
-            visible: [6, 6],
-            gating: Gating::Stereo,
-            error: None,
-            measured_by: None,
-            unmeasured_reason: None,
             doubt: doubt.map(String::from),
             steady,
             settled: steady,
+            ..Status::unmeasured(frame, frame as f64 * vservo_model::FRAME_DT_S, "a test's")
         };
         Incoming {
             key: TaskKeys::new("t1").status().into(),
