@@ -125,7 +125,9 @@ impl Control {
         let first = *self.first_frame.get_or_insert(frame);
         if self.clock == Clock::Lockstep
             && frame > first
-            && self.judged.is_none_or(|j| j.frame + 1 < frame)
+            && self
+                .judged
+                .is_none_or(|j| j.frame.saturating_add(1) < frame)
         {
             return None;
         }
@@ -381,6 +383,15 @@ mod tests {
         assert!(c.on(&garbage).is_none());
         let (head, screw) = c.on(&judged(4, true)).expect("frame 5 completes");
         assert_eq!((head.frame, screw.frame), (5, 5));
+        // A peer's judgement of the last frame there can be overflows nothing.
+        let last = Status::unmeasured(u64::MAX, 0.0, "a peer's");
+        let last = Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: encode(&last).into(),
+        };
+        assert!(c.on(&last).is_none());
+        c.on(&object(6, None));
+        assert!(c.on(&estimate(6, &w_h_e)).is_some());
         // Realtime goes on without it.
         let mut c = Control::new(&spec(Clock::Realtime)).unwrap();
         c.on(&object(4, None));

@@ -660,7 +660,7 @@ impl Vision {
         // first, so every run associates against the same prediction and
         // seeks the gripper again at the same frame.
         let predicted_through = self.prediction.and_then(|p| p.frame);
-        let behind = |through: Option<u64>| through.is_none_or(|f| f + 1 < frame);
+        let behind = |through: Option<u64>| through.is_none_or(|f| f.saturating_add(1) < frame);
         if self.lockstep
             && frame > first
             && (behind(predicted_through) || behind(self.judged_through))
@@ -1034,6 +1034,17 @@ mod tests {
         v.on(&left);
         assert!(matches!(v.on(&right), Step::Wait));
         assert!(matches!(v.on(&estimate(2, &w_h_e)), Step::Frame(..)));
+        // A peer's judgement of the last frame there can be overflows nothing.
+        let last = Incoming {
+            key: TaskKeys::new("t1").status().into(),
+            payload: encode(&Status::unmeasured(u64::MAX, 0.0, "a peer's")).into(),
+        };
+        assert!(matches!(v.on(&last), Step::Wait));
+        let (left, _) = image(4, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
+        let (right, _) = image(4, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
+        v.on(&left);
+        v.on(&right);
+        assert!(matches!(v.on(&estimate(3, &w_h_e)), Step::Frame(..)));
     }
 
     /// The task's checks doubting the estimate for `DOUBTED_FRAMES` statuses
