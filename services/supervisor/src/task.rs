@@ -342,13 +342,8 @@ impl Supervisor {
             .and_then(|o| o.w_h_o)
             .and_then(|o| o.isometry())
             .ok_or("the target's markers have not both been seen whole by both cameras")?;
-        if let Some(away) = object
-            .and_then(|o| o.view_gaze_rad)
-            .filter(|&a| a > VIEW_GAZE_RAD)
-        {
-            return Err(format!(
-                "the target was seen whole from gazes {away:.2} rad away on average, and the cameras' depth error turns with the head"
-            ));
+        if let Some(far) = seen_far(object) {
+            return Err(far);
         }
         let a = w_h_o * Point3::origin();
         let b = w_h_o * Point3::new(0.0, 1.0, 0.0);
@@ -413,7 +408,7 @@ impl Supervisor {
             .flatten();
         let unconfirmed = match &now {
             Err(why) if screw.converged && checked.is_none() => self
-                .vouched(estimate)
+                .vouched(estimate, p.object.as_ref())
                 .err()
                 .map(|not| format!("the cameras cannot confirm it: {why}; {not}")),
             _ => None,
@@ -525,8 +520,15 @@ impl Supervisor {
     /// measurement in the last `AGREED_FRAMES`, and now one camera's LEDs
     /// back it, or both cameras' LEDs that lie nearly on a line back a
     /// hybrid estimate, which the kinematics carry. ECL has nothing else:
-    /// its estimate is that fit.
-    fn vouched(&self, estimate: &Estimate) -> Result<(), String> {
+    /// its estimate is that fit. The gaze rule binds it too: the target it
+    /// is aligned with carries another gaze's depth error either way (seed
+    /// 424242's s0063: refused in stereo on a target seen 0.37 rad away, one
+    /// camera then carried the claim 4.3 mm truly off).
+    fn vouched(
+        &self,
+        estimate: &Estimate,
+        object: Option<&ObjectObservation>,
+    ) -> Result<(), String> {
         let carried = estimate.gating == Gating::Monocular
             || (self.thin
                 && matches!(
@@ -548,6 +550,9 @@ impl Supervisor {
                 f64::from(SETTLED_FRAMES) * FRAME_DT_S,
                 f64::from(self.checks.consistent_stereo_frames()) * FRAME_DT_S
             ));
+        }
+        if let Some(far) = seen_far(object) {
+            return Err(far);
         }
         match self.agreed_frame {
             Some(f) if f.saturating_add(AGREED_FRAMES) >= estimate.frame => Ok(()),
@@ -664,6 +669,17 @@ impl Supervisor {
 
 /// Why a task ran out of time: what the controller still saw, and what
 /// held the arm back.
+/// The gaze rule: why a target seen whole only from gazes farther than
+/// `VIEW_GAZE_RAD` from the head's cannot confirm a grasp.
+fn seen_far(object: Option<&ObjectObservation>) -> Option<String> {
+    object
+        .and_then(|o| o.view_gaze_rad)
+        .filter(|&a| a > VIEW_GAZE_RAD)
+        .map(|away| format!(
+            "the target was seen whole from gazes {away:.2} rad away on average, and the cameras' depth error turns with the head"
+        ))
+}
+
 fn timed_out(
     truth: &GroundTruth,
     screw: &ControlScrew,
@@ -969,6 +985,16 @@ mod tests {
         controller: Controller,
         frames: &[([bool; 6], [bool; 6], bool, bool)],
     ) -> Vec<Status> {
+        run_seen(controller, frames, |_, _| {})
+    }
+
+    /// As [`run_searching`], each frame's target observation changed by
+    /// `seen` (given the frame's index).
+    fn run_seen(
+        controller: Controller,
+        frames: &[([bool; 6], [bool; 6], bool, bool)],
+        seen: impl Fn(usize, &mut ObjectObservation),
+    ) -> Vec<Status> {
         let t0 = Instant::now();
         let spec = TaskSpec {
             controller,
@@ -989,6 +1015,9 @@ mod tests {
                 }
                 inputs[k] = incoming(keys.leds(m.side), &m);
             }
+            let mut object: ObjectObservation = inputs[3].decode().unwrap();
+            seen(n, &mut object);
+            inputs[3] = incoming(keys.object(), &object);
             let mut e: Estimate = inputs[4].decode().unwrap();
             e.controller = controller;
             e.gating = match (left.contains(&true), right.contains(&true)) {
@@ -1082,6 +1111,40 @@ mod tests {
             let e = error(&frames);
             assert!(e.ends_with(says), "{e}");
         }
+    }
+
+    /// The gaze rule binds a claim one camera carries: settled and agreed
+    /// in stereo, then the target's view turned far from the head's gaze
+    /// (seed 424242's s0063), the claim is not confirmed and fails.
+    #[test]
+    fn one_camera_carries_no_claim_on_a_target_seen_from_far_gazes() {
+        let (all, none) = ([true; 6], [false; 6]);
+        let settled = SETTLED_FRAMES as usize;
+        let frames: Vec<_> = std::iter::repeat_n((all, all, false, false), settled)
+            .chain(std::iter::repeat_n(
+                (all, none, true, false),
+                UNCONFIRMED_FRAMES as usize,
+            ))
+            .collect();
+        let near = run_seen(Controller::HybridVerge, &frames, |_, _| {});
+        assert_eq!(near.last().unwrap().state, TaskState::Converged);
+        let far = run_seen(Controller::HybridVerge, &frames, |n, o| {
+            if n >= settled {
+                o.view_gaze_rad = Some(VIEW_GAZE_RAD + 0.07);
+            }
+        });
+        assert!(
+            far.iter().all(|s| s.state != TaskState::Converged),
+            "{:?}",
+            far.iter().find(|s| s.state == TaskState::Converged)
+        );
+        let last = far.last().unwrap();
+        assert_eq!(last.state, TaskState::Failed, "{last:?}");
+        let error = last.error.as_deref().unwrap();
+        assert!(
+            error.ends_with("the target was seen whole from gazes 0.37 rad away on average, and the cameras' depth error turns with the head"),
+            "{error}"
+        );
     }
 
     #[test]
