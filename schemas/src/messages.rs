@@ -488,6 +488,18 @@ pub struct ObjectObservation {
     pub view_gaze_rad: Option<f64>,
 }
 
+/// A target seen whole from gazes farther than this from the head's, on
+/// average (rad), cannot confirm a grasp (the supervisor's gaze rule; the
+/// controller then looks at it again): the cameras' depth error turns with
+/// the head, and the target carries it turned by that angle while the
+/// gripper seen now does not. 2 % of depth error at the target's 0.6 m,
+/// turned by 0.3 rad, is 3.6 mm. Seed 31415's s0008, its target seen only
+/// as the head first turned to it, 0.49 rad away, converged 9.5 mm truly
+/// off while the cameras measured 0.4 mm; the other converged tasks on
+/// seeds 1 and 31415 rested on views up to 0.30 rad away (one at 0.42) and
+/// were right to 2.2 mm.
+pub const VIEW_GAZE_RAD: f64 = 0.3;
+
 /// The observability level of one filter update (section IV-C).
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, utoipa::ToSchema,

@@ -935,6 +935,23 @@ fn a_target_first_seen_from_a_far_gaze_no_longer_costs_the_grasp() {
 }
 
 #[test]
+fn a_target_seen_whole_only_as_the_head_first_turned_is_looked_at_again_from_above() {
+    // Seed 20261215's scene 55: the markers were seen whole only while the
+    // head first turned to them, 0.32 rad from where it then looked, and
+    // the gripper shaded them from there on. Both cameras saw the grasp,
+    // truly 0.47 mm off, but the gaze rule refused the target, and the task
+    // failed unconfirmed. The grasp now rises above the target for fresh
+    // views; and those views count as whole since a blob's size is taken at
+    // unit range and with the image plane's 1/cos³ θ (the largest blob,
+    // 0.34 rad off the axis, had held every later one at 0.84 of it).
+    converged_within(
+        &campaign_scene("target-seen-as-the-head-turned.json", 3975626173),
+        1.0,
+        0.01,
+    );
+}
+
+#[test]
 fn ecl_on_a_baseline_far_too_long_never_claims_its_biased_grasp() {
     // Seed 99's scene 69: ECL, a baseline calibrated 1.47 times too long.
     // Associated against its own mis-scaled prediction, both cameras kept

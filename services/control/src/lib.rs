@@ -8,6 +8,7 @@ use vservo_geometry::{Screw, angle_axis};
 use vservo_model::{FRAME_DT_S, Gaze, Gripper, LED_COUNT, StereoRig};
 
 pub use vservo_schemas::config::ControlConfig;
+use vservo_schemas::messages::VIEW_GAZE_RAD;
 
 /// Eq. 1: ᴳH_O = (ᵂH_E · ᴱH_G)⁻¹ · ᵂH_O, the control error.
 pub fn control_error(
@@ -208,6 +209,57 @@ impl Presenting {
         let turn = self.turn?;
         self.frames += 1;
         Some(turned(turn))
+    }
+}
+
+/// How far above the target the grasp waits while the cameras look at it
+/// again (m): clear of the gripper's shade at the cameras' angle.
+pub const RELOOK_RISE_M: f64 = 0.06;
+/// The longest the grasp waits above the target for fresh views (4 s).
+pub const RELOOK_MAX_FRAMES: u32 = 100;
+/// Looks again a task may take: a target its gripper does not shade is seen
+/// afresh at the first.
+pub const RELOOKS: u32 = 2;
+
+/// A fresh look at a target seen whole only from gazes far from the head's
+/// (more than `VIEW_GAZE_RAD` on average), which the supervisor's gaze rule
+/// refuses to confirm a grasp on. Near the goal the gripper shades the
+/// markers, so no view of them comes while it is there: the grasp rises
+/// `RELOOK_RISE_M` above the target and waits, the head looking on, until
+/// the views rest on gazes within half `VIEW_GAZE_RAD` of its own (the
+/// vision service keeps the last 50 whole views), then comes down. Seed 1's
+/// s0121: the target seen whole only while the head first turned to it,
+/// 0.36 rad from where it then looked, the grasp truly 0.4 mm off failed
+/// unconfirmed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Relooking {
+    /// Frames of the look under way; None: none under way.
+    frames: Option<u32>,
+    taken: u32,
+}
+
+impl Relooking {
+    /// This frame's object to servo to instead of `w_h_o`, if any. `near`:
+    /// the grasp is near the goal, where it shades the target; `view_gaze_rad`:
+    /// the vision service's angle to the target's views.
+    pub fn waypoint(
+        &mut self,
+        w_h_o: &Isometry3<f64>,
+        view_gaze_rad: Option<f64>,
+        near: bool,
+    ) -> Option<Isometry3<f64>> {
+        let away = view_gaze_rad.unwrap_or(0.0);
+        self.frames = match self.frames {
+            None if near && away > VIEW_GAZE_RAD && self.taken < RELOOKS => {
+                self.taken += 1;
+                Some(0)
+            }
+            Some(f) if away > 0.5 * VIEW_GAZE_RAD && f < RELOOK_MAX_FRAMES => Some(f + 1),
+            Some(_) => None,
+            None => None,
+        };
+        self.frames
+            .map(|_| Translation3::new(0.0, -RELOOK_RISE_M, 0.0) * w_h_o)
     }
 }
 
@@ -504,6 +556,30 @@ mod tests {
         assert!(dodge.searching(&config));
         assert_eq!(dodge.step(&config, true, true, true), [0.0, 0.0]);
         assert!(!dodge.searching(&config));
+    }
+
+    #[test]
+    fn relooking_rises_above_a_target_seen_from_far_gazes_until_seen_near() {
+        let w_h_o = Isometry3::translation(0.1, 0.3, 0.6);
+        let above = Translation3::new(0.0, -RELOOK_RISE_M, 0.0) * w_h_o;
+        let far = Some(VIEW_GAZE_RAD + 0.06);
+        let mut look = Relooking::default();
+        // Views near the head's, or the grasp not yet near: no look.
+        assert_eq!(look.waypoint(&w_h_o, Some(VIEW_GAZE_RAD), true), None);
+        assert_eq!(look.waypoint(&w_h_o, far, false), None);
+        // Near and far: up, and it stays up while the views are not yet near,
+        // wherever the grasp is.
+        assert_eq!(look.waypoint(&w_h_o, far, true), Some(above));
+        assert_eq!(look.waypoint(&w_h_o, Some(0.2), false), Some(above));
+        // Views within half the rule's angle: down.
+        assert_eq!(look.waypoint(&w_h_o, Some(0.14), false), None);
+        // A second look ends after its frames; there is no third.
+        assert_eq!(look.waypoint(&w_h_o, far, true), Some(above));
+        for _ in 0..RELOOK_MAX_FRAMES {
+            assert_eq!(look.waypoint(&w_h_o, far, true), Some(above));
+        }
+        assert_eq!(look.waypoint(&w_h_o, far, true), None);
+        assert_eq!(look.waypoint(&w_h_o, far, true), None);
     }
 
     #[test]

@@ -11,7 +11,8 @@ use vservo_schemas::keys::TaskKeys;
 use vservo_schemas::messages::*;
 
 use crate::{
-    Clearing, Dodging, Presenting, Searching, Settling, gaze_point, gaze_step, scaled_grasp, servo,
+    Clearing, Dodging, Presenting, Relooking, Searching, Settling, gaze_point, gaze_step,
+    scaled_grasp, servo,
 };
 
 pub const NAME: vservo_schemas::messages::Service = vservo_schemas::messages::Service::Control;
@@ -50,6 +51,7 @@ pub struct Control {
     searching: Searching,
     dodging: Dodging,
     presenting: Presenting,
+    relooking: Relooking,
     /// The last frame had a target to servo to.
     targeted: bool,
     estimate: Option<Estimate>,
@@ -77,6 +79,7 @@ impl Control {
             searching: Searching::default(),
             dodging: Dodging::default(),
             presenting: Presenting::default(),
+            relooking: Relooking::default(),
             targeted: false,
             estimate: None,
             object: None,
@@ -174,7 +177,13 @@ impl Control {
                     self.presenting
                         .waypoint(rig, e_g, e_h_g, k1, &w_h_o, stereo)
                 });
-                let waypoint = waypoint.flatten();
+                // A target seen only from far gazes is looked at again from
+                // above, where the gripper does not shade it.
+                let near = servo(config, &w_h_e, e_h_g, k1, &w_h_o).error_m < config.gaze_switch_m
+                    && !self.dodging.searching(config);
+                let waypoint = waypoint
+                    .flatten()
+                    .or_else(|| self.relooking.waypoint(&w_h_o, obs.view_gaze_rad, near));
                 let c = servo(config, &w_h_e, e_h_g, k1, &waypoint.unwrap_or(w_h_o));
                 let converged = match waypoint {
                     Some(_) => {

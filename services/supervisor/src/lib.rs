@@ -67,16 +67,7 @@ pub const UNCONFIRMED_FRAMES: u32 = 125;
 pub const AGREE_M: f64 = 0.004;
 pub const AGREE_RAD: f64 = 0.02;
 pub const AGREED_FRAMES: u64 = 250;
-/// A target seen whole from gazes farther than this from the head's, on
-/// average (rad), cannot confirm a grasp: the cameras' depth error turns
-/// with the head, and the target carries it turned by that angle while the
-/// gripper seen now does not. 2 % of depth error at the target's 0.6 m,
-/// turned by 0.3 rad, is 3.6 mm. Seed 31415's s0008, its target seen only
-/// as the head first turned to it, 0.49 rad away, converged 9.5 mm truly
-/// off while the cameras measured 0.4 mm; the other converged tasks on
-/// seeds 1 and 31415 rested on views up to 0.30 rad away (one at 0.42) and
-/// were right to 2.2 mm.
-pub const VIEW_GAZE_RAD: f64 = 0.3;
+pub use vservo_schemas::messages::VIEW_GAZE_RAD;
 /// A task that has not found its target in this many frames (16 s), the
 /// gripper having risen clear of it and the head having searched round
 /// home, fails naming what is missing.
