@@ -935,19 +935,18 @@ fn a_target_first_seen_from_a_far_gaze_no_longer_costs_the_grasp() {
 }
 
 #[test]
-fn a_target_seen_whole_only_as_the_head_first_turned_is_looked_at_again_from_above() {
-    // Seed 20261215's scene 55: the markers were seen whole only while the
-    // head first turned to them, 0.32 rad from where it then looked, and
-    // the gripper shaded them from there on. Both cameras saw the grasp,
-    // truly 0.47 mm off, but the gaze rule refused the target, and the task
-    // failed unconfirmed. The grasp now rises above the target for fresh
-    // views; and those views count as whole since a blob's size is taken at
-    // unit range and with the image plane's 1/cos³ θ (the largest blob,
-    // 0.34 rad off the axis, had held every later one at 0.84 of it).
+fn a_target_seen_only_before_the_head_turned_away_is_looked_at_again_from_above() {
+    // Seed 4242's scene 17: the markers were seen whole as the task began;
+    // then the head's dodge found both cameras a view of the gripper 0.26 rad
+    // of pan away and held it, and the gripper shaded the markers from
+    // there. Both cameras saw the grasp, but the gaze rule refused a target
+    // seen 0.33 rad away, and the task failed unconfirmed 3.22 mm truly off.
+    // The grasp now rises above the target for fresh views from the gaze
+    // held, and comes down on them.
     converged_within(
-        &campaign_scene("target-seen-as-the-head-turned.json", 3975626173),
-        1.0,
-        0.01,
+        &campaign_scene("target-seen-before-a-dodge.json", 618156534),
+        1.5,
+        0.02,
     );
 }
 

@@ -56,11 +56,6 @@ pub struct ObjectTracker {
     shade: [BodyBox; 4],
     /// The gripper's LEDs in E, whose glow tints a marker it overlaps.
     leds: [Point3<f64>; LED_COUNT],
-    /// The cameras of the first frame, through which blobs are sized: the
-    /// yardstick must not move when the calibration does (a baseline
-    /// corrected by a third moves every range by as much, and the area at
-    /// unit range by twice that, against the largest).
-    sizing: Option<[Camera; 2]>,
 }
 
 /// One whole view of a marker: its blobs in both images and the head's pose.
@@ -68,19 +63,7 @@ pub struct ObjectTracker {
 struct View {
     blobs: [Candidate; 2],
     on_axis: [OnAxis; 2],
-    /// The marker's range from each camera then, through the sizing cameras (m).
-    range_m: [f64; 2],
     w_h_c: Isometry3<f64>,
-}
-
-/// A marker's whole blobs in both images this frame.
-#[derive(Debug, Clone, Copy)]
-struct Whole {
-    blobs: [Candidate; 2],
-    on_axis: [OnAxis; 2],
-    range_m: [f64; 2],
-    /// Triangulated through the cameras as calibrated now.
-    p: Point3<f64>,
 }
 
 /// Views of a marker averaged into its position: the pixel noise of one
@@ -101,15 +84,11 @@ const WHOLE_SLACK_PX: f64 = 1.5;
 /// this share of the larger.
 const BOTH_SHARE: f64 = 0.8;
 
-/// A marker's blob as it would look on the optical axis at unit range
-/// (px·m², px·m). A ball at range r and angle θ off the axis spans an
-/// angle 2R/r, which the image plane stretches by 1/cos θ across the line
-/// to the image centre and by 1/cos² θ along it: its area grows as
-/// 1/cos³ θ and shrinks as 1/r². Both vary as the head turns (its cameras
-/// sit off its axes), so the largest blob, the mark of a whole marker, is
-/// compared in these units. Seed 20261215's s0055: measured as 1/cos² θ
-/// alone, the largest, set at 0.34 rad off the axis as the head first
-/// turned, was 0.84 of every later whole blob's, and nothing after was whole.
+/// A marker's blob as it would look on the optical axis. A ball's image
+/// grows as 1/cos θ away from the axis (its depth shrinks at the same
+/// range), its area as 1/cos² θ, so a marker looks largest near the edge
+/// of the image, and its size there must not make it look shaded at the
+/// centre.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct OnAxis {
     area_px: f64,
@@ -117,25 +96,11 @@ struct OnAxis {
 }
 
 impl OnAxis {
-    /// `c` seen from `range_m`.
-    fn of(c: &Candidate, intrinsics: &Intrinsics, range_m: f64) -> Self {
-        let ray = intrinsics.ray(c.x, c.y);
-        let cos = 1.0 / ray.norm();
-        // The box's half-extents along x and y, of the ellipse whose
-        // semi-axes are stretched 1/cos² radially and 1/cos across.
-        let radial = nalgebra::Vector2::new(ray.x, ray.y)
-            .try_normalize(1e-12)
-            .unwrap_or_else(nalgebra::Vector2::x);
-        let stretch = |along: f64, across: f64| {
-            (along.powi(2) / cos.powi(4) + across.powi(2) / cos.powi(2)).sqrt()
-        };
-        let (sx, sy) = (stretch(radial.x, radial.y), stretch(radial.y, radial.x));
+    fn of(c: &Candidate, intrinsics: &Intrinsics) -> Self {
+        let cos = 1.0 / intrinsics.ray(c.x, c.y).norm();
         Self {
-            area_px: c.area_px as f64 * cos.powi(3) * range_m * range_m,
-            size_px: [
-                c.size_px[0] as f64 / sx * range_m,
-                c.size_px[1] as f64 / sy * range_m,
-            ],
+            area_px: c.area_px as f64 * cos * cos,
+            size_px: c.size_px.map(|v| v as f64 * cos),
         }
     }
 
@@ -146,11 +111,10 @@ impl OnAxis {
         }
     }
 
-    /// Whether this blob, seen from `range_m`, is the whole marker, by the
-    /// largest seen.
-    fn whole(&self, largest: &Self, range_m: f64) -> bool {
+    /// Whether this blob is the whole marker, by the largest seen.
+    fn whole(&self, largest: &Self) -> bool {
         let [w, h] = self.size_px;
-        let slack = WHOLE_SLACK_PX * range_m;
+        let slack = WHOLE_SLACK_PX;
         self.area_px >= WHOLE_SHARE * largest.area_px
             && (w - h).abs() <= slack
             && w + slack >= largest.size_px[0]
@@ -196,7 +160,6 @@ impl Default for ObjectTracker {
             views: [0, 1].map(|_| VecDeque::with_capacity(REMEMBERED_VIEWS)),
             last_px: [[None; 2]; 2],
             largest: Default::default(),
-            sizing: None,
             shade: Gripper::default().body().map(|b| BodyBox {
                 half_extents: b.half_extents + Vector3::repeat(MARKER_RADIUS_M + SHADE_MARGIN_M),
                 ..b
@@ -222,32 +185,26 @@ impl ObjectTracker {
     }
 
     /// The largest blob of marker `m` (0: A, 1: B) in camera `k`'s image,
-    /// searched near where it was last, else anywhere.
-    fn marker(&mut self, m: usize, k: usize, image: &RgbImage) -> Option<Candidate> {
+    /// searched near where it was last, else anywhere; None unless it is
+    /// seen whole.
+    fn marker(
+        &mut self,
+        m: usize,
+        k: usize,
+        image: &RgbImage,
+        intrinsics: &Intrinsics,
+    ) -> Option<(Candidate, OnAxis)> {
         let (w, h) = image.dimensions();
         let near = self.last_px[k][m].and_then(|p| Roi::around([p], MARKER_MARGIN_PX, w, h));
         let best = near
             .and_then(|roi| self.largest(m, image, Some(roi)))
             .or_else(|| self.largest(m, image, None));
         self.last_px[k][m] = best.map(|c| [c.x, c.y]);
-        best
-    }
-
-    /// `c`, marker `m`'s blob in camera `k`'s image seen from `range_m`, as
-    /// it would look on the axis at unit range, if it is whole by the
-    /// largest so far.
-    fn whole(
-        &mut self,
-        m: usize,
-        k: usize,
-        c: &Candidate,
-        intrinsics: &Intrinsics,
-        range_m: f64,
-    ) -> Option<OnAxis> {
-        let blob = OnAxis::of(c, intrinsics, range_m);
+        let c = best?;
+        let blob = OnAxis::of(&c, intrinsics);
         let largest = &mut self.largest[k][m];
         *largest = largest.max(blob);
-        blob.whole(largest, range_m).then_some(blob)
+        blob.whole(largest).then_some((c, blob))
     }
 
     /// Whether marker `w_x` may be cut or tinted in either image: by the
@@ -294,80 +251,53 @@ impl ObjectTracker {
         w_h_c: &Isometry3<f64>,
         gripper: Option<&GripperBelief>,
     ) -> ObjectView {
-        let mut blobs: [[Option<Candidate>; 2]; 2] = [[None; 2]; 2];
+        let mut blobs: [[Option<(Candidate, OnAxis)>; 2]; 2] = [[None; 2]; 2];
         for (m, per_camera) in blobs.iter_mut().enumerate() {
             for (k, blob) in per_camera.iter_mut().enumerate() {
-                *blob = self.marker(m, k, images[k]);
-            }
-        }
-        // Each marker's pair of blobs, if both are whole.
-        let mut whole: [Option<Whole>; 2] = [None; 2];
-        for (m, slot) in whole.iter_mut().enumerate() {
-            let [Some(l), Some(r)] = blobs[m] else {
-                continue;
-            };
-            let px = [l, r].map(|c| Point2::new(c.x, c.y));
-            let Some(p) = triangulate(&cameras[0], &cameras[1], w_h_c, &px[0], &px[1]) else {
-                continue;
-            };
-            let sizing = *self.sizing.get_or_insert(*cameras);
-            let Some(range_m) = triangulate(&sizing[0], &sizing[1], w_h_c, &px[0], &px[1])
-                .map(|q| sizing.map(|cam| (q - w_h_c * cam.c_h_cam * Point3::origin()).norm()))
-            else {
-                continue;
-            };
-            if let (Some(l_axis), Some(r_axis)) = (
-                self.whole(m, 0, &l, &cameras[0].intrinsics, range_m[0]),
-                self.whole(m, 1, &r, &cameras[1].intrinsics, range_m[1]),
-            ) {
-                *slot = Some(Whole {
-                    blobs: [l, r],
-                    on_axis: [l_axis, r_axis],
-                    range_m,
-                    p,
-                });
+                *blob = self.marker(m, k, images[k], &cameras[k].intrinsics);
             }
         }
         for k in 0..2 {
-            if let [Some(a), Some(b)] = whole.map(|w| w.map(|w| w.blobs[k]))
+            if let (Some((a, _)), Some((b, _))) = (blobs[0][k], blobs[1][k])
                 && overlap(&a, &b)
             {
                 let cut = usize::from(b.area_px < a.area_px);
-                whole[cut] = None;
+                blobs[cut][k] = None;
             }
         }
         let mut seen = [None; 2];
         for (m, slot) in seen.iter_mut().enumerate() {
-            let Some(Whole {
-                blobs: [l, r],
-                on_axis: [l_axis, r_axis],
-                range_m,
-                p,
-            }) = whole[m]
-            else {
+            let [l, r] = blobs[m];
+            // Both cameras see a marker from nearly the same distance (a
+            // tenth apart at most), so a whole marker has nearly the same
+            // area in both.
+            let (Some((l, l_axis)), Some((r, r_axis))) = (l, r) else {
                 continue;
             };
-            // At unit range a whole marker has the same area in both images.
             let (lo, hi) = (
                 l_axis.area_px.min(r_axis.area_px),
                 l_axis.area_px.max(r_axis.area_px),
             );
-            if lo < BOTH_SHARE * hi || gripper.is_some_and(|g| self.shaded(&p, cameras, w_h_c, g)) {
+            if lo < BOTH_SHARE * hi {
                 continue;
             }
-            *slot = Some(p);
+            let px = [l, r].map(|c| Point2::new(c.x, c.y));
+            *slot = triangulate(&cameras[0], &cameras[1], w_h_c, &px[0], &px[1])
+                .filter(|p| !gripper.is_some_and(|g| self.shaded(p, cameras, w_h_c, g)));
+            if slot.is_none() {
+                continue;
+            }
             // A view that looked whole before a larger blob showed what
             // whole is was shaded after all.
             let largest = [self.largest[0][m], self.largest[1][m]];
             let memory = &mut self.views[m];
-            memory.retain(|v| (0..2).all(|k| v.on_axis[k].whole(&largest[k], v.range_m[k])));
+            memory.retain(|v| (0..2).all(|k| v.on_axis[k].whole(&largest[k])));
             if memory.len() == REMEMBERED_VIEWS {
                 memory.pop_front();
             }
             memory.push_back(View {
                 blobs: [l, r],
                 on_axis: [l_axis, r_axis],
-                range_m,
                 w_h_c: *w_h_c,
             });
         }
@@ -416,14 +346,14 @@ impl ObjectTracker {
     }
 }
 
-/// A view triangulated through `cameras`, and its area in each image as on
-/// the axis at unit range from there: the same for both markers, when whole.
+/// A view triangulated through `cameras`, and its on-axis area in each image
+/// times the marker's depth² there: the same for both markers, when whole.
 fn sized(v: &View, cameras: &[Camera; 2]) -> Option<(Point3<f64>, [f64; 2])> {
     let [l, r] = v.blobs.map(|c| Point2::new(c.x, c.y));
     let p = triangulate(&cameras[0], &cameras[1], &v.w_h_c, &l, &r)?;
     let size = [0, 1].map(|k| {
-        let range_m = (p - v.w_h_c * cameras[k].c_h_cam * Point3::origin()).norm();
-        OnAxis::of(&v.blobs[k], &cameras[k].intrinsics, range_m).area_px
+        let z = ((v.w_h_c * cameras[k].c_h_cam).inverse() * p).z;
+        v.on_axis[k].area_px * z * z
     });
     Some((p, size))
 }
@@ -452,17 +382,13 @@ mod tests {
         })
     }
 
-    /// Marker B's largest blob in camera 0's image, if whole, seen from 0.6 m.
-    fn whole_blob(tracker: &mut ObjectTracker, image: &RgbImage) -> Option<Candidate> {
-        let intrinsics = Intrinsics::centred(450.0);
-        let c = tracker.marker(1, 0, image)?;
-        tracker.whole(1, 0, &c, &intrinsics, 0.6).map(|_| c)
-    }
-
     #[test]
     fn a_marker_cut_on_one_side_is_not_whole_though_its_area_barely_changes() {
         let mut tracker = ObjectTracker::default();
-        let whole = whole_blob(&mut tracker, &disc(f64::INFINITY)).expect("a whole marker");
+        let intrinsics = Intrinsics::centred(450.0);
+        let (whole, _) = tracker
+            .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
+            .expect("a whole marker");
         // A hard-edged disc of whole pixels: its centre to a fifth of a pixel.
         assert!(
             (whole.x - 60.3).abs() < 0.2 && (whole.y - 40.6).abs() < 0.2,
@@ -481,55 +407,13 @@ mod tests {
             "{shaded:?}"
         );
         assert!(whole.x - shaded.x > 0.25, "{shaded:?}");
-        assert!(whole_blob(&mut tracker, &cut).is_none());
+        assert!(tracker.marker(1, 0, &cut, &intrinsics).is_none());
         // The whole marker again is whole again.
-        assert!(whole_blob(&mut tracker, &disc(f64::INFINITY)).is_some());
-    }
-
-    /// A ball 0.6 m away, 0.35 rad off the axis to the right, its blob
-    /// stretched along and across the line to the centre as the image plane
-    /// stretches it; then the same ball on the axis from 0.64 m. Both are
-    /// whole, and a blob cut by a fifth of its width on the axis is not.
-    #[test]
-    fn a_whole_marker_is_whole_wherever_in_the_image_and_from_whatever_range() {
-        let intrinsics = Intrinsics::centred(450.0);
-        let (f, radius_m) = (450.0, 0.009);
-        let ellipse = |cx: f64, cy: f64, rx: f64, ry: f64| {
-            RgbImage::from_fn(intrinsics.width, intrinsics.height, |x, y| {
-                let (dx, dy) = ((x as f64 - cx) / rx, (y as f64 - cy) / ry);
-                if dx * dx + dy * dy <= 1.0 {
-                    Rgb([50, 90, 215])
-                } else {
-                    Rgb([120, 120, 120])
-                }
-            })
-        };
-        let theta: f64 = 0.35;
-        let at_edge = |range_m: f64| {
-            let r = f * radius_m / range_m;
-            let cx = intrinsics.cx + f * theta.tan();
-            ellipse(cx, intrinsics.cy, r / theta.cos().powi(2), r / theta.cos())
-        };
-        let on_axis = |range_m: f64, keep: f64| {
-            let r = f * radius_m / range_m;
-            let mut image = ellipse(intrinsics.cx, intrinsics.cy, r, r);
-            let cut = intrinsics.cx - r + 2.0 * r * keep;
-            for (x, _, px) in image.enumerate_pixels_mut() {
-                if x as f64 > cut {
-                    *px = Rgb([120, 120, 120]);
-                }
-            }
-            image
-        };
-        let mut tracker = ObjectTracker::default();
-        let mut seen = |image: &RgbImage, range_m: f64| {
-            let c = tracker.marker(1, 0, image).expect("a blob");
-            tracker.whole(1, 0, &c, &intrinsics, range_m).is_some()
-        };
-        assert!(seen(&at_edge(0.6), 0.6));
-        assert!(seen(&on_axis(0.64, 1.0), 0.64));
-        assert!(!seen(&on_axis(0.64, 0.8), 0.64));
-        assert!(seen(&at_edge(0.6), 0.6));
+        assert!(
+            tracker
+                .marker(1, 0, &disc(f64::INFINITY), &intrinsics)
+                .is_some()
+        );
     }
 
     #[test]
