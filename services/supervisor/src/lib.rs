@@ -67,6 +67,11 @@ pub const UNCONFIRMED_FRAMES: u32 = 125;
 pub const AGREE_M: f64 = 0.004;
 pub const AGREE_RAD: f64 = 0.02;
 pub const AGREED_FRAMES: u64 = 250;
+/// The fewest LEDs with which one camera carries an agreement on. Three fix
+/// a pose only up to P3P's ambiguity, and its depth loosely: seed 271828's
+/// s0115, carried on the left camera's three for 3.8 s after agreeing in
+/// stereo 1.9 mm off, converged 5.04 mm and 0.045 rad truly off.
+pub const CARRY_LEDS: usize = 4;
 pub use vservo_schemas::messages::VIEW_GAZE_RAD;
 /// A task that has not found its target in this many frames (16 s), the
 /// gripper having risen clear of it and the head having searched round

@@ -408,7 +408,7 @@ impl Supervisor {
             .flatten();
         let unconfirmed = match &now {
             Err(why) if screw.converged && checked.is_none() => self
-                .vouched(estimate, p.object.as_ref())
+                .vouched(estimate, p.object.as_ref(), visible)
                 .err()
                 .map(|not| format!("the cameras cannot confirm it: {why}; {not}")),
             _ => None,
@@ -528,7 +528,14 @@ impl Supervisor {
         &self,
         estimate: &Estimate,
         object: Option<&ObjectObservation>,
+        visible: [usize; 2],
     ) -> Result<(), String> {
+        if estimate.gating == Gating::Monocular && visible.iter().all(|&n| n < CARRY_LEDS) {
+            return Err(format!(
+                "one camera sees only {} LEDs, which fix its pose's depth too loosely to carry the estimate on (it takes {CARRY_LEDS})",
+                visible.iter().max().unwrap_or(&0)
+            ));
+        }
         let carried = estimate.gating == Gating::Monocular
             || (self.thin
                 && matches!(
@@ -1096,6 +1103,19 @@ mod tests {
                     (all, none, true, unconfirmed),
                 ],
                 "the estimate last agreed with a stereo measurement 15.0 s ago, more than the 10 s one camera carries it",
+            ),
+            // Settled and agreed, then one camera with three LEDs.
+            (
+                vec![
+                    (all, all, false, settled),
+                    (
+                        [true, true, true, false, false, false],
+                        none,
+                        true,
+                        unconfirmed,
+                    ),
+                ],
+                "one camera sees only 3 LEDs, which fix its pose's depth too loosely to carry the estimate on (it takes 4)",
             ),
             // Neither camera sees 3 LEDs: nothing carries the estimate.
             (
