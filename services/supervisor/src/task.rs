@@ -518,7 +518,7 @@ impl Supervisor {
     /// Whether an estimate the cameras cannot measure now may still be
     /// trusted, or why not: it settled in stereo, agreed with a stereo
     /// measurement in the last `AGREED_FRAMES`, and now one camera's LEDs
-    /// back it, or both cameras' LEDs that lie nearly on a line back a
+    /// (`CARRY_LEDS` of them) back it, or both cameras' LEDs that lie nearly on a line back a
     /// hybrid estimate, which the kinematics carry. ECL has nothing else:
     /// its estimate is that fit. The gaze rule binds it too: the target it
     /// is aligned with carries another gaze's depth error either way (seed
@@ -674,8 +674,6 @@ impl Supervisor {
     }
 }
 
-/// Why a task ran out of time: what the controller still saw, and what
-/// held the arm back.
 /// The gaze rule: why a target seen whole only from gazes farther than
 /// `VIEW_GAZE_RAD` from the head's cannot confirm a grasp.
 fn seen_far(object: Option<&ObjectObservation>) -> Option<String> {
@@ -687,6 +685,8 @@ fn seen_far(object: Option<&ObjectObservation>) -> Option<String> {
         ))
 }
 
+/// Why a task ran out of time: what the controller still saw, and what
+/// held the arm back.
 fn timed_out(
     truth: &GroundTruth,
     screw: &ControlScrew,
