@@ -686,6 +686,18 @@ pub struct Status {
 }
 
 impl Status {
+    /// How many frames past the newest a service has seen a status may
+    /// judge: the supervisor judges a frame only once its inputs are out, so
+    /// one further ahead is no supervisor's, and kept as the newest it would
+    /// shadow every real judgement for the rest of the task.
+    pub const AHEAD_FRAMES: u64 = 2;
+
+    /// Whether this status may be a judgement, `newest` the newest frame of
+    /// the task's other inputs seen (None: none yet).
+    pub fn judges_a_frame_near(&self, newest: Option<u64>) -> bool {
+        self.frame <= newest.unwrap_or(0).saturating_add(Self::AHEAD_FRAMES)
+    }
+
     /// A running task's status of `frame` with nothing measured, for `why`.
     pub fn unmeasured(frame: u64, t: f64, why: &str) -> Status {
         Status {

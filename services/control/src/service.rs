@@ -107,7 +107,18 @@ impl Control {
                 Err(e) => dropped(&msg.key, &e),
             }
         } else if msg.key == self.keys.status() {
+            let newest = [
+                self.object.as_ref().map(|o| o.frame),
+                self.estimate.as_ref().map(|e| e.frame),
+            ]
+            .into_iter()
+            .flatten()
+            .max();
             match msg.decode::<Status>() {
+                Ok(st) if !st.judges_a_frame_near(newest) => dropped(
+                    &msg.key,
+                    &format!("a status of frame {}, ahead of every input", st.frame),
+                ),
                 Ok(st) if self.judged.is_none_or(|j| st.frame > j.frame) => {
                     self.judged = Some(Judged {
                         frame: st.frame,
@@ -179,12 +190,15 @@ impl Control {
                 });
                 // A target seen only from far gazes is looked at again from
                 // above, where the gripper does not shade it.
-                let near = servo(config, &w_h_e, e_h_g, k1, &w_h_o).error_m < config.gaze_switch_m
-                    && !self.dodging.searching(config);
+                let goal = servo(config, &w_h_e, e_h_g, k1, &w_h_o);
+                let near = goal.error_m < config.gaze_switch_m && !self.dodging.searching(config);
                 let waypoint = waypoint
                     .flatten()
                     .or_else(|| self.relooking.waypoint(&w_h_o, obs.view_gaze_rad, near));
-                let c = servo(config, &w_h_e, e_h_g, k1, &waypoint.unwrap_or(w_h_o));
+                let c = match &waypoint {
+                    Some(w) => servo(config, &w_h_e, e_h_g, k1, w),
+                    None => goal,
+                };
                 let converged = match waypoint {
                     Some(_) => {
                         self.settling = Settling::default();
@@ -399,8 +413,10 @@ mod tests {
             payload: encode(&last).into(),
         };
         assert!(c.on(&last).is_none());
+        // Nor is it kept as a judgement: frame 6 waits for frame 5's.
         c.on(&object(6, None));
-        assert!(c.on(&estimate(6, &w_h_e)).is_some());
+        assert!(c.on(&estimate(6, &w_h_e)).is_none());
+        assert!(c.on(&judged(5, false)).is_some());
         // Realtime goes on without it.
         let mut c = Control::new(&spec(Clock::Realtime)).unwrap();
         c.on(&object(4, None));

@@ -380,6 +380,8 @@ struct Detection {
     tracker: ObjectTracker,
     found: Vec<Candidate>,
     frames: [Frame; 2],
+    /// The newest frame of any image taken, which bounds a judgement's.
+    newest: Option<u64>,
     /// Each camera's LEDs of the last frame; the head moves by a few pixels
     /// a frame at most, well inside the matcher's gate.
     last: [Leds; 2],
@@ -503,6 +505,7 @@ impl Detection {
                     slot.image = RgbImage::new(header.width, header.height);
                 }
                 slot.image.copy_from_slice(rgb);
+                self.newest = self.newest.max(Some(header.frame));
                 slot.header = Some(header);
             }
             Err(e) => dropped(&msg.key, &e),
@@ -591,6 +594,7 @@ impl Vision {
                     header: None,
                     image: RgbImage::new(1, 1),
                 }),
+                newest: None,
                 last: [[None; LED_COUNT]; 2],
                 predicted: [0; 2],
                 epoch: 0,
@@ -635,6 +639,13 @@ impl Vision {
             self.detection.take_image(msg);
         } else if msg.key == keys.status() {
             match msg.decode::<Status>() {
+                Ok(st) if !st.judges_a_frame_near(self.detection.newest) => {
+                    dropped(
+                        &msg.key,
+                        &format!("a status of frame {}, ahead of every image", st.frame),
+                    );
+                    return Step::Wait;
+                }
                 Ok(st) if self.judged_through.is_none_or(|f| st.frame > f) => {
                     self.judged_through = Some(st.frame);
                     self.recovery.steady = st.steady;
@@ -1044,7 +1055,9 @@ mod tests {
         let (right, _) = image(4, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
         v.on(&left);
         v.on(&right);
-        assert!(matches!(v.on(&estimate(3, &w_h_e)), Step::Frame(..)));
+        // Nor is it kept as a judgement: frame 4 waits for frame 3's.
+        assert!(matches!(v.on(&estimate(3, &w_h_e)), Step::Wait));
+        assert!(matches!(v.on(&judged(3, None, false)), Step::Frame(..)));
     }
 
     /// The task's checks doubting the estimate for `DOUBTED_FRAMES` statuses
