@@ -520,10 +520,28 @@ impl Check for Estimate {
                 ),
             );
         }
+        // Six LEDs a camera, two cameras, two coordinates each, and the
+        // kinematic pose's six: a χ² band of more degrees of freedom is no
+        // frame of this filter, and its quantile search runs for weeks.
+        if self.dof > MAX_DOF {
+            return fail(
+                "dof",
+                format!("must be at most {MAX_DOF}, got {}", self.dof),
+            );
+        }
+        if let Some(n) = self.leds_used.iter().find(|&&n| n > LEDS) {
+            return fail("leds_used", format!("at most {LEDS} a camera, got {n}"));
+        }
         // NIS is unbounded: a filter far off is what it measures.
         Ok(())
     }
 }
+
+/// The gripper's LEDs (the model's `LED_COUNT`, which schemas does not see).
+const LEDS: usize = 6;
+/// Degrees of freedom of one filter update at most: both cameras' LEDs and
+/// the kinematic pose.
+const MAX_DOF: usize = 2 * 2 * LEDS + 6;
 
 impl Check for ControlScrew {
     fn check(&self) -> Result<(), Invalid> {
@@ -784,5 +802,23 @@ mod tests {
         pose.b_h_e.orientation.w = 0.0;
         let e = decode::<KinematicPose>(&serde_json::to_vec(&pose).unwrap()).unwrap_err();
         assert!(e.to_string().contains("b_h_e.orientation"), "{e}");
+        // A χ² band of 2^63 degrees of freedom hung the supervisor's search.
+        let estimate = r#"{"frame": 100, "t": 4.0, "controller": "hybrid-verge",
+            "w_h_e": {"position": {"x": 0.128, "y": 0.071, "z": 0.529},
+                      "orientation": {"x": -0.33, "y": 0.631, "z": 0.61, "w": 0.347}},
+            "velocity": {"omega": [0.0, 0.0, 0.0], "v": [0.0, 0.0, 0.0]},
+            "b_h_w": {"position": {"x": 0.024, "y": 0.239, "z": 0.926},
+                      "orientation": {"x": -0.502, "y": 0.507, "z": -0.498, "w": 0.493}},
+            "k1": 0.797, "verge_correction_rad": 0.056, "focal_correction": -0.035,
+            "covariance": [], "gating": "stereo", "leds_used": [6, 6], "iterations": 2,
+            "nis": 2.147, "dof": 30}"#;
+        assert!(decode::<Estimate>(estimate.as_bytes()).is_ok());
+        for (field, from, to) in [
+            ("dof", r#""dof": 30"#, r#""dof": 9223372036854775808"#),
+            ("leds_used", "[6, 6]", "[6, 7]"),
+        ] {
+            let e = decode::<Estimate>(estimate.replace(from, to).as_bytes()).unwrap_err();
+            assert!(e.to_string().contains(field), "{e}");
+        }
     }
 }

@@ -311,16 +311,20 @@ impl Fusion {
             match msg.decode::<InitResult>() {
                 // The gripper found where the estimate had it: nothing to restart.
                 Ok(i) if i.carried_on => {}
-                // A re-initialisation only counts when it found the gripper.
+                // A re-initialisation only counts when it found the gripper,
+                // and epochs count up one at a time from the start's 0: one
+                // of epoch u32::MAX would shut every real one out.
                 Ok(i)
-                    if self
-                        .init
-                        .as_ref()
-                        .is_none_or(|old| i.epoch > old.epoch && i.found) =>
+                    if self.init.as_ref().map_or(i.epoch == 0, |old| {
+                        i.found && Some(i.epoch) == old.epoch.checked_add(1)
+                    }) =>
                 {
                     self.init = Some(i)
                 }
-                Ok(_) => dropped(&msg.key, &"an initialisation of an old epoch"),
+                Ok(i) => dropped(
+                    &msg.key,
+                    &format!("an initialisation of epoch {}, not the next one", i.epoch),
+                ),
                 Err(e) => dropped(&msg.key, &e),
             }
         } else if inputs.contains(&msg.key) {
@@ -428,6 +432,27 @@ mod tests {
             Estimator::Filter(f) => (f.state().verge, f.state().focal),
             Estimator::Eol(_) => panic!("a filter"),
         }
+    }
+
+    /// Epochs count up one at a time from the start's: one far ahead, a
+    /// peer's, would shut out every real re-initialisation after it.
+    #[test]
+    fn an_initialisation_of_an_epoch_not_next_is_dropped() {
+        let mut fusion = Fusion::new(spec()).unwrap();
+        let take = |fusion: &mut Fusion, i: &InitResult| {
+            let msg = Incoming {
+                key: TaskKeys::new("t1").init().into(),
+                payload: encode(i).into(),
+            };
+            fusion.take(&msg).unwrap();
+            fusion.init.as_ref().map(|i| i.epoch)
+        };
+        assert_eq!(take(&mut fusion, &init(u32::MAX, None)), None);
+        assert_eq!(take(&mut fusion, &init(0, None)), Some(0));
+        assert_eq!(take(&mut fusion, &init(u32::MAX, None)), Some(0));
+        assert_eq!(take(&mut fusion, &init(2, None)), Some(0));
+        assert_eq!(take(&mut fusion, &init(1, None)), Some(1));
+        assert_eq!(take(&mut fusion, &init(1, None)), Some(1));
     }
 
     #[test]

@@ -243,7 +243,7 @@ impl Supervisor {
         if self.spec.clock != Clock::Lockstep
             && let Some(t) = newest_truth
             && let Some(last) = self.last_estimate
-            && t > last + REALTIME_LAG_FRAMES
+            && t > last.saturating_add(REALTIME_LAG_FRAMES)
         {
             let reason = format!(
                 "no estimate from fusion since frame {last} ({} frames behind); the arm was stopped",
@@ -615,10 +615,19 @@ impl Supervisor {
     /// Files a frame's input where its frame waits.
     fn take(&mut self, msg: &Incoming) {
         let (pending, keys) = (&mut self.pending, &self.keys);
+        // A frame at or before the last completed one never completes
+        // again: filed, a forger's old frames would fill the map and push
+        // the next real frame out of it.
+        let done = self.last.as_ref().map(|_| self.frames);
         // The frame a message was filed under, if it decoded.
         macro_rules! slot {
             ($t:ty, $field:ident) => {
                 match msg.decode::<$t>() {
+                    Ok(m) if done.is_some_and(|d| m.frame <= d) => {
+                        // Late in realtime, or a forger's: no news either way.
+                        tracing::debug!(key = %msg.key, frame = m.frame, "a message of a frame already judged");
+                        None
+                    }
                     Ok(m) => {
                         let f = m.frame;
                         pending.entry(f).or_default().$field = Some(m);
@@ -634,7 +643,11 @@ impl Supervisor {
         if msg.key == keys.truth() {
             slot!(GroundTruth, truth);
         } else if msg.key == keys.estimate() {
-            if let Some(f) = slot!(Estimate, estimate) {
+            // Only an estimate of a frame the map may keep shows fusion's
+            // progress: one of frame u64::MAX would hide its lag for good.
+            if let Some(f) = slot!(Estimate, estimate)
+                && f <= self.frames.saturating_add(PENDING_FRAMES as u64)
+            {
                 self.last_estimate = Some(f);
             }
         } else if msg.key == keys.object() {
@@ -945,6 +958,36 @@ mod tests {
         s
     }
 
+    /// Frames already judged, or far ahead, however many a peer sends, keep
+    /// no real frame from completing.
+    #[test]
+    fn a_flood_of_old_and_far_frames_leaves_the_next_frame_to_complete() {
+        let t0 = Instant::now();
+        let mut sup = Supervisor::new(spec(), t0).unwrap();
+        let (w_h_e, w_h_o) = scene();
+        let completes = |sup: &mut Supervisor, inputs: Vec<Incoming>| {
+            inputs
+                .iter()
+                .map(|m| sup.on(Some(m), t0))
+                .any(|s| matches!(s, Step::Status(_)))
+        };
+        assert!(completes(&mut sup, frame(300, &w_h_e, &w_h_o)));
+        let screw: ControlScrew = frame(300, &w_h_e, &w_h_o)[5].decode().unwrap();
+        let keys = TaskKeys::new("t1");
+        for f in (0..=300).chain(5000..5300) {
+            let forged = incoming(
+                keys.screw(),
+                &ControlScrew {
+                    frame: f,
+                    ..screw.clone()
+                },
+            );
+            assert!(matches!(sup.on(Some(&forged), t0), Step::Wait));
+        }
+        assert!(sup.pending.len() <= PENDING_FRAMES);
+        assert!(completes(&mut sup, frame(301, &w_h_e, &w_h_o)));
+    }
+
     #[test]
     fn a_camera_that_sees_too_few_leds_leaves_the_measurement_null_with_why() {
         let s = status_of_edited_frame(|inputs| {
@@ -973,9 +1016,9 @@ mod tests {
         });
         assert_eq!((s.e_t_mm, s.measured_by), (None, None));
         assert!(
-            s.unmeasured_reason
-                .as_deref()
-                .is_some_and(|w| w.contains("0.35 rad away on average")),
+            s.unmeasured_reason.as_deref().is_some_and(
+                |w| w.contains(&format!("{:.2} rad away on average", VIEW_GAZE_RAD + 0.05))
+            ),
             "{s:?}"
         );
     }
@@ -1162,7 +1205,10 @@ mod tests {
         assert_eq!(last.state, TaskState::Failed, "{last:?}");
         let error = last.error.as_deref().unwrap();
         assert!(
-            error.ends_with("the target was seen whole from gazes 0.37 rad away on average, and the cameras' depth error turns with the head"),
+            error.ends_with(&format!(
+                "the target was seen whole from gazes {:.2} rad away on average, and the cameras' depth error turns with the head",
+                VIEW_GAZE_RAD + 0.07
+            )),
             "{error}"
         );
     }
