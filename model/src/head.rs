@@ -6,6 +6,8 @@
 //! ᶜX = ∓b (left at −b) and are each turned in by the verge angle ν.
 
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+
+use crate::gripper::{Gripper, LED_COUNT, LED_RADIUS_M};
 use vservo_schemas::{
     CameraError, CameraSide, HeadSetup, scenario::IMAGE_HEIGHT, scenario::IMAGE_WIDTH,
 };
@@ -78,7 +80,47 @@ impl Camera {
     pub fn cam_h_w(&self, w_h_c: &Isometry3<f64>) -> Isometry3<f64> {
         (w_h_c * self.c_h_cam).inverse()
     }
+
+    /// Which of the LEDs `e_g` this camera would measure with the head at
+    /// `w_h_c` and E at `w_h_e` (the model scaled by `k1`): inside the image,
+    /// facing the camera, clear of the gripper's body and
+    /// `LED_SEPARATION_SIGMAS` from every other LED so seen.
+    pub fn leds_seen(
+        &self,
+        w_h_c: &Isometry3<f64>,
+        e_g: &[Point3<f64>; LED_COUNT],
+        w_h_e: &Isometry3<f64>,
+        k1: f64,
+    ) -> [bool; LED_COUNT] {
+        let cam_h_w = self.cam_h_w(w_h_c);
+        let w_cam = w_h_c * self.c_h_cam * Point3::origin();
+        // The model at K1 times its size: the camera at 1/K1 of its place.
+        let shown =
+            Gripper::default().visible_from(&Point3::from((w_h_e.inverse() * w_cam).coords / k1));
+        let at: [Option<(Point2<f64>, f64)>; LED_COUNT] = std::array::from_fn(|i| {
+            let c = cam_h_w * (w_h_e * Point3::from(e_g[i].coords * k1));
+            let uv = self.intrinsics.project(&c)?;
+            let sigma = (self.intrinsics.fx * LED_RADIUS_M * k1 / c.z).max(1.0);
+            (shown[i] && self.intrinsics.contains(&uv)).then_some((uv, sigma))
+        });
+        std::array::from_fn(|i| {
+            at[i].is_some_and(|(uv, sigma)| {
+                (0..LED_COUNT).all(|j| {
+                    j == i
+                        || at[j].is_none_or(|(other, _)| {
+                            (other - uv).norm() >= LED_SEPARATION_SIGMAS * sigma
+                        })
+                })
+            })
+        })
+    }
 }
+
+/// Two LEDs closer in an image than this many of their blobs' σ (the LED's
+/// radius in pixels) share one blob of the colour filter, or bias each
+/// other's centre: neither is measured. Seed 99's s0122: at its goal the left
+/// camera saw the LED pattern edge on, four LEDs in two blobs.
+pub const LED_SEPARATION_SIGMAS: f64 = 4.0;
 
 /// A stereo rig's parameters: the true ones the renderer uses, or the
 /// calibrated ones the estimator believes.

@@ -488,17 +488,33 @@ pub struct ObjectObservation {
     pub view_gaze_rad: Option<f64>,
 }
 
+/// Frames (10 s) a peer's message may lie past the last frame a service
+/// handled: one further is no frame of the task's, and taken as the newest
+/// it would stand for every real frame after it (an image or a target
+/// observation of frame u64::MAX froze vision's and control's lockstep).
+pub const FRAME_WINDOW: u64 = 250;
+
+/// Whether `frame` lies within `FRAME_WINDOW` of `handled`, the last frame
+/// a service handled (None: none yet, and any frame may start a task).
+pub fn in_frame_window(handled: Option<u64>, frame: u64) -> bool {
+    handled.is_none_or(|h| frame <= h.saturating_add(FRAME_WINDOW))
+}
+
 /// A target seen whole from gazes farther than this from the head's, on
 /// average (rad), cannot confirm a grasp (the supervisor's gaze rule; the
 /// controller then looks at it again): the cameras' depth error turns with
 /// the head, and the target carries it turned by that angle while the
-/// gripper seen now does not. 2 % of depth error at the target's 0.6 m,
-/// turned by 0.3 rad, is 3.6 mm. Seed 31415's s0008, its target seen only
-/// as the head first turned to it, 0.49 rad away, converged 9.5 mm truly
-/// off while the cameras measured 0.4 mm; the other converged tasks on
-/// seeds 1 and 31415 rested on views up to 0.30 rad away (one at 0.42) and
-/// were right to 2.2 mm.
-pub const VIEW_GAZE_RAD: f64 = 0.3;
+/// gripper seen now does not. A focal length 3 % off, which the filter's
+/// correction may leave nearly as it is, puts 3 % of depth error on a target
+/// 0.8 m away: turned by 0.2 rad, 4.8 mm. Seed 2026122502's s0048, its
+/// marker A seen only before the head turned 0.29 rad, δf −0.006 for a true
+/// −0.030, converged 6.8 mm truly off while the cameras measured 0.75 mm
+/// (at 0.3 rad, the rule's first bound). Seed 31415's s0008, its target seen
+/// only as the head first turned to it, 0.49 rad away, converged 9.5 mm
+/// truly off while the cameras measured 0.4 mm. At 0.15 rad, seed 1 lost 7
+/// of its 180 converged scenes (0.2 to 1.2 mm truly off), most of them
+/// targets no look from above saw whole again.
+pub const VIEW_GAZE_RAD: f64 = 0.2;
 
 /// The observability level of one filter update (section IV-C).
 #[derive(

@@ -5,7 +5,7 @@ pub mod service;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use vservo_geometry::{Screw, angle_axis};
-use vservo_model::{FRAME_DT_S, Gaze, Gripper, LED_COUNT, StereoRig};
+use vservo_model::{FRAME_DT_S, Gaze, LED_COUNT, StereoRig};
 
 pub use vservo_schemas::config::ControlConfig;
 use vservo_schemas::messages::VIEW_GAZE_RAD;
@@ -107,9 +107,8 @@ impl Clearing {
     }
 }
 
-/// How many of the LED model's LEDs each camera of `rig` would see with the
-/// head at `gaze` and E at `w_h_e` (the model scaled by `k1`): inside the
-/// image, facing the camera and clear of the gripper's body.
+/// How many of the LED model's LEDs each camera of `rig` would measure with
+/// the head at `gaze` and E at `w_h_e` (`Camera::leds_seen`).
 pub fn leds_in_view(
     rig: &StereoRig,
     e_g: &[Point3<f64>; LED_COUNT],
@@ -119,17 +118,9 @@ pub fn leds_in_view(
 ) -> [usize; 2] {
     let w_h_c = gaze.w_h_c();
     rig.cameras().map(|cam| {
-        let w_cam = w_h_c * cam.c_h_cam * Point3::origin();
-        // The model at K1 times its size: the camera at 1/K1 of its place.
-        let shown =
-            Gripper::default().visible_from(&Point3::from((w_h_e.inverse() * w_cam).coords / k1));
-        (0..LED_COUNT)
-            .filter(|&i| {
-                shown[i]
-                    && cam
-                        .project_w(&w_h_c, &(w_h_e * Point3::from(e_g[i].coords * k1)))
-                        .is_some_and(|uv| cam.intrinsics.contains(&uv))
-            })
+        cam.leds_seen(&w_h_c, e_g, w_h_e, k1)
+            .iter()
+            .filter(|&&s| s)
             .count()
     })
 }
@@ -408,6 +399,7 @@ pub fn gaze_step(config: &ControlConfig, current: [f64; 2], target: [f64; 2], dt
 mod tests {
     use super::*;
     use vservo_geometry::from_rotation_vector;
+    use vservo_model::Gripper;
 
     #[test]
     fn the_screw_shrinks_the_error() {
@@ -570,9 +562,10 @@ mod tests {
         // Near and far: up, and it stays up while the views are not yet near,
         // wherever the grasp is.
         assert_eq!(look.waypoint(&w_h_o, far, true), Some(above));
-        assert_eq!(look.waypoint(&w_h_o, Some(0.2), false), Some(above));
+        let (between, within) = (0.7 * VIEW_GAZE_RAD, 0.45 * VIEW_GAZE_RAD);
+        assert_eq!(look.waypoint(&w_h_o, Some(between), false), Some(above));
         // Views within half the rule's angle: down.
-        assert_eq!(look.waypoint(&w_h_o, Some(0.14), false), None);
+        assert_eq!(look.waypoint(&w_h_o, Some(within), false), None);
         // A second look ends after its frames; there is no third.
         assert_eq!(look.waypoint(&w_h_o, far, true), Some(above));
         for _ in 0..RELOOK_MAX_FRAMES {

@@ -96,6 +96,10 @@ impl Control {
         let config = &self.config;
         if msg.key == self.keys.estimate() {
             match msg.decode::<Estimate>() {
+                Ok(e) if !in_frame_window(self.done_through, e.frame) => dropped(
+                    &msg.key,
+                    &format!("an estimate of frame {}, far ahead", e.frame),
+                ),
                 // The codec's check has refused a K1 at or below 0.
                 Ok(e) if e.w_h_e.isometry().is_some() => self.estimate = Some(e),
                 Ok(_) => dropped(&msg.key, &"an estimate with a degenerate pose"),
@@ -103,6 +107,10 @@ impl Control {
             }
         } else if msg.key == self.keys.object() {
             match msg.decode::<ObjectObservation>() {
+                Ok(o) if !in_frame_window(self.done_through, o.frame) => dropped(
+                    &msg.key,
+                    &format!("a target observation of frame {}, far ahead", o.frame),
+                ),
                 Ok(o) => self.object = Some(o),
                 Err(e) => dropped(&msg.key, &e),
             }
@@ -417,6 +425,15 @@ mod tests {
         c.on(&object(6, None));
         assert!(c.on(&estimate(6, &w_h_e)).is_none());
         assert!(c.on(&judged(5, false)).is_some());
+        // Inputs of that frame neither vouch for such a status nor stand for
+        // the next real frame: frame 7 is answered, and waits for 6's judgement.
+        assert!(c.on(&object(u64::MAX, None)).is_none());
+        assert!(c.on(&estimate(u64::MAX, &w_h_e)).is_none());
+        assert!(c.on(&last).is_none());
+        c.on(&object(7, None));
+        assert!(c.on(&estimate(7, &w_h_e)).is_none());
+        let (head, _) = c.on(&judged(6, false)).expect("frame 7 completes");
+        assert_eq!(head.frame, 7);
         // Realtime goes on without it.
         let mut c = Control::new(&spec(Clock::Realtime)).unwrap();
         c.on(&object(4, None));

@@ -48,6 +48,8 @@ pub struct ObjectTracker {
     found: Vec<Candidate>,
     /// Each marker's last whole views.
     views: [VecDeque<View>; 2],
+    /// The last frames that saw both markers whole: A's view and B's.
+    pairs: VecDeque<[View; 2]>,
     /// Where each marker was last seen in each image, to search around.
     last_px: [[Option<[f64; 2]>; 2]; 2],
     /// The largest blob of each marker in each image so far.
@@ -158,6 +160,7 @@ impl Default for ObjectTracker {
             detectors: [1, 2].map(|c| Detector::new(ColourFilter::marker(c))),
             found: Vec::with_capacity(16),
             views: [0, 1].map(|_| VecDeque::with_capacity(REMEMBERED_VIEWS)),
+            pairs: VecDeque::with_capacity(REMEMBERED_VIEWS),
             last_px: [[None; 2]; 2],
             largest: Default::default(),
             shade: Gripper::default().body().map(|b| BodyBox {
@@ -266,6 +269,7 @@ impl ObjectTracker {
             }
         }
         let mut seen = [None; 2];
+        let mut taken: [Option<View>; 2] = [None; 2];
         for (m, slot) in seen.iter_mut().enumerate() {
             let [l, r] = blobs[m];
             // Both cameras see a marker from nearly the same distance (a
@@ -295,11 +299,22 @@ impl ObjectTracker {
             if memory.len() == REMEMBERED_VIEWS {
                 memory.pop_front();
             }
-            memory.push_back(View {
+            let view = View {
                 blobs: [l, r],
                 on_axis: [l_axis, r_axis],
                 w_h_c: *w_h_c,
-            });
+            };
+            memory.push_back(view);
+            taken[m] = Some(view);
+        }
+        let largest = self.largest;
+        let whole = |v: &View, m: usize| (0..2).all(|k| v.on_axis[k].whole(&largest[k][m]));
+        self.pairs.retain(|[a, b]| whole(a, 0) && whole(b, 1));
+        if let [Some(a), Some(b)] = taken {
+            if self.pairs.len() == REMEMBERED_VIEWS {
+                self.pairs.pop_front();
+            }
+            self.pairs.push_back([a, b]);
         }
         // Views smaller than the largest of either marker, both sized
         // through today's cameras, were cut.
@@ -324,18 +339,45 @@ impl ObjectTracker {
             });
             *slot = (n > 0).then(|| Point3::from(sum / n as f64));
         }
+        // A-B's direction from frames that saw both: the cameras' error
+        // moves a point by some 4 % of its range with a focal length 4 %
+        // off, and turns with the head, so markers seen from gazes apart
+        // carry the difference (seed 2026122502's s0176: B last seen whole
+        // 0.12 rad from A's views, A-B turned 0.050 rad, the grasp with it
+        // while the cameras measured 0.010).
+        let (mut ab, mut paired) = (Vector3::zeros(), 0);
+        self.pairs
+            .retain(|[a, b]| match (sized(a, cameras), sized(b, cameras)) {
+                (Some((pa, na)), Some((pb, nb)))
+                    if (0..2).all(|k| na[k].min(nb[k]) >= TWIN_SHARE * reference[k]) =>
+                {
+                    ab += pb - pa;
+                    paired += 1;
+                    true
+                }
+                _ => false,
+            });
         let w_h_o = match smoothed {
+            [Some(a), Some(_)] if paired > 0 && ab.norm() > 1e-3 => {
+                Some(object_frame(&a, &(a + ab / paired as f64)))
+            }
             [Some(a), Some(b)] if (b - a).norm() > 1e-3 => Some(object_frame(&a, &b)),
             _ => None,
         };
         // Each view's bias is linear in its angle, so a marker's mean
         // carries the mean angle's.
         let away = |v: &View| v.w_h_c.rotation.angle_to(&w_h_c.rotation);
-        let view_gaze_rad = w_h_o.and_then(|_| {
-            self.views
-                .iter()
-                .map(|m| m.iter().map(away).sum::<f64>() / m.len().max(1) as f64)
-                .reduce(f64::max)
+        let mean = |views: &mut dyn Iterator<Item = &View>| {
+            let (sum, n) = views.fold((0.0, 0), |(s, n), v| (s + away(v), n + 1));
+            sum / f64::from(n.max(1))
+        };
+        let view_gaze_rad = w_h_o.map(|_| {
+            let a = mean(&mut self.views[0].iter());
+            let b = match paired {
+                0 => mean(&mut self.views[1].iter()),
+                _ => mean(&mut self.pairs.iter().map(|[_, b]| b)),
+            };
+            a.max(b)
         });
         ObjectView {
             a: seen[0],

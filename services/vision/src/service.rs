@@ -203,7 +203,7 @@ fn found(
 #[derive(Debug, Clone, Default)]
 struct Recovery {
     /// Frames in a row that a camera found fewer than 3 LEDs where the
-    /// prediction puts at least 3 inside both images.
+    /// prediction has both cameras measure `EXPECTED_LEDS` (`Camera::leds_seen`).
     unseen: u32,
     /// Both cameras see at least 3 LEDs this frame.
     in_view: bool,
@@ -235,6 +235,13 @@ enum Cause {
     FirstSight,
 }
 
+/// LEDs the prediction must have each camera measure for fewer than 3
+/// found to mean a lost gripper: one spare, for an LED at the edge of its
+/// cone or of the body's shade. Seed 99's s0122: at its goal the left camera
+/// saw the LED pattern edge on, two LEDs in reach where the prediction had
+/// three; each seek restarted the filter, and one camera could never carry it.
+const EXPECTED_LEDS: usize = 4;
+
 /// Frames of a missing gripper, or of doubt, before re-initialising.
 const UNSEEN_FRAMES: u32 = 5;
 const DOUBTED_FRAMES: u32 = 10;
@@ -243,8 +250,8 @@ const RETRY_FRAMES: u64 = 25;
 const MAX_RETRY_FRAMES: u64 = 200;
 
 impl Recovery {
-    fn observe(&mut self, predicted: [usize; 2], found: [usize; 2]) {
-        let expected = predicted.iter().all(|&n| n >= 3);
+    fn observe(&mut self, expected: [usize; 2], found: [usize; 2]) {
+        let expected = expected.iter().all(|&n| n >= EXPECTED_LEDS);
         self.unseen = if expected && found.iter().any(|&n| n < 3) {
             self.unseen + 1
         } else {
@@ -382,11 +389,13 @@ struct Detection {
     frames: [Frame; 2],
     /// The newest frame of any image taken, which bounds a judgement's.
     newest: Option<u64>,
+    /// The last frame published, which bounds an image's.
+    published: Option<u64>,
     /// Each camera's LEDs of the last frame; the head moves by a few pixels
     /// a frame at most, well inside the matcher's gate.
     last: [Leds; 2],
-    /// LEDs the prediction put inside each image in the last measurement.
-    predicted: [usize; 2],
+    /// LEDs the prediction had each camera measure in the last measurement.
+    expected: [usize; 2],
     epoch: u32,
 }
 
@@ -437,10 +446,14 @@ impl Detection {
                     .filter(|uv| self.cams[k].intrinsics.contains(uv))
                     .map(|uv| [uv.x, uv.y])
             });
-            self.predicted[k] = predicted.iter().flatten().count();
+            self.expected[k] = self.cams[k]
+                .leds_seen(&w_h_c, &self.e_g, &w_h_e, p.k1)
+                .iter()
+                .filter(|&&s| s)
+                .count();
             leds = self.associate(k, &predicted);
         } else {
-            self.predicted[k] = 0;
+            self.expected[k] = 0;
         }
         let seen = |l: &Leds| l.iter().flatten().count();
         let last = self.last[k];
@@ -498,6 +511,10 @@ impl Detection {
     /// Takes an image into its side's buffer, reusing the allocation.
     fn take_image(&mut self, msg: &Incoming) {
         match decode_image(&msg.bytes()) {
+            Ok((header, _)) if !in_frame_window(self.published, header.frame) => dropped(
+                &msg.key,
+                &format!("an image of frame {}, far ahead", header.frame),
+            ),
             Ok((header, rgb)) => {
                 let k = header.side as usize;
                 let slot = &mut self.frames[k];
@@ -595,8 +612,9 @@ impl Vision {
                     image: RgbImage::new(1, 1),
                 }),
                 newest: None,
+                published: None,
                 last: [[None; LED_COUNT]; 2],
-                predicted: [0; 2],
+                expected: [0; 2],
                 epoch: 0,
             },
             recovery: Recovery {
@@ -680,16 +698,26 @@ impl Vision {
         }
         let leds = [0, 1].map(|k| self.detection.leds(k, self.prediction.as_ref()));
         let seen = leds.each_ref().map(|m| m.leds.iter().flatten().count());
-        self.recovery.observe(self.detection.predicted, seen);
+        self.recovery.observe(self.detection.expected, seen);
         match self.recovery.due(frame, self.controller) {
-            Some(cause) => Step::Seek(Seek {
-                frame,
-                t: leds[0].t,
-                gaze: leds[0].gaze,
-                epoch: self.detection.epoch + 1,
-                kept: (cause == Cause::Lost).then_some(self.correction),
-                leds,
-            }),
+            Some(cause) => {
+                tracing::info!(
+                    task = %self.id,
+                    frame,
+                    ?cause,
+                    expected = ?self.detection.expected,
+                    found = ?seen,
+                    "seeking the gripper again"
+                );
+                Step::Seek(Seek {
+                    frame,
+                    t: leds[0].t,
+                    gaze: leds[0].gaze,
+                    epoch: self.detection.epoch + 1,
+                    kept: (cause == Cause::Lost).then_some(self.correction),
+                    leds,
+                })
+            }
             None => self.publish(leds),
         }
     }
@@ -752,6 +780,7 @@ impl Vision {
 
     fn publish(&mut self, leds: [LedMeasurement; 2]) -> Step {
         let object = self.detection.object(self.prediction.as_ref());
+        self.detection.published = Some(object.frame);
         for f in &mut self.detection.frames {
             f.header = None;
         }
@@ -1058,6 +1087,19 @@ mod tests {
         // Nor is it kept as a judgement: frame 4 waits for frame 3's.
         assert!(matches!(v.on(&estimate(3, &w_h_e)), Step::Wait));
         assert!(matches!(v.on(&judged(3, None, false)), Step::Frame(..)));
+        // Images of that frame do not vouch for such a status either:
+        // frame 5 waits for frame 4's judgement.
+        for side in [CameraSide::Left, CameraSide::Right] {
+            let (far, _) = image(u64::MAX, side, &w_h_e, gaze, [true; LED_COUNT]);
+            assert!(matches!(v.on(&far), Step::Wait));
+        }
+        assert!(matches!(v.on(&last), Step::Wait));
+        let (left, _) = image(5, CameraSide::Left, &w_h_e, gaze, [true; LED_COUNT]);
+        let (right, _) = image(5, CameraSide::Right, &w_h_e, gaze, [true; LED_COUNT]);
+        v.on(&left);
+        v.on(&right);
+        assert!(matches!(v.on(&estimate(4, &w_h_e)), Step::Wait));
+        assert!(matches!(v.on(&judged(4, None, false)), Step::Frame(..)));
     }
 
     /// The task's checks doubting the estimate for `DOUBTED_FRAMES` statuses
