@@ -37,7 +37,14 @@ pub struct Layout<S: Sink> {
     follow: Option<Follow>,
     /// Reused for every derived Foxglove message.
     scratch: Vec<u8>,
+    /// `MAX_CHANNELS` reached (warned once).
+    full: bool,
 }
+
+/// Channels a layout opens at most: a task has some thirty, a live view
+/// thirty a task it shows; keys no service owns would otherwise let any peer
+/// grow the channel table and the file's summary without end.
+pub const MAX_CHANNELS: usize = 4096;
 
 /// Which task a live view's derived channels show: one from its start to
 /// its result (or to a silence of `QUIET_NS`), then whichever task speaks
@@ -119,6 +126,7 @@ impl<S: Sink> Layout<S> {
             cameras: vservo_model::StereoRig::from_setup(head).cameras(),
             follow: None,
             scratch: Vec::new(),
+            full: false,
         }
     }
 
@@ -175,9 +183,18 @@ impl<S: Sink> Layout<S> {
         })
     }
 
-    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<(u32, u32)> {
+    /// None: the layout has `MAX_CHANNELS` already, and a key past them is
+    /// not recorded.
+    fn channel(&mut self, key: &str, schema: Option<&str>) -> Result<Option<(u32, u32)>> {
         if let Some(c) = self.next_of(key) {
-            return Ok(c);
+            return Ok(Some(c));
+        }
+        if self.channels.len() >= MAX_CHANNELS {
+            if !self.full {
+                tracing::warn!(%key, "the recording has {MAX_CHANNELS} channels, the most it opens: samples of keys it has no channel for are not recorded");
+                self.full = true;
+            }
+            return Ok(None);
         }
         let name = schema.unwrap_or("");
         let json = self
@@ -203,7 +220,7 @@ impl<S: Sink> Layout<S> {
         });
         let id = self.sink.channel(key, schema, encoding, &meta)?;
         self.channels.insert(key.to_string(), (id, 0));
-        Ok((id, 0))
+        Ok(Some((id, 0)))
     }
 
     fn put(
@@ -214,8 +231,10 @@ impl<S: Sink> Layout<S> {
         log_time: u64,
         publish_time: u64,
     ) -> Result<()> {
-        let channel = self.channel(key, schema)?;
-        self.put_on(channel, payload, log_time, publish_time)
+        match self.channel(key, schema)? {
+            Some(channel) => self.put_on(channel, payload, log_time, publish_time),
+            None => Ok(()),
+        }
     }
 
     fn put_on(

@@ -248,6 +248,31 @@ mod tests {
         })
     }
 
+    /// Keys no service owns open channels up to `MAX_CHANNELS` and no more:
+    /// a peer cannot grow the table without end, and the known keys recorded
+    /// before still take their samples.
+    #[test]
+    fn a_flood_of_unknown_keys_opens_a_bounded_number_of_channels() {
+        let mut layout = Layout::live(Kept::default());
+        layout
+            .write(&sample("vservo/t1/status", b"{}".to_vec(), 1))
+            .unwrap();
+        for n in 0..layout::MAX_CHANNELS + 100 {
+            layout
+                .write(&sample(&format!("vservo/t1/junk/{n}"), b"x".to_vec(), 1))
+                .unwrap();
+        }
+        assert_eq!(layout.sink.topics.len(), layout::MAX_CHANNELS);
+        let logged = layout.sink.logged.len();
+        layout
+            .write(&sample("vservo/t1/status", b"{}".to_vec(), 2))
+            .unwrap();
+        assert!(
+            layout.sink.logged.len() > logged,
+            "the status is still recorded"
+        );
+    }
+
     #[test]
     fn a_live_view_shows_one_task_until_its_result_or_its_silence() {
         let mut layout = Layout::live(Kept::default());
