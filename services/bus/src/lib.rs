@@ -58,6 +58,9 @@ pub struct ZenohArgs {
 /// Each certificate's common name and the services its process runs.
 pub type Roles = std::collections::BTreeMap<String, Vec<vservo_schemas::messages::Service>>;
 
+/// Every task's capture queryable.
+const CAPTURE_KEYS: &str = "vservo/*/capture";
+
 /// Zenoh's access control for `roles`: everything under `vservo/**` for a
 /// listed name, less the keys of services it does not run; nothing for any
 /// other. Every process carries the same list, so a forged put is refused by
@@ -76,24 +79,50 @@ pub fn access_control(roles: &Roles) -> serde_json::Value {
     })];
     let mut policies = vec![json!({"rules": ["vservo"], "subjects": names})];
     for service in Service::ALL {
-        let owned = vservo_schemas::keys::owned_by(service);
         let others: Vec<&String> = roles
             .iter()
             .filter(|(_, runs)| !runs.contains(&service))
             .map(|(name, _)| name)
             .collect();
-        if owned.is_empty() || others.is_empty() {
+        if others.is_empty() {
             continue;
         }
-        let id = format!("only-{}", service.name());
-        rules.push(json!({
-            "id": id,
-            "messages": ["put", "delete"],
-            "flows": ["ingress"],
-            "permission": "deny",
-            "key_exprs": owned,
-        }));
-        policies.push(json!({"rules": [id], "subjects": others}));
+        // Its keys; the token that says it runs a task (a forged one going
+        // away failed the task); the sim answers the initialisation's
+        // captures, which vision alone asks for (a forged answer fed vision
+        // LEDs drawn where a peer liked, a forged question turned the head).
+        let alive = format!("vservo/*/alive/{}", service.name());
+        let mut owned: Vec<(&str, Vec<&str>, Vec<&str>)> = vec![
+            (
+                "",
+                vec!["put", "delete"],
+                vservo_schemas::keys::owned_by(service).to_vec(),
+            ),
+            ("-alive", vec!["liveliness_token"], vec![alive.as_str()]),
+        ];
+        match service {
+            Service::Sim => owned.push((
+                "-answers",
+                vec!["declare_queryable", "reply"],
+                vec![CAPTURE_KEYS],
+            )),
+            Service::Vision => owned.push(("-asks", vec!["query"], vec![CAPTURE_KEYS])),
+            _ => {}
+        }
+        for (suffix, messages, key_exprs) in owned {
+            if key_exprs.is_empty() {
+                continue;
+            }
+            let id = format!("only-{}{suffix}", service.name());
+            rules.push(json!({
+                "id": id,
+                "messages": messages,
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": key_exprs,
+            }));
+            policies.push(json!({"rules": [id], "subjects": others}));
+        }
     }
     let subjects: Vec<_> = names
         .iter()
@@ -780,6 +809,23 @@ mod tests {
         assert_eq!(denied_to("control"), ["robot"]);
         assert_eq!(denied_to("sim"), ["brain"]);
         assert_eq!(denied_to("fusion"), ["brain", "robot"]);
+        assert_eq!(denied_to("sim-answers"), ["brain"]);
+        assert_eq!(denied_to("vision-asks"), ["brain"]);
+        assert_eq!(denied_to("control-alive"), ["robot"]);
+        let rule = |id: &str| {
+            acl["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|r| r["id"] == id)
+                .cloned()
+                .unwrap()
+        };
+        assert_eq!(
+            rule("only-control-alive")["key_exprs"][0],
+            "vservo/*/alive/control"
+        );
+        assert_eq!(rule("only-sim-answers")["messages"][1], "reply");
         // Zenoh takes it as its access_control.
         let mut config = zenoh::Config::default();
         config
