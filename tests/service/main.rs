@@ -951,6 +951,46 @@ fn a_target_seen_only_before_the_head_turned_away_is_looked_at_again_from_above(
 }
 
 #[test]
+fn a_marker_seen_only_before_the_head_turned_far_confirms_no_grasp() {
+    // Fresh seed 2026122502's scene 48: marker A seen whole only before the
+    // head turned 0.29 rad, a focal length 3 % off that δf left at −0.006.
+    // Under the gaze rule's first bound of 0.3 rad the task converged 6.8 mm
+    // truly off while the cameras measured 0.75 mm; at 0.2 rad the grasp
+    // looks again and converges on fresh views.
+    let r = campaign_scene("marker-seen-before-the-head-turned.json", 3587234933);
+    converged_within(&r, 2.0, 0.04);
+    assert!((f(&r, "e_t_mm") - f(&r, "true_e_t_mm")).abs() < 1.0, "{r}");
+}
+
+#[test]
+fn the_targets_direction_comes_from_frames_that_saw_both_markers() {
+    // Fresh seed 2026122502's scene 176: B last seen whole in the first
+    // frames, A since from a gaze 0.12 rad away, a verge 0.063 rad and a
+    // focal length 4 % off. A-B from views of the two gazes turned 0.05 rad,
+    // and the grasp converged 0.053 rad truly off while the cameras measured
+    // 0.010.
+    let r = campaign_scene("markers-seen-whole-apart.json", 3182729642);
+    converged_within(&r, 1.5, 0.03);
+    assert!(
+        (f(&r, "e_theta_rad") - f(&r, "true_e_theta_rad")).abs() < 0.01,
+        "{r}"
+    );
+}
+
+#[test]
+fn leds_seen_edge_on_at_the_goal_are_no_lost_gripper() {
+    // Seed 99's scene 122: at the goal the left camera sees the LED pattern
+    // edge on, four LEDs in two blobs. Taken for a lost gripper, each seek
+    // restarted the filter, one camera could never carry it, and the task
+    // timed out 0.7 mm truly off. The right camera carries it now.
+    let r = campaign_scene("leds-edge-on-at-the-goal.json", 1164214815);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 2.0, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.02, "{r}");
+}
+
+#[test]
 fn ecl_on_a_baseline_far_too_long_never_claims_its_biased_grasp() {
     // Seed 99's scene 69: ECL, a baseline calibrated 1.47 times too long.
     // Associated against its own mis-scaled prediction, both cameras kept
