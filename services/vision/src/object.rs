@@ -145,6 +145,12 @@ const MARKER_MARGIN_PX: f64 = 40.0;
 /// turned the target 0.08 rad for the rest of the task). The margin covers
 /// the anti-aliased rims and a pixel of noise.
 const OVERLAP_MARGIN_PX: f64 = 3.0;
+/// Frames that saw both markers give A-B's direction while they lie within
+/// this of the head's gaze on average (rad). Seen from one gaze, the two
+/// markers share that gaze's distortion, and the direction turns only by
+/// its anisotropy times the angle: a focal length 3 % off, 0.009 rad at 0.3.
+const PAIRED_GAZE_RAD: f64 = 0.3;
+
 /// The two markers are discs of one size, so whole, their on-axis areas
 /// times their depths² agree. A marker whose views all fall short of this
 /// share of its twin's was never seen whole, though each view was the
@@ -357,13 +363,6 @@ impl ObjectTracker {
                 }
                 _ => false,
             });
-        let w_h_o = match smoothed {
-            [Some(a), Some(_)] if paired > 0 && ab.norm() > 1e-3 => {
-                Some(object_frame(&a, &(a + ab / paired as f64)))
-            }
-            [Some(a), Some(b)] if (b - a).norm() > 1e-3 => Some(object_frame(&a, &b)),
-            _ => None,
-        };
         // Each view's bias is linear in its angle, so a marker's mean
         // carries the mean angle's.
         let away = |v: &View| v.w_h_c.rotation.angle_to(&w_h_c.rotation);
@@ -371,14 +370,23 @@ impl ObjectTracker {
             let (sum, n) = views.fold((0.0, 0), |(s, n), v| (s + away(v), n + 1));
             sum / f64::from(n.max(1))
         };
-        let view_gaze_rad = w_h_o.map(|_| {
-            let a = mean(&mut self.views[0].iter());
-            let b = match paired {
-                0 => mean(&mut self.views[1].iter()),
-                _ => mean(&mut self.pairs.iter().map(|[_, b]| b)),
-            };
-            a.max(b)
-        });
+        let paired = (paired > 0 && ab.norm() > 1e-3)
+            .then(|| ab / paired as f64)
+            .filter(|_| mean(&mut self.pairs.iter().map(|[a, _]| a)) <= PAIRED_GAZE_RAD);
+        // The grasp is at A: the gaze rule binds A's views, and B's too when
+        // A-B's direction comes from both.
+        let (w_h_o, view_gaze_rad) = match (smoothed, paired) {
+            ([Some(a), Some(_)], Some(ab)) => (
+                Some(object_frame(&a, &(a + ab))),
+                mean(&mut self.views[0].iter()),
+            ),
+            ([Some(a), Some(b)], None) if (b - a).norm() > 1e-3 => (
+                Some(object_frame(&a, &b)),
+                mean(&mut self.views[0].iter()).max(mean(&mut self.views[1].iter())),
+            ),
+            _ => (None, 0.0),
+        };
+        let view_gaze_rad = w_h_o.map(|_| view_gaze_rad);
         ObjectView {
             a: seen[0],
             b: seen[1],
