@@ -197,9 +197,18 @@ impl Control {
                         .waypoint(rig, e_g, e_h_g, k1, &w_h_o, stereo)
                 });
                 // A target seen only from far gazes is looked at again from
-                // above, where the gripper does not shade it.
+                // above, where the gripper does not shade it; for a claim the
+                // cameras may yet confirm: seen in stereo now, or settled in
+                // stereo for one camera to carry. One camera that never
+                // settled confirms nothing however fresh the views (seed
+                // 8675309's s0102, the left camera's LEDs under an occluder
+                // from 0.4 s: looking again until the time limit, it timed
+                // out risen, 42 mm truly off).
                 let goal = servo(config, &w_h_e, e_h_g, k1, &w_h_o);
-                let near = goal.error_m < config.gaze_switch_m && !self.dodging.searching(config);
+                let confirmable = e.gating == Gating::Stereo || settled;
+                let near = goal.error_m < config.gaze_switch_m
+                    && !self.dodging.searching(config)
+                    && confirmable;
                 let waypoint = waypoint
                     .flatten()
                     .or_else(|| self.relooking.waypoint(&w_h_o, obs.view_gaze_rad, near));
