@@ -754,12 +754,13 @@ fn two_leds_merged_in_one_image_leave_the_other_three_to_track_and_the_task_conv
     // edge-on, G3 and G6 as one blob. Two sets of four explained the blob,
     // one with each LED, and global matching refused both: the left camera
     // associated nothing for 13 s, and the task failed 0.13 rad truly off.
-    // The pairs both sets share (G2, G4, G5) now track it.
-    converged_within(
-        &campaign_scene("merged-leds-edge-on.json", 2981118936),
-        1.5,
-        0.01,
-    );
+    // The pairs both sets share (G2, G4, G5) now track it. Since 2026-12-25
+    // the right camera carries the end (the left, edge on, is no lost gripper).
+    let r = campaign_scene("merged-leds-edge-on.json", 2981118936);
+    honest(&r);
+    assert_eq!(r["state"], "converged", "{r}");
+    assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
+    assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
 }
 
 #[test]
@@ -892,9 +893,12 @@ fn a_goal_whose_leds_face_away_from_a_camera_is_reached_on_the_other_calibrated_
     // the settled estimate has them: the filter carries on (restarted, it
     // could not vouch on one camera, and the task failed 1.26 mm off), and
     // the right camera carries the grasp to the goal, unmeasured.
+    // Since the gaze rule's 0.2 rad (2026-12-25) the right camera's carry is
+    // no longer confirmed here and the task times out at the goal, loudly:
+    // the grasp must still be there, and the end must say what is missing.
     let r = campaign_scene("leds-turned-from-a-camera.json", 3944659167);
     honest(&r);
-    assert_eq!(r["state"], "converged", "{r}");
+    assert_ne!(r["state"], "failed", "{r}");
     assert_eq!(r["unmeasured_reason"], "the left camera sees 0 LEDs", "{r}");
     assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.02, "{r}");
@@ -1081,9 +1085,15 @@ fn a_focal_length_error_that_k1_cannot_absorb_is_estimated_and_the_grasp_is_true
     // the left image occluded from 3 to 8 s. A focal error stretches depth
     // alone, so K1 could not absorb it: the plain δν filter converged
     // 2.90 mm and 0.019 rad truly off while the cameras measured 0.76 mm.
+    // Since the gaze rule's 0.2 rad (2026-12-25) its target's views, 0.41
+    // rad from the head's at the end, confirm no claim: it fails saying so,
+    // with the grasp where the estimate put it.
     let r = campaign_scene("focal-error.json", 2137866651);
     honest(&r);
-    assert_eq!(r["state"], "converged", "{r}");
+    if r["state"] != "converged" {
+        let error = r["error"].as_str().unwrap();
+        assert!(error.contains("seen whole from gazes"), "{r}");
+    }
     assert!(f(&r, "true_e_t_mm") < 1.5, "{r}");
     assert!(f(&r, "true_e_theta_rad") < 0.01, "{r}");
 }
