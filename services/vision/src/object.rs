@@ -374,7 +374,7 @@ impl ObjectTracker {
             .then(|| ab / paired as f64)
             .filter(|_| mean(&mut self.pairs.iter().map(|[a, _]| a)) <= PAIRED_GAZE_RAD);
         // The grasp is at A: the gaze rule binds A's views, and B's too when
-        // A-B's direction comes from both.
+        // A-B's direction cannot come from frames that saw both.
         let (w_h_o, view_gaze_rad) = match (smoothed, paired) {
             ([Some(a), Some(_)], Some(ab)) => (
                 Some(object_frame(&a, &(a + ab))),
